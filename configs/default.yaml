@@ -1,0 +1,96 @@
+# heli_hil default configuration. SI units and radians, except keys ending in _deg
+# (user-facing angles), which are converted to radians on load.
+# A file passed with --config is merged over this one, key by key.
+
+run:
+  period_s: 0.005        # control period, Section V-B (Delta t = 0.005 s)
+  duration_s: 80.0       # T in eq. (63)
+  substeps: 5            # RK4 physics steps inside each control period
+  seed: 2024             # seeds disturbance and sensor noise
+
+rig:
+  params:                # Table 1
+    m_heli: 1.3872       # kg
+    l_cm: 0.1860         # m
+    j_eq_p: 0.0384       # kg m^2
+    j_eq_y: 0.0432       # kg m^2
+    k_pp: 0.2040         # N m / V
+    k_py: 0.0068         # N m / V
+    k_yp: 0.0219         # N m / V
+    k_yy: 0.0720         # N m / V
+    b_p: 0.800           # N m s / rad
+    b_y: 0.318           # N m s / rad
+    gravity: 9.81        # m / s^2
+  amplifier:             # Quanser UPM-24-05 (pitch) and UPM-15-03 (yaw)
+    pitch: {gain: 5.0, max_motor_volts: 24.0}
+    yaw: {gain: 3.0, max_motor_volts: 15.0}
+  encoder:               # Quanser 2-DOF Heli: pitch counts down as the nose rises
+    pitch: {counts_per_rev: 4096, sign: -1}
+    yaw: {counts_per_rev: 8192, sign: 1}
+  pitch_stops_deg: [-40.5, 40.5]
+  rest_pose_deg: [-40.5, 0.0]
+
+safety:
+  max_motor_volts: [24.0, 15.0]   # clamps (pitch, yaw); may be lowered, never above the amplifiers
+
+scenarios:
+  nominal: {}
+  uncertain:             # Section V-C
+    gain_error: {g11: -0.153, g12: 0.165, g21: 0.137, g22: -0.185}
+    disturbance_mean: [0.14, 0.31]       # Delta f_i mean, rad/s^2
+    disturbance_variance: [0.27, 0.23]   # Delta f_i variance, (rad/s^2)^2
+    sensor_noise_variance_deg2: 0.0141   # on theta and psi; see docs/design-choices.md
+
+derivative_filter:       # eqs. (6)-(7)
+  omega_cf: 62.83185307179586   # 20 pi rad/s
+  zeta: 0.85
+
+controllers:
+  lqr:                   # eqs. (44)-(46)
+    k_ff: 1.0
+    gain:
+      - [18.94, 1.98, 7.49, 1.53, 7.03, 0.77]
+      - [-2.2, 19.45, -0.45, 11.89, -0.77, 7.03]
+  oflc:                  # eqs. (47)-(49)
+    gain:
+      - [19.02, 0.82, 11.74, 0.47, 7.07, -0.25]
+      - [2.14, 19.11, -0.47, 11.75, 0.25, 7.07]
+  ipd:                   # eqs. (50)-(51)
+    alpha: [18.0, 16.0]
+    kp: [3.1623, 3.1623]
+    kd: [3.3652, 3.3652]
+  ipd_mfsmc:             # eqs. (52)-(53) and Section V-B
+    lam: [5.0, 3.0]
+    eta: [2.0, 2.0]
+    phi: [0.1, 0.1]
+    e_bound: [2.0, 3.0]
+    rho_hat: [0.0, 0.0]
+  ipd_mfdc:              # eq. (43); path relative to this file's folder
+    weights: weights/paper_w13.yaml
+
+references:
+  step:
+    before_deg: [-40.5, 0.0]
+    after_deg: [0.0, 30.0]
+    at_s: 1.0
+  circle:                # eq. (59)
+    center_deg: [-10.0, -20.0]
+    radius_deg: 20.0
+    period_s: 20.0
+  square:
+    center_deg: [-10.0, -20.0]
+    side_deg: 40.0
+    period_s: 20.0
+  harmonic:              # eqs. (60)-(61): offset + sum of amp * fn(omega_over_pi*pi*t + phase_over_pi*pi)
+    pitch:
+      offset_deg: -10.0
+      terms:
+        - {amp_deg: -8.0, fn: cos, omega_over_pi: 0.04, phase_over_pi: 0.0}
+        - {amp_deg: 7.0, fn: sin, omega_over_pi: 0.08, phase_over_pi: 0.25}
+        - {amp_deg: 4.0, fn: sin, omega_over_pi: 0.14, phase_over_pi: 0.3333333333333333}
+    yaw:
+      offset_deg: -20.0
+      terms:
+        - {amp_deg: 2.0, fn: sin, omega_over_pi: 0.1, phase_over_pi: 0.0}
+        - {amp_deg: -6.0, fn: sin, omega_over_pi: 0.54, phase_over_pi: 0.1111111111111111}
+        - {amp_deg: -4.0, fn: cos, omega_over_pi: 0.64, phase_over_pi: 0.3333333333333333}

@@ -1,0 +1,1 @@
+"""The paper's five attitude controllers behind one interface (controllers.base)."""

@@ -1,0 +1,45 @@
+"""Model-free iPD control on the ultra-local model, eqs. (4)-(10), parameters (50)-(51).
+
+This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfdc).
+"""
+
+from __future__ import annotations
+
+from controllers.base import Controller, Pair, TrackingError
+from heli_hil.config import FilterConfig, IpdConfig
+from heli_hil.references import RefSample
+
+
+class IPD(Controller):
+    """u_mfc,i = -(h_hat_i - y_d,i'' + k_p,i e_i + k_d,i e_i') / alpha_i (eq. 10) with
+    h_hat_i(k) = [y_i''(k)]_est - alpha_i u_i(k-1) (eq. 5), where u(k-1) is the voltage
+    actually applied in the previous period (after the clamps)."""
+
+    name = "ipd"
+
+    def __init__(self, cfg: IpdConfig, filt: FilterConfig, dt: float):
+        self._alpha, self._kp, self._kd = cfg.alpha, cfg.kp, cfg.kd
+        self.track = TrackingError(filt, dt)
+        self.h_hat: Pair = (0.0, 0.0)
+
+    def reset(self) -> None:
+        self.track.reset()
+        self.h_hat = (0.0, 0.0)
+
+    def mfc(self, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        """Update the ultra-local model and return u_mfc of eq. (10)."""
+        tr = self.track
+        tr.update(y, ref)
+        a, kp, kd = self._alpha, self._kp, self._kd
+        h = (tr.ddy[0] - a[0] * u_prev[0], tr.ddy[1] - a[1] * u_prev[1])
+        self.h_hat = h
+        return (
+            -(h[0] - ref.acc[0] + kp[0] * tr.e[0] + kd[0] * tr.de[0]) / a[0],
+            -(h[1] - ref.acc[1] + kp[1] * tr.e[1] + kd[1] * tr.de[1]) / a[1],
+        )
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        return self.mfc(y, ref, u_prev)
+
+    def internals(self) -> dict[str, float]:
+        return {"h_hat_theta": self.h_hat[0], "h_hat_psi": self.h_hat[1]}

@@ -1,0 +1,65 @@
+"""iPD-MFSMC: the iPD inner loop plus the model-free sliding-mode compensator,
+eqs. (11)-(24), parameters (52)-(53)."""
+
+from __future__ import annotations
+
+from controllers.base import Controller, Pair
+from controllers.ipd import IPD
+from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
+from heli_hil.references import RefSample
+
+
+def switching_term(s: float, lam: float, e_bound: float, eta: float, phi: float) -> float:
+    """K_i sat(s_i / phi_i) with K_i = max(lam E phi / |s|, lam E) + eta (eqs. 19, 24).
+
+    Inside the boundary layer (|s| <= phi) the max is lam E phi / |s|, so the product is
+    lam E sign(s) + eta s / phi; written that way it is defined at s = 0 too."""
+    sign = 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
+    if abs(s) <= phi:
+        return lam * e_bound * sign + eta * s / phi
+    return (lam * e_bound + eta) * sign
+
+
+class IPDMFSMC(Controller):
+    """u_i = u_mfc,i + u_smc,i (eq. 11) with u_smc of eqs. (22)-(23) on the sliding
+    surface s_i = e_i + lambda_i e_i' (eq. 13)."""
+
+    name = "ipd_mfsmc"
+
+    def __init__(self, ipd: IpdConfig, cfg: MfsmcConfig, filt: FilterConfig, dt: float):
+        self.inner = IPD(ipd, filt, dt)
+        self._ipd, self._cfg = ipd, cfg
+        self.s: Pair = (0.0, 0.0)
+        self.u_smc: Pair = (0.0, 0.0)
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.s = (0.0, 0.0)
+        self.u_smc = (0.0, 0.0)
+
+    def _u_smc(self, i: int, z_pos: float, z_vel: float) -> tuple[float, float]:
+        c, g = self._cfg, self._ipd
+        lam, alpha = c.lam[i], g.alpha[i]
+        s = z_pos + lam * z_vel
+        k_sat = switching_term(s, lam, c.e_bound[i], c.eta[i], c.phi[i])
+        u = (lam * g.kp[i] * z_pos - (1.0 - lam * g.kd[i]) * z_vel - lam * c.rho_hat[i] - k_sat) / (
+            lam * alpha
+        )
+        return s, u
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        u_mfc = self.inner.mfc(y, ref, u_prev)
+        tr = self.inner.track
+        s1, u1 = self._u_smc(0, tr.e[0], tr.de[0])
+        s2, u2 = self._u_smc(1, tr.e[1], tr.de[1])
+        self.s, self.u_smc = (s1, s2), (u1, u2)
+        return (u_mfc[0] + u1, u_mfc[1] + u2)
+
+    def internals(self) -> dict[str, float]:
+        return {
+            **self.inner.internals(),
+            "s_theta": self.s[0],
+            "s_psi": self.s[1],
+            "u_smc_theta": self.u_smc[0],
+            "u_smc_psi": self.u_smc[1],
+        }

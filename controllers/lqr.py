@@ -1,0 +1,49 @@
+"""LQR: PID with gravity feed-forward, eqs. (44)-(46), gain K_pid of eq. (45)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from controllers.base import Controller, Pair, TrackingError, gain_times
+from heli_hil.config import FilterConfig, LqrConfig
+from heli_hil.model import HeliParams, linearised_lqi
+from heli_hil.references import RefSample
+
+
+class LQR(Controller):
+    """u = [u_ff, 0] + K_pid (x_d - x) over x = [theta, psi, theta', psi', int theta,
+    int psi] (eq. 46); the integral states enter as the integral of the tracking error."""
+
+    name = "lqr"
+
+    def __init__(self, cfg: LqrConfig, params: HeliParams, filt: FilterConfig, dt: float):
+        self._gain = cfg.gain
+        # eq. (44) as k_ff * c * cos(theta_d)
+        self._ff = cfg.k_ff * params.gravity_voltage(0.0)
+        self._track = TrackingError(filt, dt)
+        self._u_ff = 0.0
+
+    def reset(self) -> None:
+        self._track.reset()
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        tr = self._track
+        tr.update(y, ref)
+        fb = gain_times(self._gain, tr.vector())  # K_pid (x - x_d)
+        self._u_ff = self._ff * math.cos(ref.pos[0])
+        return (self._u_ff - fb[0], -fb[1])
+
+    def internals(self) -> dict[str, float]:
+        return {"u_ff": self._u_ff}
+
+
+def design_gain(params: HeliParams, q_diag: list[float], r_diag: list[float]) -> np.ndarray:
+    """The LQR gain K = R^-1 B^T P of the linearised, integral-augmented model
+    (Quanser's design behind eq. 45), from scipy's continuous Riccati solver."""
+    a, b = linearised_lqi(params)
+    q, r = np.diag(q_diag), np.diag(r_diag)
+    p = solve_continuous_are(a, b, q, r)
+    return np.linalg.solve(r, b.T @ p)

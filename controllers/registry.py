@@ -1,0 +1,45 @@
+"""Controllers by name: the one place that knows which classes exist."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from controllers.base import Controller
+from controllers.ipd import IPD
+from controllers.ipd_mfdc import IPDMFDC
+from controllers.ipd_mfsmc import IPDMFSMC
+from controllers.lqr import LQR
+from controllers.oflc import OFLC
+from controllers.weights import load_weights
+from heli_hil.config import Config, ConfigError
+
+CONTROLLER_NAMES = ("lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc")
+ALIASES = {"ipd_mfddc": "ipd_mfdc"}
+
+
+def canonical_name(name: str) -> str:
+    """The controller's canonical name, or a ConfigError listing the valid ones."""
+    name = ALIASES.get(name, name)
+    if name not in CONTROLLER_NAMES:
+        raise ConfigError(
+            f"unknown controller '{name}' (choose from {', '.join(CONTROLLER_NAMES)})"
+        )
+    return name
+
+
+def make_controller(name: str, cfg: Config, weights: Path | None = None) -> Controller:
+    """A fresh controller `name` with its parameters from `cfg`; `weights` overrides the
+    configured compensator weight file of ipd_mfdc."""
+    name = canonical_name(name)
+    c, filt, dt = cfg.controllers, cfg.derivative_filter, cfg.run.period_s
+    params = cfg.rig.params.to_params()
+    if name == "lqr":
+        return LQR(c.lqr, params, filt, dt)
+    if name == "oflc":
+        return OFLC(c.oflc, params, filt, dt)
+    if name == "ipd":
+        return IPD(c.ipd, filt, dt)
+    if name == "ipd_mfsmc":
+        return IPDMFSMC(c.ipd, c.ipd_mfsmc, filt, dt)
+    path = weights if weights is not None else cfg.resolve(c.ipd_mfdc.weights)
+    return IPDMFDC(c.ipd, load_weights(path), filt, dt)

@@ -1,0 +1,293 @@
+"""Configuration: YAML files merged over `configs/default.yaml`, validated by a schema.
+
+Every mistake in a config file is reported as one `ConfigError` line that names the
+field (e.g. ``controllers.ipd.alpha: Field required``).
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from heli_hil.model import HeliParams
+from heli_hil.rig import AmplifierSpec, EncoderSpec
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Pair = tuple[float, float]
+PosPair = tuple[Pos, Pos]
+Row6 = tuple[float, float, float, float, float, float]
+
+
+class ConfigError(ValueError):
+    """A configuration mistake, with a one-line message naming the field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RunConfig(_Strict):
+    period_s: Pos
+    duration_s: Pos
+    substeps: Annotated[int, Field(ge=1, le=1000)]
+    seed: int
+
+
+class ParamsConfig(_Strict):
+    m_heli: Pos
+    l_cm: Pos
+    j_eq_p: Pos
+    j_eq_y: Pos
+    k_pp: Pos
+    k_py: float
+    k_yp: float
+    k_yy: Pos
+    b_p: NonNeg
+    b_y: NonNeg
+    gravity: Pos
+
+    def to_params(self) -> HeliParams:
+        return HeliParams(**self.model_dump())
+
+
+class AmplifierConfig(_Strict):
+    gain: Pos
+    max_motor_volts: Pos
+
+    def to_spec(self) -> AmplifierSpec:
+        return AmplifierSpec(self.gain, self.max_motor_volts)
+
+
+class EncoderConfig(_Strict):
+    counts_per_rev: Annotated[int, Field(gt=0)]
+    sign: Literal[-1, 1]
+
+    def to_spec(self) -> EncoderSpec:
+        return EncoderSpec(self.counts_per_rev, self.sign)
+
+
+class AmplifierPair(_Strict):
+    pitch: AmplifierConfig
+    yaw: AmplifierConfig
+
+
+class EncoderPair(_Strict):
+    pitch: EncoderConfig
+    yaw: EncoderConfig
+
+
+class RigConfig(_Strict):
+    params: ParamsConfig
+    amplifier: AmplifierPair
+    encoder: EncoderPair
+    pitch_stops_deg: Pair
+    rest_pose_deg: Pair
+
+    @model_validator(mode="after")
+    def _stops_ordered(self) -> RigConfig:
+        lo, hi = self.pitch_stops_deg
+        if not lo < hi:
+            raise ValueError("pitch_stops_deg must be [lower, upper] with lower < upper")
+        if not lo <= self.rest_pose_deg[0] <= hi:
+            raise ValueError("rest_pose_deg pitch must lie between the pitch stops")
+        return self
+
+
+class SafetyConfig(_Strict):
+    max_motor_volts: PosPair
+
+
+class GainError(_Strict):
+    g11: float = 0.0
+    g12: float = 0.0
+    g21: float = 0.0
+    g22: float = 0.0
+
+
+class ScenarioConfig(_Strict):
+    gain_error: GainError = GainError()
+    disturbance_mean: Pair = (0.0, 0.0)
+    disturbance_variance: tuple[NonNeg, NonNeg] = (0.0, 0.0)
+    sensor_noise_variance_deg2: NonNeg = 0.0
+
+
+class FilterConfig(_Strict):
+    omega_cf: Pos
+    zeta: Pos
+
+
+class LqrConfig(_Strict):
+    k_ff: float
+    gain: tuple[Row6, Row6]
+
+
+class OflcConfig(_Strict):
+    gain: tuple[Row6, Row6]
+
+
+class IpdConfig(_Strict):
+    alpha: tuple[float, float]
+    kp: Pair
+    kd: Pair
+
+    @model_validator(mode="after")
+    def _alpha_nonzero(self) -> IpdConfig:
+        if 0.0 in self.alpha:
+            raise ValueError("alpha must be non-zero (eq. 3)")
+        return self
+
+
+class MfsmcConfig(_Strict):
+    lam: PosPair
+    eta: PosPair
+    phi: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]]
+    e_bound: PosPair
+    rho_hat: Pair
+
+
+class MfdcConfig(_Strict):
+    weights: Path
+
+
+class ControllersConfig(_Strict):
+    lqr: LqrConfig
+    oflc: OflcConfig
+    ipd: IpdConfig
+    ipd_mfsmc: MfsmcConfig
+    ipd_mfdc: MfdcConfig
+
+
+class StepConfig(_Strict):
+    before_deg: Pair
+    after_deg: Pair
+    at_s: NonNeg
+
+
+class CircleConfig(_Strict):
+    center_deg: Pair
+    radius_deg: Pos
+    period_s: Pos
+
+
+class SquareConfig(_Strict):
+    center_deg: Pair
+    side_deg: Pos
+    period_s: Pos
+
+
+class HarmonicTerm(_Strict):
+    amp_deg: float
+    fn: Literal["sin", "cos"]
+    omega_over_pi: NonNeg
+    phase_over_pi: float
+
+
+class HarmonicAxis(_Strict):
+    offset_deg: float
+    terms: list[HarmonicTerm]
+
+
+class HarmonicConfig(_Strict):
+    pitch: HarmonicAxis
+    yaw: HarmonicAxis
+
+
+class ReferencesConfig(_Strict):
+    step: StepConfig
+    circle: CircleConfig
+    square: SquareConfig
+    harmonic: HarmonicConfig
+
+
+class Config(_Strict):
+    run: RunConfig
+    rig: RigConfig
+    safety: SafetyConfig
+    scenarios: dict[str, ScenarioConfig]
+    derivative_filter: FilterConfig
+    controllers: ControllersConfig
+    references: ReferencesConfig
+    source_dir: Path = CONFIG_DIR
+
+    @model_validator(mode="after")
+    def _clamps_within_amplifiers(self) -> Config:
+        amp = (self.rig.amplifier.pitch, self.rig.amplifier.yaw)
+        for name, limit, a in zip(("pitch", "yaw"), self.safety.max_motor_volts, amp, strict=True):
+            if limit > a.max_motor_volts:
+                raise ValueError(
+                    f"safety.max_motor_volts {name} {limit} V is above the amplifier's "
+                    f"{a.max_motor_volts} V; clamps may be lowered, never raised"
+                )
+        return self
+
+    def scenario(self, name: str) -> ScenarioConfig:
+        """The named scenario, or a ConfigError listing the known ones."""
+        try:
+            return self.scenarios[name]
+        except KeyError:
+            known = ", ".join(sorted(self.scenarios))
+            raise ConfigError(f"unknown scenario '{name}' (known: {known})") from None
+
+    def resolve(self, path: Path) -> Path:
+        """A path from the config, relative to the folder of the file that named it."""
+        return path if path.is_absolute() else self.source_dir / path
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """A YAML mapping from `path`, or a ConfigError saying why not."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}:{where} is not valid YAML") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping of sections")
+    return data
+
+
+def _describe(err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if not str(p).startswith("function-after"))
+    more = len(err.errors()) - 1
+    suffix = f" (and {more} more)" if more else ""
+    return f"{loc or 'config'}: {first['msg']}{suffix}"
+
+
+def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
+    """The default config, with the file at `path` and then `overrides` merged over it."""
+    data = read_yaml(DEFAULT_CONFIG)
+    source_dir = CONFIG_DIR
+    if path is not None:
+        data = _merge(data, read_yaml(path))
+        source_dir = path.resolve().parent
+    if overrides:
+        data = _merge(data, overrides)
+    data["source_dir"] = source_dir
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        where = f"{path}: " if path else ""
+        raise ConfigError(f"config {where}{_describe(exc)}") from None

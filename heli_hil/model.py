@@ -1,0 +1,75 @@
+"""The 2-DOF helicopter model of the paper, eqs. (1)-(2), with Table 1 parameters.
+
+State x = (theta, psi, theta_dot, psi_dot) in rad and rad/s, inputs u = (V_theta, V_psi)
+in motor volts. The functions here are the nominal model (Delta f = 0, delta_ij = 0);
+the simulator adds the uncertainty of Section V-C on top, and the model-based
+controllers (LQR, OFLC) use this nominal model, as the paper does.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class HeliParams:
+    """Table 1 of the paper (SI units) plus gravity."""
+
+    m_heli: float
+    l_cm: float
+    j_eq_p: float
+    j_eq_y: float
+    k_pp: float
+    k_py: float
+    k_yp: float
+    k_yy: float
+    b_p: float
+    b_y: float
+    gravity: float
+
+    @property
+    def lambda1(self) -> float:
+        """Lambda_1 = J_p + m l^2, eq. (2)."""
+        return self.j_eq_p + self.m_heli * self.l_cm**2
+
+    def lambda2(self, theta: float) -> float:
+        """Lambda_2 = J_y + m l^2 cos^2(theta), eq. (2)."""
+        return self.j_eq_y + self.m_heli * self.l_cm**2 * math.cos(theta) ** 2
+
+    def gravity_voltage(self, theta: float) -> float:
+        """Pitch voltage that balances gravity at theta, m g l cos(theta) / K_pp, eq. (44)."""
+        return self.m_heli * self.gravity * self.l_cm * math.cos(theta) / self.k_pp
+
+
+def drift(p: HeliParams, theta: float, dtheta: float, dpsi: float) -> tuple[float, float]:
+    """Nominal drift accelerations (f_1, f_2) of eq. (2) without Delta f."""
+    s, c = math.sin(theta), math.cos(theta)
+    ml2 = p.m_heli * p.l_cm**2
+    f1 = -(ml2 * dpsi * dpsi * s * c + p.b_p * dtheta + p.m_heli * p.gravity * p.l_cm * c) / (
+        p.lambda1
+    )
+    f2 = (2.0 * ml2 * dtheta * dpsi * s * c - p.b_y * dpsi) / p.lambda2(theta)
+    return f1, f2
+
+
+def input_gains(p: HeliParams, theta: float) -> tuple[float, float, float, float]:
+    """Nominal input matrix entries (g_11, g_12, g_21, g_22) of eq. (2)."""
+    l1, l2 = p.lambda1, p.lambda2(theta)
+    return p.k_pp / l1, p.k_py / l1, p.k_yp / l2, p.k_yy / l2
+
+
+def linearised_lqi(p: HeliParams) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the model linearised at theta = 0 with gravity fed forward, augmented
+    with the integrals of theta and psi: state [theta, psi, theta', psi', int theta,
+    int psi], as in Quanser's LQR+I design behind eq. (45)."""
+    g11, g12, g21, g22 = input_gains(p, 0.0)
+    a = np.zeros((6, 6))
+    a[0, 2] = a[1, 3] = 1.0
+    a[2, 2] = -p.b_p / p.lambda1
+    a[3, 3] = -p.b_y / p.lambda2(0.0)
+    a[4, 0] = a[5, 1] = 1.0
+    b = np.zeros((6, 2))
+    b[2] = (g11, g12)
+    b[3] = (g21, g22)
+    return a, b

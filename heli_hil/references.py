@@ -1,0 +1,155 @@
+"""Reference trajectories with analytic first and second derivatives.
+
+Specs come in degrees from the config (a user-facing edge); samples are in radians.
+Circle: eq. (59); harmonic: eqs. (60)-(61); square and step: see docs/design-choices.md.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+from heli_hil.config import ConfigError, HarmonicAxis, ReferencesConfig
+from heli_hil.units import deg2rad
+
+TWO_PI = 2.0 * math.pi
+
+
+class RefSample(NamedTuple):
+    """Desired (theta, psi) with first and second time derivatives, rad, rad/s, rad/s^2."""
+
+    pos: tuple[float, float]
+    vel: tuple[float, float]
+    acc: tuple[float, float]
+
+
+class Reference(ABC):
+    """A desired trajectory y_d(t) for (theta, psi)."""
+
+    name: str
+
+    @abstractmethod
+    def sample(self, t: float) -> RefSample:
+        """y_d, y_d' and y_d'' at time t (s)."""
+
+
+class Step(Reference):
+    """Hold `before` until `at_s`, then `after` (derivatives zero almost everywhere)."""
+
+    name = "step"
+
+    def __init__(self, before: tuple[float, float], after: tuple[float, float], at_s: float):
+        self._before, self._after, self._at = before, after, at_s
+
+    def sample(self, t: float) -> RefSample:
+        return RefSample(self._after if t >= self._at else self._before, (0.0, 0.0), (0.0, 0.0))
+
+
+class Circle(Reference):
+    """Eq. (59): (theta_d - c_theta)^2 + (psi_d - c_psi)^2 = r^2, traversed at constant
+    angular rate from the lowest point, pitch rising while yaw increases."""
+
+    name = "circle"
+
+    def __init__(self, center: tuple[float, float], radius: float, period_s: float):
+        self._c, self._r, self._w = center, radius, TWO_PI / period_s
+
+    def sample(self, t: float) -> RefSample:
+        r, w = self._r, self._w
+        c, s = math.cos(w * t), math.sin(w * t)
+        return RefSample(
+            (self._c[0] - r * c, self._c[1] + r * s),
+            (r * w * s, r * w * c),
+            (r * w * w * c, -r * w * w * s),
+        )
+
+
+class Square(Reference):
+    """A square of side `side` about `center`, traversed at constant speed from the
+    middle of its lowest edge in the same sense as the circle. Velocity is piecewise
+    constant; its jumps at the corners are not represented in y_d'' (zero a.e.)."""
+
+    name = "square"
+
+    def __init__(self, center: tuple[float, float], side: float, period_s: float):
+        self._c, self._half, self._period = center, side / 2.0, period_s
+        self._speed = 4.0 * side / period_s
+
+    def sample(self, t: float) -> RefSample:
+        h, v = self._half, self._speed
+        # arc length from the start point, along: bottom (+psi), right (+theta), top (-psi),
+        # left (-theta), bottom again
+        s = (t % self._period) * v
+        if s < h:
+            off, vel = (-h, s), (0.0, v)
+        elif s < 3 * h:
+            off, vel = (-h + (s - h), h), (v, 0.0)
+        elif s < 5 * h:
+            off, vel = (h, h - (s - 3 * h)), (0.0, -v)
+        elif s < 7 * h:
+            off, vel = (h - (s - 5 * h), -h), (-v, 0.0)
+        else:
+            off, vel = (-h, -h + (s - 7 * h)), (0.0, v)
+        return RefSample((self._c[0] + off[0], self._c[1] + off[1]), vel, (0.0, 0.0))
+
+
+class _HarmonicSum:
+    """offset + sum_k a_k fn_k(w_k t + p_k) with its derivatives, in rad."""
+
+    def __init__(self, axis: HarmonicAxis):
+        self._offset = deg2rad(axis.offset_deg)
+        # cos(x) = sin(x + pi/2): store every term as a sine
+        self._terms = [
+            (
+                deg2rad(term.amp_deg),
+                term.omega_over_pi * math.pi,
+                term.phase_over_pi * math.pi + (math.pi / 2 if term.fn == "cos" else 0.0),
+            )
+            for term in axis.terms
+        ]
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        y, dy, ddy = self._offset, 0.0, 0.0
+        for a, w, p in self._terms:
+            s, c = math.sin(w * t + p), math.cos(w * t + p)
+            y += a * s
+            dy += a * w * c
+            ddy -= a * w * w * s
+        return y, dy, ddy
+
+
+class Harmonic(Reference):
+    """Eqs. (60)-(61): sums of harmonics on each axis."""
+
+    name = "harmonic"
+
+    def __init__(self, pitch: HarmonicAxis, yaw: HarmonicAxis):
+        self._pitch, self._yaw = _HarmonicSum(pitch), _HarmonicSum(yaw)
+
+    def sample(self, t: float) -> RefSample:
+        p, y = self._pitch(t), self._yaw(t)
+        return RefSample((p[0], y[0]), (p[1], y[1]), (p[2], y[2]))
+
+
+def _rad2(pair: tuple[float, float]) -> tuple[float, float]:
+    return deg2rad(pair[0]), deg2rad(pair[1])
+
+
+REFERENCE_NAMES = ("step", "circle", "square", "harmonic")
+
+
+def make_reference(name: str, cfg: ReferencesConfig) -> Reference:
+    """The reference called `name`, built from its config section."""
+    if name == "step":
+        s = cfg.step
+        return Step(_rad2(s.before_deg), _rad2(s.after_deg), s.at_s)
+    if name == "circle":
+        c = cfg.circle
+        return Circle(_rad2(c.center_deg), deg2rad(c.radius_deg), c.period_s)
+    if name == "square":
+        q = cfg.square
+        return Square(_rad2(q.center_deg), deg2rad(q.side_deg), q.period_s)
+    if name == "harmonic":
+        return Harmonic(cfg.harmonic.pitch, cfg.harmonic.yaw)
+    raise ConfigError(f"unknown reference '{name}' (choose from {', '.join(REFERENCE_NAMES)})")

@@ -1,0 +1,1 @@
+"""Command-line tools: experiments and reports, training, benchmarks."""

@@ -1,0 +1,242 @@
+"""`heli-experiment`: the paper's experiments in simulation, without a bus.
+
+heli-experiment run --controller ipd --reference circle --scenario uncertain --out DIR
+heli-experiment paper --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import Progress
+from rich.table import Table
+
+from controllers.registry import CONTROLLER_NAMES, canonical_name
+from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.references import REFERENCE_NAMES
+from tools import figures, report
+from tools.simulate import SimResult, simulate
+
+console = Console()
+TRANSIENT_S = 10.0  # J_IAE is also shown from here on, after the lift-off from the stop
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    controller: str
+    reference: str
+    scenario: str
+
+
+def _names(text: str, known: Sequence[str], what: str) -> list[str]:
+    if text == "all":
+        return list(known)
+    out = []
+    for name in text.split(","):
+        name = name.strip()
+        if what == "controller":
+            name = canonical_name(name)
+        elif name not in known:
+            raise ConfigError(f"unknown {what} '{name}' (choose from {', '.join(known)}, all)")
+        out.append(name)
+    return out
+
+
+class _Worker:
+    def __init__(self, cfg: Config, weights: Path | None, duration: float | None):
+        self.cfg, self.weights, self.duration = cfg, weights, duration
+
+    def __call__(self, spec: RunSpec) -> SimResult:
+        return simulate(
+            self.cfg, spec.controller, spec.reference, spec.scenario,
+            weights=self.weights, duration=self.duration,
+        )  # fmt: skip
+
+
+def run_all(
+    cfg: Config, specs: list[RunSpec], jobs: int, weights: Path | None, duration: float | None
+) -> list[SimResult]:
+    """Run every spec, `jobs` at a time, with a progress bar; results in spec order."""
+    worker = _Worker(cfg, weights, duration)
+    results: dict[RunSpec, SimResult] = {}
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task(f"simulating {len(specs)} run(s)", total=len(specs))
+        if jobs <= 1 or len(specs) == 1:
+            for spec in specs:
+                results[spec] = worker(spec)
+                bar.advance(task)
+        else:
+            with get_context("fork").Pool(min(jobs, len(specs))) as pool:
+                for spec, res in zip(specs, pool.imap(worker, specs), strict=True):
+                    results[spec] = res
+                    bar.advance(task)
+    return [results[s] for s in specs]
+
+
+def print_table(title: str, table: dict[str, dict[str, float]]) -> None:
+    t = Table(title=title)
+    t.add_column("controller")
+    refs = list(table)
+    for ref in refs:
+        t.add_column(f"{ref} J_IAE [deg]", justify="right")
+    ctrls = list(dict.fromkeys(c for ref in refs for c in table[ref]))
+    for c in ctrls:
+        t.add_row(figures.label(c), *(f"{table[r][c]:.3f}" if c in table[r] else "-" for r in refs))
+    console.print(t)
+
+
+def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
+    ctrls = _names(args.controller, CONTROLLER_NAMES, "controller")
+    refs = _names(args.reference, REFERENCE_NAMES, "reference")
+    scens = _names(args.scenario, sorted(cfg.scenarios), "scenario")
+    specs = [RunSpec(c, r, s) for s in scens for r in refs for c in ctrls]
+    t0 = time.perf_counter()
+    runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
+    elapsed = time.perf_counter() - t0
+    for s in scens:
+        print_table(f"{s} scenario", report.jiae_table([r for r in runs if r.scenario == s]))
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for r in runs:
+            r.save_csv(args.out / f"{r.scenario}_{r.reference}_{r.controller}.csv")
+        for s in scens:
+            for ref in refs:
+                group = [r for r in runs if r.scenario == s and r.reference == ref]
+                figures.tracking_figure(group, args.out / f"{s}_{ref}_tracking.png")
+                figures.voltage_figure(group, args.out / f"{s}_{ref}_voltages.png")
+        console.print(f"wrote {len(runs)} CSV file(s) and figures to {args.out}")
+    console.print(f"{len(runs)} run(s) in {elapsed:.1f} s")
+    return 0
+
+
+def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    ctrls = list(CONTROLLER_NAMES)
+    specs = [RunSpec(c, "step", s) for s in ("nominal", "uncertain") for c in ctrls]
+    specs += [
+        RunSpec(c, r, s) for s in ("uncertain", "nominal") for r in report.TRACKING for c in ctrls
+    ]
+    t0 = time.perf_counter()
+    runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
+    elapsed = time.perf_counter() - t0
+    steps = [r for r in runs if r.reference == "step"]
+    figures.step_figure(steps, out / "fig6_step_outputs.png", "output")
+    figures.step_figure(steps, out / "fig7_step_inputs.png", "input")
+    unc = [r for r in runs if r.scenario == "uncertain" and r.reference != "step"]
+    nom = [r for r in runs if r.scenario == "nominal" and r.reference != "step"]
+    table_unc, table_nom = report.jiae_table(unc), report.jiae_table(nom)
+    table_late = report.jiae_table(unc, TRANSIENT_S)
+    table_step = {
+        f"step ({s})": report.jiae_table([r for r in steps if r.scenario == s])["step"]
+        for s in ("nominal", "uncertain")
+    }
+    fig_lines = []
+    for ref in report.TRACKING:
+        group = [r for r in unc if r.reference == ref]
+        figures.tracking_figure(group, out / f"{ref}_tracking.png")
+        figures.voltage_figure(group, out / f"{ref}_voltages.png")
+        figures.jiae_bars(table_unc[ref], f"{ref}, uncertain scenario", out / f"{ref}_jiae.png")
+        fig_lines += [
+            f"### {ref}", "",
+            f"![{ref} tracking]({ref}_tracking.png)", "",
+            f"![{ref} J_IAE]({ref}_jiae.png)", "",
+            f"![{ref} voltages]({ref}_voltages.png)", "",
+        ]  # fmt: skip
+    for r in runs:
+        r.save_csv(out / f"{r.scenario}_{r.reference}_{r.controller}.csv")
+    vmax = report.max_voltages(runs)
+    text = [
+        "# Paper comparison in simulation",
+        "",
+        f"Controllers {', '.join(figures.label(c) for c in ctrls)}; {cfg.run.duration_s:g} s runs "
+        f"at {cfg.run.period_s * 1e3:g} ms with {cfg.run.substeps} RK4 substeps, seed "
+        f"{cfg.run.seed}; {len(runs)} runs in {elapsed:.1f} s. Model choices and every "
+        "deviation from the paper: `docs/design-choices.md`.",
+        "",
+        "## J_IAE (eq. 63), uncertain scenario, degrees",
+        "",
+        report.markdown_table(table_unc),
+        "",
+        f"## J_IAE from t = {TRANSIENT_S:g} s on (after lift-off from the stop), uncertain",
+        "",
+        report.markdown_table(table_late),
+        "",
+        "## J_IAE, nominal scenario, degrees",
+        "",
+        report.markdown_table(table_nom),
+        "",
+        "## Step responses (Figs. 6-7), J_IAE in degrees",
+        "",
+        report.markdown_table(table_step),
+        "",
+        "![Fig. 6: step outputs](fig6_step_outputs.png)",
+        "",
+        "![Fig. 7: step inputs](fig7_step_inputs.png)",
+        "",
+        "## The paper's claims, checked on this run (uncertain scenario)",
+        "",
+        *report.claims(table_unc),
+        "",
+        f"Largest applied voltages over all runs: |V_theta| {vmax[0]:.2f} V, "
+        f"|V_psi| {vmax[1]:.2f} V (clamps {cfg.safety.max_motor_volts[0]:g} / "
+        f"{cfg.safety.max_motor_volts[1]:g} V).",
+        "",
+        "## Figures (uncertain scenario)",
+        "",
+        *fig_lines,
+        "Time series of every run are the CSV files beside this report (SI units, rad).",
+        "",
+    ]
+    (out / "report.md").write_text("\n".join(text))
+    print_table("J_IAE, uncertain scenario", table_unc)
+    for line in report.claims(table_unc):
+        console.print(line.replace("**", ""))
+    console.print(f"report: {out / 'report.md'} ({len(runs)} runs in {elapsed:.1f} s)")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="heli-experiment", description=__doc__.splitlines()[0])
+    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    p.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
+    p.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
+    p.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run controllers on references and print J_IAE")
+    r.add_argument(
+        "--controller", default="ipd", help=f"{', '.join(CONTROLLER_NAMES)}, a list, or all"
+    )
+    r.add_argument(
+        "--reference", default="circle", help=f"{', '.join(REFERENCE_NAMES)}, a list, or all"
+    )
+    r.add_argument("--scenario", default="uncertain", help="nominal, uncertain, a list, or all")
+    r.add_argument("--out", type=Path, help="folder for CSV time series and figures")
+    pp = sub.add_parser("paper", help="the paper's whole comparison, with a markdown report")
+    pp.add_argument("--out", type=Path, required=True, help="folder for the report")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.jobs < 1:
+            raise ConfigError("--jobs must be at least 1")
+        if args.duration is not None and args.duration <= 0:
+            raise ConfigError("--duration must be positive")
+        cfg = load_config(args.config)
+        return cmd_run(args, cfg) if args.command == "run" else cmd_paper(args, cfg)
+    except ConfigError as exc:
+        console.print(f"heli-experiment: error: {exc}", style="red", highlight=False)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""The markdown report of a controller comparison: J_IAE tables, the paper's claims
+checked against this run, and the figures."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from heli_hil.metrics import j_iae
+from heli_hil.units import rad2deg
+from tools.figures import label
+from tools.simulate import SimResult
+
+TRACKING = ("circle", "square", "harmonic")
+PAPER_GAIN_OVER_IPD = {  # Section V-D: improvement over iPD reported in the paper, %
+    ("ipd_mfsmc", "circle"): 5.41,
+    ("ipd_mfdc", "circle"): 9.48,
+    ("ipd_mfsmc", "square"): 4.93,
+    ("ipd_mfdc", "square"): 5.27,
+    ("ipd_mfsmc", "harmonic"): 5.58,
+    ("ipd_mfdc", "harmonic"): 9.68,
+}
+
+
+def jiae_deg(run: SimResult, t_from: float = 0.0) -> float:
+    """J_IAE (eq. 63) in degrees, over [t_from, T]."""
+    m = run.t >= t_from
+    et, ep = run.errors()
+    return rad2deg(j_iae(run.t[m], et[m], ep[m]))
+
+
+def jiae_table(runs: Sequence[SimResult], t_from: float = 0.0) -> dict[str, dict[str, float]]:
+    """{reference: {controller: J_IAE deg}} for the given runs."""
+    out: dict[str, dict[str, float]] = {}
+    for r in runs:
+        out.setdefault(r.reference, {})[r.controller] = jiae_deg(r, t_from)
+    return out
+
+
+def markdown_table(table: dict[str, dict[str, float]]) -> str:
+    """Controllers as rows, references as columns, J_IAE in degrees."""
+    refs = list(table)
+    ctrls = list(dict.fromkeys(c for ref in refs for c in table[ref]))
+    lines = ["| controller | " + " | ".join(refs) + " |", "|---" * (len(refs) + 1) + "|"]
+    for c in ctrls:
+        cells = [f"{table[ref][c]:.3f}" if c in table[ref] else "-" for ref in refs]
+        lines.append(f"| {label(c)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def claims(table: dict[str, dict[str, float]]) -> list[str]:
+    """The paper's J_IAE claims (Section V-D) checked against `table`, one line each."""
+    lines = []
+    for ref in TRACKING:
+        row = table.get(ref)
+        if not row:
+            continue
+        base = [c for c in ("lqr", "oflc") if c in row]
+        for mf in ("ipd", "ipd_mfsmc", "ipd_mfdc"):
+            if mf not in row or not base:
+                continue
+            beats = all(row[mf] < row[b] for b in base)
+            vs = ", ".join(f"{label(b)} {row[b]:.3f}" for b in base)
+            verdict = "holds" if beats else "does NOT hold"
+            lines.append(f"- {ref}: {label(mf)} ({row[mf]:.3f} deg) lower than {vs}: **{verdict}**")
+        if "ipd" in row:
+            for comp in ("ipd_mfsmc", "ipd_mfdc"):
+                if comp in row:
+                    gain = 100.0 * (row["ipd"] - row[comp]) / row["ipd"]
+                    paper = PAPER_GAIN_OVER_IPD[(comp, ref)]
+                    lines.append(
+                        f"- {ref}: {label(comp)} vs iPD: {gain:+.2f} % here (paper: +{paper:.2f} %)"
+                    )
+    return lines
+
+
+def max_voltages(runs: Sequence[SimResult]) -> tuple[float, float]:
+    """Largest applied |V_theta|, |V_psi| over all runs."""
+    return (
+        max(float(abs(r.data["u_theta"]).max()) for r in runs),
+        max(float(abs(r.data["u_psi"]).max()) for r in runs),
+    )

@@ -1,0 +1,103 @@
+"""Offline closed loop without a bus: plant, encoders, controller and the safety clamp,
+one control period at a time, deterministic under a seed."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controllers.registry import canonical_name, make_controller
+from device_sim.plant import Plant
+from device_sim.scenario import RandomStreams, Uncertainty
+from heli_hil.config import Config
+from heli_hil.metrics import j_iae
+from heli_hil.references import make_reference
+from heli_hil.safety import VoltageClamp
+
+BASE_COLUMNS = (
+    "t", "theta", "psi", "theta_meas", "psi_meas", "theta_ref", "psi_ref",
+    "u_cmd_theta", "u_cmd_psi", "u_theta", "u_psi",
+)  # fmt: skip
+
+
+@dataclass
+class SimResult:
+    """Time series of one run (SI units, rad) and what produced it."""
+
+    controller: str
+    reference: str
+    scenario: str
+    seed: int
+    data: dict[str, np.ndarray] = field(repr=False)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.data["t"]
+
+    def errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """True tracking errors (theta - theta_d, psi - psi_d), rad."""
+        d = self.data
+        return d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"]
+
+    def j_iae(self) -> float:
+        """Eq. (63) on the true angles, rad."""
+        return j_iae(self.t, *self.errors())
+
+    def save_csv(self, path: Path) -> None:
+        """All columns as CSV with a header line; SI units, rad."""
+        names = list(self.data)
+        table = np.column_stack([self.data[n] for n in names])
+        np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+
+
+def simulate(
+    cfg: Config,
+    controller: str,
+    reference: str,
+    scenario: str,
+    *,
+    seed: int | None = None,
+    duration: float | None = None,
+    weights: Path | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run `controller` on `reference` in `scenario` from rest and return the series."""
+    controller = canonical_name(controller)
+    scen_cfg = cfg.scenario(scenario)
+    seed = cfg.run.seed if seed is None else seed
+    dt, substeps = cfg.run.period_s, cfg.run.substeps
+    n = round((cfg.run.duration_s if duration is None else duration) / dt)
+    ref = make_reference(reference, cfg.references)
+    ctrl = make_controller(controller, cfg, weights)
+    plant = Plant.from_config(cfg, scen_cfg)
+    streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
+    clamp = VoltageClamp(*cfg.safety.max_motor_volts)
+    enc_p, enc_y = cfg.rig.encoder.pitch.to_spec(), cfg.rig.encoder.yaw.to_spec()
+
+    rows: list[tuple[float, ...]] = []
+    extra: list[tuple[float, ...]] = []
+    u = (0.0, 0.0)
+    report_every = max(1, n // 100)
+    for k in range(n + 1):
+        t = k * dt
+        df1, df2, n1, n2 = streams.next()
+        th, ps = plant.state[0], plant.state[1]
+        # sensor noise acts before the counter: the encoder resolves the noisy angle
+        y = (enc_p.quantise(th + n1), enc_y.quantise(ps + n2))
+        r = ref.sample(t)
+        u_cmd = ctrl.step(t, y, r, u)
+        u = clamp.apply(u_cmd)
+        rows.append((t, th, ps, y[0], y[1], r.pos[0], r.pos[1], *u_cmd, *u))
+        extra.append(tuple(ctrl.internals().values()))
+        plant.advance(u, dt, substeps, (df1, df2))
+        if progress is not None and k % report_every == 0:
+            progress(k / n)
+    table = np.asarray(rows)
+    data = {name: table[:, i] for i, name in enumerate(BASE_COLUMNS)}
+    if extra and extra[0]:
+        ext = np.asarray(extra)
+        data |= {name: ext[:, i] for i, name in enumerate(ctrl.internals())}
+    return SimResult(controller, reference, scenario, seed, data)
