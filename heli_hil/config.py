@@ -285,9 +285,13 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
         source_dir = path.resolve().parent
     if overrides:
         data = _merge(data, overrides)
-    data["source_dir"] = source_dir
+    return validate_config(data, source_dir, path)
+
+
+def validate_config(data: dict[str, Any], source_dir: Path, origin: Path | None = None) -> Config:
+    """A Config from a complete mapping, or a ConfigError naming the first bad field."""
     try:
-        return Config.model_validate(data)
+        return Config.model_validate({**data, "source_dir": source_dir})
     except ValidationError as exc:
-        where = f"{path}: " if path else ""
+        where = f"{origin}: " if origin else ""
         raise ConfigError(f"config {where}{_describe(exc)}") from None

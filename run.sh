@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# One entry point for a fresh machine: creates .venv, installs the project, then runs
+#   ./run.sh demo   the main job (now: the paper comparison in simulation, into results/paper)
+#   ./run.sh test   the whole test suite
+#   ./run.sh bench  the benchmarks behind docs/benchmarks.md
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV=.venv
+PY=${PYTHON:-python3}
+
+setup() {
+    if [ ! -x "$VENV/bin/python" ]; then
+        "$PY" -m venv "$VENV"
+    fi
+    # reinstall only when the project's metadata changed
+    stamp="$VENV/.installed-$(sha1sum pyproject.toml | cut -c1-12)"
+    if [ ! -f "$stamp" ]; then
+        "$VENV/bin/python" -m pip install --quiet --upgrade pip
+        "$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+        rm -f "$VENV"/.installed-*
+        touch "$stamp"
+    fi
+}
+
+cmd=${1:-demo}
+shift || true
+setup
+case "$cmd" in
+    demo)  exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
+    test)  exec "$VENV/bin/python" -m pytest -n 2 "$@" ;;
+    bench) exec "$VENV/bin/python" -m tools.bench_sim "$@" ;;
+    *) echo "usage: ./run.sh [demo|test|bench] [args...]" >&2; exit 2 ;;
+esac

@@ -1,0 +1,87 @@
+"""Bad configuration is refused with one line that names the field."""
+
+import copy
+
+import pytest
+import yaml
+
+from controllers.registry import make_controller
+from heli_hil.config import DEFAULT_CONFIG, CONFIG_DIR, ConfigError, load_config, validate_config
+
+
+def write(tmp_path, data):
+    path = tmp_path / "user.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def defaults():
+    return yaml.safe_load(DEFAULT_CONFIG.read_text())
+
+
+def test_missing_key_is_named():
+    data = defaults()
+    del data["controllers"]["ipd"]["kd"]
+    with pytest.raises(ConfigError, match=r"controllers\.ipd\.kd: Field required"):
+        validate_config(data, CONFIG_DIR)
+
+
+def test_wrong_type_is_named(tmp_path):
+    path = write(tmp_path, {"controllers": {"ipd": {"alpha": "fast"}}})
+    with pytest.raises(ConfigError, match=r"controllers\.ipd\.alpha") as exc:
+        load_config(path)
+    assert "\n" not in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_misspelt_key_is_named(tmp_path):
+    path = write(tmp_path, {"run": {"perod_s": 0.001}})
+    with pytest.raises(ConfigError, match=r"run\.perod_s: Extra inputs are not permitted"):
+        load_config(path)
+
+
+def test_clamp_above_amplifier_is_refused(tmp_path):
+    path = write(tmp_path, {"safety": {"max_motor_volts": [30.0, 15.0]}})
+    with pytest.raises(ConfigError, match="never raised"):
+        load_config(path)
+
+
+def test_zero_alpha_refused(tmp_path):
+    with pytest.raises(ConfigError, match="alpha must be non-zero"):
+        load_config(write(tmp_path, {"controllers": {"ipd": {"alpha": [0.0, 16.0]}}}))
+
+
+def test_unknown_controller_and_scenario(cfg):
+    with pytest.raises(ConfigError, match="unknown controller 'pid'.*lqr, oflc"):
+        make_controller("pid", cfg)
+    with pytest.raises(ConfigError, match="unknown scenario 'windy'"):
+        cfg.scenario("windy")
+
+
+def test_unreadable_and_malformed_files(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("run: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+
+
+def test_override_merges_key_by_key(tmp_path):
+    cfg = load_config(write(tmp_path, {"controllers": {"ipd": {"alpha": [20.0, 16.0]}}}))
+    assert cfg.controllers.ipd.alpha == (20.0, 16.0)
+    assert cfg.controllers.ipd.kp == (3.1623, 3.1623)
+
+
+def test_bad_weights_file_is_refused(tmp_path, cfg):
+    w = tmp_path / "w.yaml"
+    doc = yaml.safe_load((CONFIG_DIR / "weights" / "paper_w13.yaml").read_text())
+    broken = copy.deepcopy(doc)
+    broken["w_u"][1] = broken["w_u"][1][:5]
+    w.write_text(yaml.safe_dump(broken))
+    with pytest.raises(ConfigError, match="w_u must be 2 rows of 6"):
+        make_controller("ipd_mfdc", cfg, weights=w)
+    broken = copy.deepcopy(doc)
+    broken["format"] = "something/2"
+    w.write_text(yaml.safe_dump(broken))
+    with pytest.raises(ConfigError, match="format must be"):
+        make_controller("ipd_mfdc", cfg, weights=w)
