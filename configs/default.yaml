@@ -66,7 +66,7 @@ controllers:
     e_bound: [2.0, 3.0]
     rho_hat: [0.0, 0.0]
   ipd_mfdc:              # eq. (43); path relative to this file's folder
-    weights: weights/paper_w13.yaml
+    weights: weights/learned_sim.yaml   # from heli-train-mfdc (docs/mfdc.md); paper preset: weights/paper_w13.yaml
 
 references:
   step:
@@ -94,3 +94,27 @@ references:
         - {amp_deg: 2.0, fn: sin, omega_over_pi: 0.1, phase_over_pi: 0.0}
         - {amp_deg: -6.0, fn: sin, omega_over_pi: 0.54, phase_over_pi: 0.1111111111111111}
         - {amp_deg: -4.0, fn: cos, omega_over_pi: 0.64, phase_over_pi: 0.3333333333333333}
+
+mfdc:                    # Section IV / V-B: data collection and off-policy IRL training
+  collect:
+    scenario: uncertain  # the "real" plant the compensator is learned on
+    duration_s: 20.0     # T_run, 4001 samples at 5 ms
+    hover_deg: [-10.0, -20.0]   # setpoint held while probing: the centre of the paper's trajectories
+    probe_scale: 0.05    # times eq. (54); see docs/mfdc.md for why not 1
+    seed: 7
+  train:
+    window_s: [12.0, 15.5]      # the paper's window, 700 intervals
+    # phi_V: quadratic monomials of value_states (eq. 55 by default); phi_u: policy_states,
+    # a subset of them (eq. 56 without the integrals, see docs/mfdc.md)
+    value_states: [e_theta, e_psi, de_theta, de_psi]
+    policy_states: [e_theta, e_psi, de_theta, de_psi]
+    derivative: zero_phase      # e' for training: zero_phase (recomputed offline) or recorded
+    derivative_cutoff_hz: 5.0   # of the zero-phase low-pass (Butterworth, filtfilt)
+    q: [100.0, 100.0, 10.0, 10.0, 10.0, 10.0]    # diagonal of Q over the six error states (unused states ignored)
+    r: [100.0, 100.0]                            # diagonal of R
+    initial_policy:      # w_u0 over the six error states; zero is admissible for (e, e')
+      - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+      - [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    tolerance: 1.0e-8    # on ||W_{k+1} - W_k||
+    max_iterations: 100
+    max_condition: 1.0e+12

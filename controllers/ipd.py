@@ -42,4 +42,14 @@ class IPD(Controller):
         return self.mfc(y, ref, u_prev)
 
     def internals(self) -> dict[str, float]:
-        return {"h_hat_theta": self.h_hat[0], "h_hat_psi": self.h_hat[1]}
+        tr = self.track
+        return {
+            "h_hat_theta": self.h_hat[0],
+            "h_hat_psi": self.h_hat[1],
+            "e_theta": tr.e[0],
+            "e_psi": tr.e[1],
+            "de_theta": tr.de[0],
+            "de_psi": tr.de[1],
+            "int_e_theta": tr.ie[0],
+            "int_e_psi": tr.ie[1],
+        }

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from controllers.base import Controller, Pair, gain_times
 from controllers.ipd import IPD
 from controllers.weights import Weights
@@ -11,23 +13,46 @@ from heli_hil.references import RefSample
 
 class IPDMFDC(Controller):
     """u = u_mfc + (w_u*)^T phi_u (eq. 43), with phi_u of eq. (56) evaluated on the
-    tracking error: phi_u = (e_theta, e_psi, e_theta', e_psi', int e_theta, int e_psi)."""
+    tracking error: phi_u = (e_theta, e_psi, e_theta', e_psi', int e_theta, int e_psi).
+
+    `probe`, if given, adds an open-loop behaviour signal u'_p(t) to the compensator, as
+    in the data collection of Section V-B (eq. 54)."""
 
     name = "ipd_mfdc"
 
-    def __init__(self, ipd: IpdConfig, w_u: Weights, filt: FilterConfig, dt: float):
+    def __init__(
+        self,
+        ipd: IpdConfig,
+        w_u: Weights,
+        filt: FilterConfig,
+        dt: float,
+        probe: Callable[[float], Pair] | None = None,
+    ):
         self.inner = IPD(ipd, filt, dt)
         self._w = w_u
+        self._probe = probe
+        self.u_mfc: Pair = (0.0, 0.0)
         self.u_ddc: Pair = (0.0, 0.0)
 
     def reset(self) -> None:
         self.inner.reset()
+        self.u_mfc = (0.0, 0.0)
         self.u_ddc = (0.0, 0.0)
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         u_mfc = self.inner.mfc(y, ref, u_prev)
-        self.u_ddc = gain_times(self._w, self.inner.track.vector())
-        return (u_mfc[0] + self.u_ddc[0], u_mfc[1] + self.u_ddc[1])
+        c = gain_times(self._w, self.inner.track.vector())
+        if self._probe is not None:
+            p = self._probe(t)
+            c = (c[0] + p[0], c[1] + p[1])
+        self.u_mfc, self.u_ddc = u_mfc, c
+        return (u_mfc[0] + c[0], u_mfc[1] + c[1])
 
     def internals(self) -> dict[str, float]:
-        return {**self.inner.internals(), "u_ddc_theta": self.u_ddc[0], "u_ddc_psi": self.u_ddc[1]}
+        return {
+            **self.inner.internals(),
+            "u_mfc_theta": self.u_mfc[0],
+            "u_mfc_psi": self.u_mfc[1],
+            "u_ddc_theta": self.u_ddc[0],
+            "u_ddc_psi": self.u_ddc[1],
+        }

@@ -153,7 +153,7 @@ class MfsmcConfig(_Strict):
     rho_hat: Pair
 
 
-class MfdcConfig(_Strict):
+class IpdMfdcConfig(_Strict):
     weights: Path
 
 
@@ -162,7 +162,7 @@ class ControllersConfig(_Strict):
     oflc: OflcConfig
     ipd: IpdConfig
     ipd_mfsmc: MfsmcConfig
-    ipd_mfdc: MfdcConfig
+    ipd_mfdc: IpdMfdcConfig
 
 
 class StepConfig(_Strict):
@@ -207,6 +207,46 @@ class ReferencesConfig(_Strict):
     harmonic: HarmonicConfig
 
 
+StateName = Literal["e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi"]
+
+
+class MfdcCollectConfig(_Strict):
+    scenario: str
+    duration_s: Pos
+    hover_deg: Pair
+    probe_scale: NonNeg
+    seed: int
+
+
+class MfdcTrainConfig(_Strict):
+    window_s: Pair
+    value_states: list[StateName]
+    policy_states: list[StateName]
+    derivative: Literal["zero_phase", "recorded"]
+    derivative_cutoff_hz: Pos
+    q: tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg]
+    r: PosPair
+    initial_policy: tuple[Row6, Row6]
+    tolerance: Pos
+    max_iterations: Annotated[int, Field(ge=1)]
+    max_condition: Pos
+
+    @model_validator(mode="after")
+    def _window_and_bases(self) -> MfdcTrainConfig:
+        if not self.window_s[0] < self.window_s[1]:
+            raise ValueError("window_s must be [start, end] with start < end")
+        for name in ("value_states", "policy_states"):
+            states = getattr(self, name)
+            if not states or len(set(states)) != len(states):
+                raise ValueError(f"{name} must list distinct states")
+        return self
+
+
+class MfdcConfig(_Strict):
+    collect: MfdcCollectConfig
+    train: MfdcTrainConfig
+
+
 class Config(_Strict):
     run: RunConfig
     rig: RigConfig
@@ -215,6 +255,7 @@ class Config(_Strict):
     derivative_filter: FilterConfig
     controllers: ControllersConfig
     references: ReferencesConfig
+    mfdc: MfdcConfig
     source_dir: Path = CONFIG_DIR
 
     @model_validator(mode="after")

@@ -6,7 +6,7 @@ import pytest
 import yaml
 
 from controllers.registry import make_controller
-from heli_hil.config import DEFAULT_CONFIG, CONFIG_DIR, ConfigError, load_config, validate_config
+from heli_hil.config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, validate_config
 
 
 def write(tmp_path, data):
@@ -51,7 +51,7 @@ def test_zero_alpha_refused(tmp_path):
 
 
 def test_unknown_controller_and_scenario(cfg):
-    with pytest.raises(ConfigError, match="unknown controller 'pid'.*lqr, oflc"):
+    with pytest.raises(ConfigError, match=r"unknown controller 'pid'.*lqr, oflc"):
         make_controller("pid", cfg)
     with pytest.raises(ConfigError, match="unknown scenario 'windy'"):
         cfg.scenario("windy")

@@ -22,6 +22,7 @@ from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.references import REFERENCE_NAMES
 from tools import figures, report
+from tools.cli import fail
 from tools.simulate import SimResult, simulate
 
 console = Console()
@@ -234,8 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config)
         return cmd_run(args, cfg) if args.command == "run" else cmd_paper(args, cfg)
     except ConfigError as exc:
-        console.print(f"heli-experiment: error: {exc}", style="red", highlight=False)
-        return 2
+        return fail("heli-experiment", exc)
 
 
 if __name__ == "__main__":

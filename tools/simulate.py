@@ -9,12 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.base import Controller
 from controllers.registry import canonical_name, make_controller
 from device_sim.plant import Plant
 from device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.config import Config
 from heli_hil.metrics import j_iae
-from heli_hil.references import make_reference
+from heli_hil.references import Reference, make_reference
 from heli_hil.safety import VoltageClamp
 
 BASE_COLUMNS = (
@@ -55,8 +56,8 @@ class SimResult:
 
 def simulate(
     cfg: Config,
-    controller: str,
-    reference: str,
+    controller: str | Controller,
+    reference: str | Reference,
     scenario: str,
     *,
     seed: int | None = None,
@@ -64,14 +65,18 @@ def simulate(
     weights: Path | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> SimResult:
-    """Run `controller` on `reference` in `scenario` from rest and return the series."""
-    controller = canonical_name(controller)
+    """Run `controller` on `reference` in `scenario` from rest and return the series;
+    both may be given by name or as ready objects."""
+    ctrl = (
+        make_controller(canonical_name(controller), cfg, weights)
+        if isinstance(controller, str)
+        else controller
+    )
+    ref = make_reference(reference, cfg.references) if isinstance(reference, str) else reference
     scen_cfg = cfg.scenario(scenario)
     seed = cfg.run.seed if seed is None else seed
     dt, substeps = cfg.run.period_s, cfg.run.substeps
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
-    ref = make_reference(reference, cfg.references)
-    ctrl = make_controller(controller, cfg, weights)
     plant = Plant.from_config(cfg, scen_cfg)
     streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
     clamp = VoltageClamp(*cfg.safety.max_motor_volts)
@@ -100,4 +105,4 @@ def simulate(
     if extra and extra[0]:
         ext = np.asarray(extra)
         data |= {name: ext[:, i] for i, name in enumerate(ctrl.internals())}
-    return SimResult(controller, reference, scenario, seed, data)
+    return SimResult(ctrl.name, ref.name, scenario, seed, data)

@@ -1,0 +1,71 @@
+"""`heli-collect-mfdc`: record MFDDC training data from the simulated helicopter: the
+iPD loop holding a hover point with the eq. (54) probe as behaviour compensator
+(Section V-B), written in the format `heli-train-mfdc` reads.
+
+    heli-collect-mfdc --out data.npz [--scenario uncertain] [--duration 20] [--seed 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from rich.console import Console
+
+from heli_hil.config import ConfigError, load_config
+from tools.cli import fail
+from tools.mfdc_data import DataError, collect_simulated, save_training_data
+
+console = Console()
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="heli-collect-mfdc", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True, help="file to write (.npz or .csv)")
+    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    p.add_argument("--scenario", help="plant scenario (default: mfdc.collect.scenario)")
+    p.add_argument("--duration", type=float, help="seconds (default: mfdc.collect.duration_s)")
+    p.add_argument("--probe-scale", type=float, help="times eq. (54)")
+    p.add_argument("--seed", type=int, help="noise and disturbance seed")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    over = {
+        k: v
+        for k, v in (
+            ("scenario", args.scenario), ("duration_s", args.duration),
+            ("probe_scale", args.probe_scale), ("seed", args.seed),
+        )
+        if v is not None
+    }  # fmt: skip
+    try:
+        cfg = load_config(args.config, {"mfdc": {"collect": over}} if over else None)
+        c = cfg.mfdc.collect
+        cfg.scenario(c.scenario)
+        cols = collect_simulated(
+            cfg, c.scenario, c.duration_s, c.hover_deg, c.probe_scale,
+            cfg.mfdc.train.initial_policy, c.seed,
+        )  # fmt: skip
+        meta = {
+            "source": "simulation",
+            "scenario": c.scenario,
+            "duration_s": c.duration_s,
+            "hover_deg": list(c.hover_deg),
+            "probe": f"eq. (54) x {c.probe_scale:g}",
+            "initial_policy": [list(r) for r in cfg.mfdc.train.initial_policy],
+            "seed": c.seed,
+            "period_s": cfg.run.period_s,
+        }
+        save_training_data(args.out, cols, meta)
+    except (ConfigError, DataError) as exc:
+        return fail("heli-collect-mfdc", exc)
+    console.print(f"wrote {len(cols['t'])} samples to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
