@@ -36,7 +36,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
             "derivative": "recorded",
             "q": [100.0, 100.0, 1.0, 1.0, 10.0, 10.0],
         },
-    },  # fmt: skip
+    },
     "recorded (online) e' instead of zero-phase": {"train": {"derivative": "recorded"}},
     "integrals in phi_V and phi_u": {
         "train": {"value_states": ALL6, "policy_states": ALL6},
@@ -104,7 +104,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print()
     print(
-        "| variant | seeds improving all three | J_IAE change vs iPD, worst seed (circle / square / harmonic) |"
+        "| variant | seeds improving all three "
+        "| J_IAE change vs iPD, worst seed (circle / square / harmonic) |"
     )
     print("|---|---|---|")
     for name in VARIANTS:
