@@ -103,7 +103,7 @@ mfdc:                    # Section IV / V-B: data collection and off-policy IRL 
     probe_scale: 0.05    # times eq. (54); see docs/mfdc.md for why not 1
     seed: 7
   train:
-    window_s: [12.0, 15.5]      # the paper's window, 700 intervals
+    window_s: [8.0, 20.0]       # 2400 intervals; the paper's [12, 15.5] fails 1 seed in 10 (docs/mfdc.md)
     # phi_V: quadratic monomials of value_states (eq. 55 by default); phi_u: policy_states,
     # a subset of them (eq. 56 without the integrals, see docs/mfdc.md)
     value_states: [e_theta, e_psi, de_theta, de_psi]

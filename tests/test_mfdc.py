@@ -112,7 +112,8 @@ def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, data_fil
     out = tmp_path / "learned.yaml"
     assert train_mfdc.main(["--data", str(data_file), "--out", str(out)]) == 0
     doc = yaml.safe_load(out.read_text())
-    assert doc["provenance"]["converged"] and doc["provenance"]["window_s"] == [12.0, 15.5]
+    assert doc["provenance"]["converged"]
+    assert doc["provenance"]["window_s"] == list(cfg.mfdc.train.window_s)
     for ref in ("circle", "square", "harmonic"):
         ipd = simulate(cfg, "ipd", ref, "uncertain").j_iae()
         mfdc = simulate(cfg, make_controller("ipd_mfdc", cfg, out), ref, "uncertain").j_iae()

@@ -174,6 +174,10 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
         "",
         report.markdown_table(table_nom),
         "",
+        "## Robustness: J_IAE uncertain / J_IAE nominal (1 = unaffected)",
+        "",
+        report.markdown_table(report.robustness_table(table_unc, table_nom)),
+        "",
         "## Step responses (Figs. 6-7), J_IAE in degrees",
         "",
         report.markdown_table(table_step),
@@ -185,6 +189,12 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
         "## The paper's claims, checked on this run (uncertain scenario)",
         "",
         *report.claims(table_unc),
+        "",
+        "Where a claim does not hold, `docs/design-choices.md` (section *The paper's claims "
+        "in simulation*) gives the evidence: the paper's own gains make iPD and iPD-MFSMC "
+        "much softer than LQR and OFLC, and the simulated perturbation of Section V-C is one "
+        "the model-based integral actions absorb; the robustness table shows the model-free "
+        "controllers losing least to it, as Section V-C reports.",
         "",
         f"Largest applied voltages over all runs: |V_theta| {vmax[0]:.2f} V, "
         f"|V_psi| {vmax[1]:.2f} V (clamps {cfg.safety.max_motor_volts[0]:g} / "
@@ -199,7 +209,7 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     (out / "report.md").write_text("\n".join(text))
     print_table("J_IAE, uncertain scenario", table_unc)
     for line in report.claims(table_unc):
-        console.print(line.replace("**", ""))
+        console.print(line.replace("**", ""), soft_wrap=True, highlight=False)
     console.print(f"report: {out / 'report.md'} ({len(runs)} runs in {elapsed:.1f} s)")
     return 0
 

@@ -47,7 +47,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "probe x 1 (eq. 54 as printed)": {"collect": {"probe_scale": 1.0}},
     "Q weight on e' 1 instead of 10": {"train": {"q": [100.0, 100.0, 1.0, 1.0, 10.0, 10.0]}},
     "zero-phase cutoff 20 Hz": {"train": {"derivative_cutoff_hz": 20.0}},
-    "window [8, 20] s": {"train": {"window_s": [8.0, 20.0]}},
+    "window [12, 15.5] s (paper)": {"train": {"window_s": [12.0, 15.5]}},
+    "window [12, 15.5] s, probe x 0.08": {
+        "train": {"window_s": [12.0, 15.5]},
+        "collect": {"probe_scale": 0.08},
+    },
 }
 UNSTABLE_DEG = 10.0  # a J_IAE this large means the helicopter left the trajectory
 INTEGRAL_W0 = [[0.0, 0.0, 0.0, 0.0, -0.02, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, -0.02]]

@@ -73,6 +73,18 @@ def claims(table: dict[str, dict[str, float]]) -> list[str]:
     return lines
 
 
+def robustness_table(
+    uncertain: dict[str, dict[str, float]], nominal: dict[str, dict[str, float]]
+) -> dict[str, dict[str, float]]:
+    """J_IAE(uncertain) / J_IAE(nominal) per reference and controller: how much each
+    controller loses to the Section V-C perturbation (1 = nothing)."""
+    return {
+        ref: {c: uncertain[ref][c] / nominal[ref][c] for c in uncertain[ref] if c in nominal[ref]}
+        for ref in uncertain
+        if ref in nominal
+    }
+
+
 def max_voltages(runs: Sequence[SimResult]) -> tuple[float, float]:
     """Largest applied |V_theta|, |V_psi| over all runs."""
     return (
