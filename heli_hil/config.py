@@ -14,7 +14,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from heli_hil.model import HeliParams
-from heli_hil.rig import AmplifierSpec, EncoderSpec
+from heli_hil.rig import AmplifierSpec, EncoderSpec, RigIO
+from heli_hil.units import deg2rad
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -90,6 +91,16 @@ class RigConfig(_Strict):
     encoder: EncoderPair
     pitch_stops_deg: Pair
     rest_pose_deg: Pair
+
+    def io(self) -> RigIO:
+        """The rig's encoder and amplifier conversions."""
+        return RigIO(
+            self.encoder.pitch.to_spec(),
+            self.encoder.yaw.to_spec(),
+            self.amplifier.pitch.to_spec(),
+            self.amplifier.yaw.to_spec(),
+            (deg2rad(self.rest_pose_deg[0]), deg2rad(self.rest_pose_deg[1])),
+        )
 
     @model_validator(mode="after")
     def _stops_ordered(self) -> RigConfig:

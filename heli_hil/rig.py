@@ -28,10 +28,6 @@ class EncoderSpec:
         """The angle in rad that `counts` stands for."""
         return self.sign * counts * self.rad_per_count
 
-    def quantise(self, angle: float) -> float:
-        """The angle as the encoder resolves it."""
-        return self.angle(self.counts(angle))
-
 
 @dataclass(frozen=True, slots=True)
 class AmplifierSpec:
@@ -48,3 +44,37 @@ class AmplifierSpec:
     def board_volts(self, motor_volts: float) -> float:
         """Board command that asks for `motor_volts` at the motor."""
         return motor_volts / self.gain
+
+
+@dataclass(frozen=True, slots=True)
+class RigIO:
+    """The rig's two channels: encoder counts (zeroed at the rest pose, as the board's
+    counters are at power-up) to angles in rad, and motor volts to board volts."""
+
+    pitch_encoder: EncoderSpec
+    yaw_encoder: EncoderSpec
+    pitch_amp: AmplifierSpec
+    yaw_amp: AmplifierSpec
+    rest_pose: tuple[float, float]  # rad, where the counters read zero
+
+    def counts(self, theta: float, psi: float) -> tuple[int, int]:
+        """What the encoders read at (theta, psi)."""
+        return (
+            self.pitch_encoder.counts(theta - self.rest_pose[0]),
+            self.yaw_encoder.counts(psi - self.rest_pose[1]),
+        )
+
+    def angles(self, pitch_counts: int, yaw_counts: int) -> tuple[float, float]:
+        """The angles (rad) that encoder readings stand for."""
+        return (
+            self.rest_pose[0] + self.pitch_encoder.angle(pitch_counts),
+            self.rest_pose[1] + self.yaw_encoder.angle(yaw_counts),
+        )
+
+    def board_volts(self, u: tuple[float, float]) -> tuple[float, float]:
+        """Board command for motor volts u (pitch, yaw)."""
+        return self.pitch_amp.board_volts(u[0]), self.yaw_amp.board_volts(u[1])
+
+    def motor_volts(self, board: tuple[float, float]) -> tuple[float, float]:
+        """Motor volts the amplifiers drive for a board command, with saturation."""
+        return self.pitch_amp.motor_volts(board[0]), self.yaw_amp.motor_volts(board[1])

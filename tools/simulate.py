@@ -80,7 +80,7 @@ def simulate(
     plant = Plant.from_config(cfg, scen_cfg)
     streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
     clamp = VoltageClamp(*cfg.safety.max_motor_volts)
-    enc_p, enc_y = cfg.rig.encoder.pitch.to_spec(), cfg.rig.encoder.yaw.to_spec()
+    rig = cfg.rig.io()
 
     rows: list[tuple[float, ...]] = []
     extra: list[tuple[float, ...]] = []
@@ -91,7 +91,7 @@ def simulate(
         df1, df2, n1, n2 = streams.next()
         th, ps = plant.state[0], plant.state[1]
         # sensor noise acts before the counter: the encoder resolves the noisy angle
-        y = (enc_p.quantise(th + n1), enc_y.quantise(ps + n2))
+        y = rig.angles(*rig.counts(th + n1, ps + n2))
         r = ref.sample(t)
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)
