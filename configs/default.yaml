@@ -118,3 +118,18 @@ mfdc:                    # Section IV / V-B: data collection and off-policy IRL 
     tolerance: 1.0e-8    # on ||W_{k+1} - W_k||
     max_iterations: 100
     max_condition: 1.0e+12
+
+device:                  # heli-devsim: the rig on the bus (docs/protocol.md, docs/faults.md)
+  scenario: nominal      # plant scenario the device simulates
+  encoder_rate_hz: 1000.0
+  status_rate_hz: 10.0   # and on every change
+  heartbeat_rate_hz: 10.0
+  watchdog_timeout_s: 0.05      # Quanser semantics: expire -> 0 V, latched until CLEAR
+  max_substep_s: 0.001          # physics step bound when integrating real held intervals
+  timing:
+    latency_s: 0.0              # sample-to-send delay added on top of the OS
+    jitter: none                # none | normal | uniform | exponential
+    jitter_scale_s: 0.0         # std (normal), half-width (uniform) or mean (exponential)
+    clock_drift_ppm: 0.0        # device clock runs fast (+) or slow (-)
+    seed: 11
+  faults: []                    # started with the device; see docs/faults.md

@@ -258,6 +258,25 @@ class MfdcConfig(_Strict):
     train: MfdcTrainConfig
 
 
+class TimingConfig(_Strict):
+    latency_s: NonNeg
+    jitter: Literal["none", "normal", "uniform", "exponential"]
+    jitter_scale_s: NonNeg
+    clock_drift_ppm: float
+    seed: int
+
+
+class DeviceConfig(_Strict):
+    scenario: str
+    encoder_rate_hz: Pos
+    status_rate_hz: Pos
+    heartbeat_rate_hz: Pos
+    watchdog_timeout_s: Pos
+    max_substep_s: Pos
+    timing: TimingConfig
+    faults: list[dict[str, Any]]
+
+
 class Config(_Strict):
     run: RunConfig
     rig: RigConfig
@@ -267,6 +286,7 @@ class Config(_Strict):
     controllers: ControllersConfig
     references: ReferencesConfig
     mfdc: MfdcConfig
+    device: DeviceConfig
     source_dir: Path = CONFIG_DIR
 
     @model_validator(mode="after")

@@ -8,3 +8,30 @@ from heli_hil.config import Config, load_config
 @pytest.fixture(scope="session")
 def cfg() -> Config:
     return load_config()
+
+
+@pytest.fixture(scope="session")
+def netns():
+    """This worker inside a network namespace of its own (udp_multicast on loopback)."""
+    from tests.harness import network_namespace
+
+    with network_namespace() as name:
+        if name is None:
+            pytest.skip("needs root and iproute2 to make a network namespace for udp_multicast")
+        yield name
+
+
+@pytest.fixture
+def device(netns, tmp_path, request):
+    """A real heli-devsim process on a fresh udp_multicast group; parametrise with
+    @pytest.mark.device_args("--lockstep", ...)."""
+    from tests.harness import Client, DeviceProcess, fresh_bus_spec
+
+    marker = request.node.get_closest_marker("device_args")
+    args = marker.args if marker else ()
+    spec = fresh_bus_spec()
+    dev = DeviceProcess(spec, tmp_path, *args)
+    client = Client(spec)
+    yield dev, client
+    client.close()
+    dev.stop()

@@ -14,7 +14,6 @@ from heli_hil.protocol.codec import (
     SeqTracker,
     decode,
     encode,
-    receive_filters,
 )
 
 __all__ = [
@@ -30,5 +29,4 @@ __all__ = [
     "SeqTracker",
     "decode",
     "encode",
-    "receive_filters",
 ]

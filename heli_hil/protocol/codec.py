@@ -72,12 +72,6 @@ def decode(msg: can.Message, accept: frozenset[int]) -> dict[str, Any]:
     return values
 
 
-def receive_filters(ids: frozenset[int]) -> list[dict[str, int]]:
-    """python-can filters that pass exactly `ids` (drops, among others, a bus's own
-    echo on udp_multicast: no id has two senders)."""
-    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
-
-
 class SeqTracker:
     """Accepts a 16-bit rolling counter only when it moves forward (by less than half
     the modulo); stale and repeated values are refused."""

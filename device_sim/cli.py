@@ -1,0 +1,143 @@
+"""`heli-devsim`: the simulated rig on a CAN bus, and its fault-injection control.
+
+heli-devsim --bus udp_multicast [--lockstep] [--scenario uncertain] [--fault JSON]
+heli-devsim fault  --bus udp_multicast encoder.pitch stuck [for_s=2]
+heli-devsim status --bus udp_multicast
+heli-devsim clear-faults --bus udp_multicast
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from device_sim.device import Device
+from device_sim.faults import FaultError, parse_fault
+from device_sim.runner import ControlServer, Runner, control_request, default_control_path
+from heli_hil.bus import BusError, open_bus
+from heli_hil.config import ConfigError, load_config
+from tools.cli import fail
+
+PROG = "heli-devsim"
+CONTROL_OPS = ("fault", "status", "clear-faults", "stop")
+
+
+def _value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def fault_from_words(words: Sequence[str]) -> dict[str, Any]:
+    """`encoder.pitch stuck for_s=2` or a JSON object, as a fault mapping."""
+    if len(words) == 1 and words[0].lstrip().startswith("{"):
+        spec = json.loads(words[0])
+        if not isinstance(spec, dict):
+            raise FaultError("a JSON fault must be an object")
+        return spec
+    if len(words) < 2:
+        raise FaultError("give TARGET KIND [key=value ...], e.g. encoder.pitch stuck")
+    spec: dict[str, Any] = {"target": words[0], "kind": words[1]}
+    for w in words[2:]:
+        key, eq, val = w.partition("=")
+        if not eq:
+            raise FaultError(f"'{w}' is not key=value")
+        spec[key] = _value(val)
+    return spec
+
+
+def run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--bus", required=True, help="vcan0, udp_multicast[:GROUP], virtual, ...")
+    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
+    p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
+    p.add_argument("--lockstep", action="store_true", help="one control period per command")
+    p.add_argument("--duration", type=float, help="stop after this many device seconds")
+    p.add_argument("--fault", action="append", default=[], help="JSON fault to start with")
+    p.add_argument("--control", type=Path, help="control socket path")
+    return p
+
+
+def control_parser(op: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"{PROG} {op}")
+    p.add_argument("--bus", help="the running device's bus (for its default control socket)")
+    p.add_argument("--control", type=Path, help="control socket path")
+    if op == "fault":
+        p.add_argument("spec", nargs="+", help="TARGET KIND [key=value ...] or a JSON object")
+    return p
+
+
+def _control_path(args: argparse.Namespace) -> Path:
+    if args.control:
+        return args.control
+    if args.bus:
+        return default_control_path(args.bus)
+    raise ConfigError("give --bus or --control to find the running device")
+
+
+def control_main(op: str, argv: Sequence[str]) -> int:
+    args = control_parser(op).parse_args(argv)
+    try:
+        path = _control_path(args)
+        req: dict[str, Any] = {"op": op.replace("-", "_")}
+        if op == "fault":
+            req["fault"] = fault_from_words(args.spec)
+            parse_fault(req["fault"])  # refuse here already, before it travels
+        answer = control_request(path, req)
+    except (ConfigError, FaultError, ValueError) as exc:
+        return fail(f"{PROG} {op}", exc)
+    except OSError as exc:
+        return fail(f"{PROG} {op}", OSError(f"no device answers on {path} ({exc.strerror or exc})"))
+    if not answer.get("ok"):
+        return fail(f"{PROG} {op}", ValueError(answer.get("error", "refused")))
+    print(json.dumps(answer, indent=2))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in CONTROL_OPS:
+        return control_main(argv[0], argv[1:])
+    args = run_parser().parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        faults = list(cfg.device.faults) + [json.loads(f) for f in args.fault]
+        for spec in faults:
+            parse_fault(spec)
+        cfg = cfg.model_copy(update={"device": cfg.device.model_copy(update={"faults": faults})})
+        device = Device(cfg, scenario=args.scenario, seed=args.seed)
+        bus = open_bus(args.bus)
+    except (ConfigError, FaultError, BusError, ValueError) as exc:
+        return fail(PROG, exc)
+    control_path = args.control or default_control_path(args.bus)
+    try:
+        control = ControlServer(control_path)
+    except OSError as exc:
+        bus.shutdown()
+        return fail(PROG, OSError(f"cannot listen on {control_path}: {exc.strerror or exc}"))
+    runner = Runner(device, bus, cfg.device, control)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: runner.stop.set())
+    mode = "lockstep" if args.lockstep else "real time"
+    print(f"{PROG}: ready on {args.bus} ({mode}), control {control_path}", flush=True)
+    try:
+        if args.lockstep:
+            runner.run_lockstep(args.duration)
+        else:
+            runner.run_realtime(args.duration)
+    finally:
+        control.close()
+        bus.shutdown()
+    print(f"{PROG}: stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

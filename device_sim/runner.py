@@ -1,0 +1,313 @@
+"""Run a Device on a bus: in real time (the device's own clock, with configurable
+latency, jitter and drift) or in lockstep (one control period per command).
+
+A control socket (Unix stream, one JSON object per line) lets tests and users inject
+faults, read the device's state and stop it while it runs: see `device_sim.cli`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import itertools
+import json
+import os
+import queue
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from device_sim.device import Device
+from device_sim.faults import FaultError, parse_fault
+from heli_hil.config import DeviceConfig, TimingConfig
+
+RECV_SLICE_S = 0.02  # longest wait in one recv, so control requests are served promptly
+
+
+class DeviceClock:
+    """Monotonic seconds since start, running fast or slow by `drift_ppm`."""
+
+    def __init__(self, drift_ppm: float):
+        self._t0 = time.monotonic()
+        self._rate = 1.0 + drift_ppm * 1e-6
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self._rate
+
+    def wall(self, device_t: float) -> float:
+        """Seconds from now until device time `device_t`."""
+        return (device_t - self.now()) / self._rate
+
+
+class SendDelay:
+    """Sample-to-send delay: a constant latency plus seeded jitter (never negative)."""
+
+    def __init__(self, t: TimingConfig):
+        self._lat, self._kind, self._scale = t.latency_s, t.jitter, t.jitter_scale_s
+        self._rng = np.random.default_rng(t.seed)
+
+    def __call__(self) -> float:
+        s, r = self._scale, self._rng
+        if self._kind == "none" or s == 0.0:
+            j = 0.0
+        elif self._kind == "normal":
+            j = abs(r.normal(0.0, s))
+        elif self._kind == "uniform":
+            j = r.uniform(0.0, 2.0 * s)
+        else:
+            j = r.exponential(s)
+        return self._lat + float(j)
+
+
+class ControlServer:
+    """JSON-lines requests on a Unix socket, answered by the device loop's thread."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.bind(str(path))
+        self._sock.listen(4)
+        self.requests: queue.Queue[tuple[dict[str, Any], queue.Queue[dict[str, Any]]]] = (
+            queue.Queue()
+        )
+        self._thread = threading.Thread(target=self._serve, name="devsim-control", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self._sock.accept()
+            except OSError:
+                return
+            with conn:
+                try:
+                    line = conn.makefile("r").readline()
+                    req = json.loads(line)
+                    if not isinstance(req, dict):
+                        raise ValueError("request must be a JSON object")
+                except (ValueError, OSError) as exc:
+                    conn.sendall(
+                        (json.dumps({"ok": False, "error": f"bad request: {exc}"}) + "\n").encode()
+                    )
+                    continue
+                reply: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
+                self.requests.put((req, reply))
+                try:
+                    answer = reply.get(timeout=5.0)
+                except queue.Empty:
+                    answer = {"ok": False, "error": "device did not answer"}
+                with contextlib.suppress(OSError):
+                    conn.sendall((json.dumps(answer) + "\n").encode())
+
+    def close(self) -> None:
+        self._sock.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()
+
+
+def control_request(path: Path, request: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
+    """Send one request to a running device's control socket and return its answer."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout)
+        s.connect(str(path))
+        s.sendall((json.dumps(request) + "\n").encode())
+        return json.loads(s.makefile("r").readline())
+
+
+class Runner:
+    """The loop around a Device: frames in and out, timing, faults on the bus, control."""
+
+    def __init__(
+        self,
+        device: Device,
+        bus: can.BusABC,
+        cfg: DeviceConfig,
+        control: ControlServer | None = None,
+    ):
+        self.dev, self.bus, self.cfg, self.control = device, bus, cfg, control
+        self.stop = threading.Event()
+        self._clock = DeviceClock(cfg.timing.clock_drift_ppm)
+        self._delay = SendDelay(cfg.timing)
+        self._tx: list[tuple[float, int, can.Message]] = []  # (device time to send, n, msg)
+        self._rx: list[tuple[float, int, can.Message]] = []  # frames held by a 'delay' fault
+        self._n = itertools.count()
+        self._held_tx: can.Message | None = None  # 'reorder'
+        self._held_rx: can.Message | None = None
+        self._hb = 0
+        self._last_status: bytes | None = None
+        for spec in cfg.faults:
+            device.faults.add(parse_fault(spec), 0.0)
+
+    # -- control ----------------------------------------------------------------------
+    def _serve_control(self, now: float) -> None:
+        if self.control is None:
+            return
+        while True:
+            try:
+                req, reply = self.control.requests.get_nowait()
+            except queue.Empty:
+                return
+            reply.put(self._answer(req, now))
+
+    def _answer(self, req: dict[str, Any], now: float) -> dict[str, Any]:
+        op = req.get("op")
+        if op == "status":
+            return {"ok": True, **self.dev.summary(now)}
+        if op == "fault":
+            try:
+                self.dev.faults.add(parse_fault(req.get("fault", {})), now)
+            except FaultError as exc:
+                return {"ok": False, "error": str(exc)}
+            return {"ok": True, "faults": self.dev.faults.describe(now)}
+        if op == "clear_faults":
+            self.dev.faults.clear()
+            return {"ok": True}
+        if op == "stop":
+            self.stop.set()
+            return {"ok": True}
+        return {"ok": False, "error": f"unknown op {op!r} (status, fault, clear_faults, stop)"}
+
+    # -- bus in and out, with bus faults ---------------------------------------------
+    def _send(self, msg: can.Message, now: float) -> None:
+        f = self.dev.faults
+        if (d := f.bus("drop", now)) and f.chance(d.probability):
+            self.dev.dropped_count += 1
+            return
+        if (d := f.bus("reorder", now)) and self._held_tx is None and f.chance(d.probability):
+            self._held_tx = msg
+            return
+        out = [msg]
+        if self._held_tx is not None:
+            out.append(self._held_tx)
+            self._held_tx = None
+        if (d := f.bus("duplicate", now)) and f.chance(d.probability):
+            out.append(msg)
+        for m in out:
+            with contextlib.suppress(can.CanError):
+                self.bus.send(m)
+
+    def _queue_tx(self, msg: can.Message, at: float) -> None:
+        d = self.dev.faults.bus("delay", at)
+        heapq.heappush(self._tx, (at + (d.delay_s if d else 0.0), next(self._n), msg))
+
+    def _receive(self, msg: can.Message, now: float) -> bool:
+        """Apply rx bus faults, then hand the frame to the device; True for a command."""
+        f = self.dev.faults
+        if (d := f.bus("drop", now)) and f.chance(d.probability):
+            self.dev.dropped_count += 1
+            return False
+        if (d := f.bus("delay", now)) is not None:
+            heapq.heappush(self._rx, (now + d.delay_s, next(self._n), msg))
+            return False
+        if (d := f.bus("reorder", now)) and self._held_rx is None and f.chance(d.probability):
+            self._held_rx = msg
+            return False
+        frames = [msg]
+        if self._held_rx is not None:
+            frames.append(self._held_rx)
+            self._held_rx = None
+        if (d := f.bus("duplicate", now)) and f.chance(d.probability):
+            frames.append(msg)
+        stepped = False
+        for m in frames:
+            stepped |= self.dev.handle(m, now)
+        return stepped
+
+    def _status_if_changed(self, now: float, force: bool = False) -> None:
+        msg = self.dev.status(now)
+        key = bytes(msg.data[:2])  # flags and fault bits: a change is sent at once
+        if force or key != self._last_status:
+            self._last_status = key
+            self._send(msg, now)
+
+    # -- real time ----------------------------------------------------------------------
+    def run_realtime(self, duration: float | None = None) -> None:
+        """Sample at the encoder rate on the device clock until stopped."""
+        c, dev, clock = self.cfg, self.dev, self._clock
+        enc_dt, st_dt, hb_dt = 1 / c.encoder_rate_hz, 1 / c.status_rate_hz, 1 / c.heartbeat_rate_hz
+        k, next_status, next_hb, next_err = 0, 0.0, 0.0, 0.0
+        while not self.stop.is_set():
+            now = clock.now()
+            if duration is not None and now >= duration:
+                break
+            due = [k * enc_dt, next_status, next_hb]
+            if self._tx:
+                due.append(self._tx[0][0])
+            if self._rx:
+                due.append(self._rx[0][0])
+            if (wd := dev.watchdog_deadline()) is not None:
+                due.append(wd)
+            wait = min(max(0.0, clock.wall(min(due))), RECV_SLICE_S)
+            msg = self.bus.recv(timeout=wait)
+            now = clock.now()
+            # events due before the frame arrived happen first
+            while k * enc_dt <= now:
+                t_k = k * enc_dt
+                dev.check_watchdog(t_k)
+                self._queue_tx(dev.sample(t_k), t_k + self._delay())
+                k += 1
+            if dev.check_watchdog(now):
+                self._status_if_changed(now)
+            while self._rx and self._rx[0][0] <= now:
+                dev.handle(heapq.heappop(self._rx)[2], now)
+            while msg is not None:
+                dev.advance(now)
+                self._receive(msg, now)
+                msg = self.bus.recv(timeout=0.0)
+            self._status_if_changed(now)
+            if now >= next_status:
+                self._status_if_changed(now, force=True)
+                next_status += st_dt
+            if now >= next_hb:
+                self._send(dev.heartbeat(now, self._hb), now)
+                self._hb += 1
+                next_hb += hb_dt
+            if (e := dev.faults.bus("error_frames", now)) and now >= next_err:
+                self._send(can.Message(is_error_frame=True, arbitration_id=0, data=b""), now)
+                next_err = now + 1.0 / e.rate_hz
+            while self._tx and self._tx[0][0] <= now:
+                self._send(heapq.heappop(self._tx)[2], now)
+            self._serve_control(now)
+
+    # -- lockstep -------------------------------------------------------------------------
+    def run_lockstep(self, duration: float | None = None) -> None:
+        """Advance exactly one control period per valid command and answer with the
+        sample for the new time; the first sample goes out when the service enables."""
+        dev = self.dev
+        dev.lockstep = True
+        period = dev.period
+        hb_dt = 1 / self.cfg.heartbeat_rate_hz
+        next_hb = time.monotonic()
+        while not self.stop.is_set():
+            if duration is not None and dev.t >= duration - 1e-9:
+                break
+            msg = self.bus.recv(timeout=min(hb_dt, RECV_SLICE_S))
+            if msg is not None:
+                was_enabled = dev.enabled
+                stepped = self._receive(msg, dev.t)
+                if dev.enabled and not was_enabled:
+                    self._send(dev.sample(dev.t), dev.t)
+                if stepped:
+                    dev.advance(dev.t + period)
+                    self._send(dev.sample(dev.t), dev.t)
+                self._status_if_changed(dev.t)
+            if time.monotonic() >= next_hb:
+                self._send(dev.heartbeat(dev.t, self._hb), dev.t)
+                self._status_if_changed(dev.t, force=True)
+                self._hb += 1
+                next_hb += hb_dt
+            self._serve_control(dev.t)
+
+
+def default_control_path(bus_spec: str) -> Path:
+    """Where a device on `bus_spec` listens for control requests by default."""
+    safe = "".join(ch if ch.isalnum() else "_" for ch in bus_spec)
+    base = Path(os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    return base / f"heli-devsim-{safe}.sock"

@@ -1,0 +1,69 @@
+"""One `--bus` spec for every tool, opened as a python-can bus.
+
+    vcan0, can0, vcanN, canN      socketcan (Linux)
+    udp_multicast[:GROUP]         python-can's host-local multicast bus (hop limit 0)
+    virtual[:NAME]                python-can's in-process bus
+    INTERFACE:CHANNEL             any interface python-can knows
+    default                       python-can's own config file and CAN_* variables
+
+Every bus is opened for CAN FD. udp_multicast also delivers a bus's own frames back to
+it; `is_own_echo` recognises them, since every frame id of the protocol has one sender.
+Everything else reaches the endpoint, so unknown ids and error frames can be counted.
+"""
+
+from __future__ import annotations
+
+import re
+
+import can
+
+DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group for udp_multicast
+VCAN_HELP = (
+    "create it with: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
+    "sudo ip link set {ch} mtu 72 up (or use --bus udp_multicast)"
+)
+
+
+class BusError(RuntimeError):
+    """A bus that cannot be opened, with what to do about it in one line."""
+
+
+def parse_spec(spec: str) -> dict[str, object]:
+    """python-can keyword arguments for a --bus spec."""
+    spec = spec.strip()
+    if not spec:
+        raise BusError("empty --bus spec (try vcan0, udp_multicast or virtual)")
+    if spec == "default":
+        return {}
+    if re.fullmatch(r"v?can\d+", spec):
+        return {"interface": "socketcan", "channel": spec}
+    name, _, channel = spec.partition(":")
+    if name == "udp_multicast":
+        return {"interface": "udp_multicast", "channel": channel or DEFAULT_GROUP, "hop_limit": 0}
+    if name == "virtual":
+        return {"interface": "virtual", "channel": channel or "heli"}
+    if name in can.interfaces.VALID_INTERFACES:
+        if not channel:
+            raise BusError(f"--bus {spec}: give the channel as {name}:CHANNEL")
+        return {"interface": name, "channel": channel}
+    known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+    raise BusError(f"--bus {spec}: unknown interface '{name}' (python-can knows: {known})")
+
+
+def is_own_echo(msg: can.Message, own_tx: frozenset[int]) -> bool:
+    """True for a frame with an id this endpoint sends itself (udp_multicast's echo)."""
+    return not msg.is_error_frame and msg.arbitration_id in own_tx
+
+
+def open_bus(spec: str) -> can.BusABC:
+    """Open the bus `spec` for CAN FD; a BusError says what to do when it fails."""
+    kwargs = parse_spec(spec)
+    try:
+        return can.Bus(fd=True, **kwargs)
+    except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
+        channel = kwargs.get("channel", spec)
+        hint = ""
+        if kwargs.get("interface") == "socketcan":
+            hint = "; " + VCAN_HELP.format(ch=channel)
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        raise BusError(f"cannot open bus '{spec}': {detail}{hint}") from None

@@ -1,0 +1,278 @@
+"""The device simulator as a separate process on a real python-can bus (udp_multicast in
+a network namespace of the test run's own), driven by this process as the client."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from device_sim.plant import Plant
+from heli_hil import protocol as P
+from heli_hil.config import ScenarioConfig, load_config
+from tests.harness import Client, DeviceProcess, fresh_bus_spec
+
+LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
+
+
+def enable(client: Client) -> None:
+    client.request(P.Request.ENABLE)
+
+
+@LOCKSTEP
+def test_encoder_counts_match_the_plant(device):
+    """Lockstep, nominal: the counts are the plant's angles through Quanser's encoders."""
+    _dev, client = device
+    cfg = load_config()
+    enable(client)
+    first = client.frames(P.ENC, 1)[0]
+    assert (first["pitch_counts"], first["yaw_counts"]) == (0, 0)  # zeroed at the rest pose
+    plant = Plant.from_config(cfg, ScenarioConfig())
+    rig = cfg.rig.io()
+    board = (3.0, 1.0)  # 15 V pitch, 3 V yaw
+    for _ in range(200):
+        client.command(*board)
+        enc = client.frames(P.ENC, 1)[0]
+        plant.advance(rig.motor_volts(board), cfg.run.period_s, 5, (0.0, 0.0))
+        expected = rig.counts(plant.state[0], plant.state[1])
+        assert (enc["pitch_counts"], enc["yaw_counts"]) == expected
+    assert enc["pitch_counts"] < 0  # nose up counts down (Quanser's sign)
+    assert enc["yaw_counts"] > 0
+
+
+def test_amplifiers_saturate_at_24_and_15_volts(device):
+    _dev, client = device
+    enable(client)
+    # board limits: 50 V and -30 V asked of the motors
+    st = client.command_until((10.0, -10.0), lambda s: s["pitch_saturated"] and s["yaw_saturated"])
+    assert st["pitch_motor_v"] == pytest.approx(24.0)
+    assert st["yaw_motor_v"] == pytest.approx(-15.0)
+    st = client.command_until((2.0, 1.0), lambda s: not s["pitch_saturated"])  # 10 V, 3 V
+    assert (st["pitch_motor_v"], st["yaw_motor_v"]) == pytest.approx((10.0, 3.0))
+
+
+def test_watchdog_trips_latches_and_clears(device):
+    dev, client = device
+    enable(client)
+    client.command_until((2.0, 0.5), lambda s: s["pitch_motor_v"] == pytest.approx(10.0))
+    # silence: the device must expire on its own
+    st = client.status_where(lambda s: s["watchdog_expired"], timeout=5.0)
+    assert (st["pitch_motor_v"], st["yaw_motor_v"]) == (0.0, 0.0)
+    latency = dev.ask("status")["trip_latency_s"]
+    assert latency <= 0.050 + 0.002  # issue bar: within timeout + 2 ms, on the device clock
+    rejected = st["rejected_count"]
+    client.command(2.0, 0.5)  # refused while expired
+    st = client.status_where(lambda s: s["rejected_count"] > rejected)
+    assert st["watchdog_expired"] and st["pitch_motor_v"] == 0.0
+    client.request(P.Request.CLEAR)
+    client.status_where(lambda s: not s["watchdog_expired"])
+    enable(client)
+    st = client.command_until((2.0, 0.5), lambda s: s["pitch_motor_v"] == pytest.approx(10.0))
+    assert not st["watchdog_expired"]
+
+
+def test_commands_before_enable_and_stale_sequence_are_rejected(device):
+    _dev, client = device
+    client.command(2.0, 0.0)  # not enabled yet
+    st = client.status_where(lambda s: s["rejected_count"] >= 1)
+    assert st["pitch_motor_v"] == 0.0
+    enable(client)
+    client.command_until((1.0, 0.0), lambda s: s["pitch_motor_v"] == pytest.approx(5.0))
+    st = client.command_until((1.0, 0.0), lambda s: True)
+    rejected, accepted = st["rejected_count"], client.seq
+    client.seq -= 2  # a repeated counter
+    client.command(3.0, 0.0)
+    st = client.status_where(lambda s: s["rejected_count"] > rejected)
+    assert st["last_seq"] == accepted  # the stale frame changed nothing
+
+
+def test_unsupported_fault_is_refused_and_nothing_changes(device):
+    dev, _ = device
+    answer = dev.ask("fault", fault={"target": "encoder.pitch", "kind": "melt"})
+    assert not answer["ok"] and "melt" in answer["error"]
+    assert dev.ask("status")["faults"] == []
+
+
+def _lockstep_stream(dev, client, steps, fault=None, board=(3.0, 1.5)):
+    if fault is not None:
+        assert dev.ask("fault", fault=fault)["ok"]
+    enable(client)
+    out = [client.frames(P.ENC, 1)[0]]
+    for _ in range(steps):
+        client.command(*board)
+        out.append(client.frames(P.ENC, 1)[0])
+    return np.array([(f["pitch_counts"], f["yaw_counts"]) for f in out])
+
+
+@pytest.fixture
+def twin(netns, tmp_path):
+    """Two lockstep devices with the same seed: one clean, one to fault."""
+    made = []
+
+    def make():
+        spec = fresh_bus_spec()
+        d = DeviceProcess(spec, tmp_path, "--lockstep", "--scenario", "uncertain", "--seed", "3")
+        c = Client(spec)
+        made.append((d, c))
+        return d, c
+
+    yield make
+    for d, c in made:
+        c.close()
+        d.stop()
+
+
+STEPS = 300  # 1.5 s of device time
+
+
+@pytest.mark.parametrize(
+    ("fault", "check"),
+    [
+        ({"kind": "off"}, lambda base, f: np.all(f[:, 0] == 0)),
+        ({"kind": "stuck", "at_s": 0.5}, lambda base, f: len(set(f[101:, 0])) == 1),
+        ({"kind": "garbage"}, lambda base, f: np.max(np.abs(f[:, 0])) > 1e6),
+        ({"kind": "offset", "counts": 1000}, lambda base, f: np.all(f[:, 0] - base[:, 0] == 1000)),
+        (
+            {"kind": "drift", "counts_per_s": 200.0},
+            lambda base, f: (
+                abs((f[-1, 0] - base[-1, 0]) - 200 * 1.5) <= 2
+                and np.all(np.diff(f[:, 0] - base[:, 0]) >= 0)
+            ),
+        ),
+        (
+            {"kind": "delayed", "delay_s": 0.05},
+            lambda base, f: np.array_equal(f[20:, 0], base[10:-10, 0]),
+        ),
+        (
+            {"kind": "slow", "rate_hz": 20.0},
+            lambda base, f: (
+                np.count_nonzero(np.diff(f[:, 0])) <= 1.5 * 20 + 1
+                and np.count_nonzero(np.diff(base[:, 0])) > 100
+            ),
+        ),
+        (
+            {"kind": "intermittent", "probability": 0.5},
+            lambda base, f: (
+                np.mean(f[1:, 0] == f[:-1, 0]) - np.mean(base[1:, 0] == base[:-1, 0]) > 0.2
+            ),
+        ),
+    ],
+    ids=lambda v: v["kind"] if isinstance(v, dict) else "",
+)
+def test_encoder_faults_do_what_they_say(twin, fault, check):
+    clean = _lockstep_stream(*twin(), STEPS)
+    faulted = _lockstep_stream(*twin(), STEPS, {"target": "encoder.pitch", **fault})
+    assert check(clean, faulted)
+    assert np.array_equal(clean[:, 1], faulted[:, 1])  # the yaw channel is untouched
+
+
+@pytest.mark.parametrize(
+    ("fault", "expected_motor_v"),
+    [({"kind": "dead"}, 0.0), ({"kind": "gain", "factor": 0.5}, 7.5)],
+    ids=["dead", "gain"],
+)
+def test_amplifier_faults(device, fault, expected_motor_v):
+    dev, client = device
+    assert dev.ask("fault", fault={"target": "amplifier.pitch", **fault})["ok"]
+    enable(client)
+    st = client.command_until((3.0, 1.0), lambda s: s["rx_count"] >= 3)
+    assert st["pitch_motor_v"] == pytest.approx(expected_motor_v)
+    assert st["yaw_motor_v"] == pytest.approx(3.0)
+
+
+def test_stuck_amplifier_holds_its_first_output(device):
+    dev, client = device
+    enable(client)
+    client.command_until((2.0, 0.0), lambda s: s["pitch_motor_v"] == pytest.approx(10.0))
+    assert dev.ask("fault", fault={"target": "amplifier.pitch", "kind": "stuck"})["ok"]
+    st = client.command_until((1.0, 0.0), lambda s: True)
+    n = st["rx_count"]
+    st = client.command_until((1.0, 0.0), lambda s: s["rx_count"] > n + 5)
+    assert st["pitch_motor_v"] == pytest.approx(10.0)
+
+
+def _counters(client, n):
+    return [f["sample_counter"] for f in client.frames(P.ENC, n)]
+
+
+def test_bus_drop_duplicate_reorder(device):
+    dev, client = device
+    base = _counters(client, 200)
+    assert np.all(np.diff(base) == 1)
+    assert dev.ask("fault", fault={"target": "bus", "kind": "drop", "probability": 0.5})["ok"]
+    client.drain()
+    dropped = np.diff(_counters(client, 200))
+    assert np.mean(dropped > 1) > 0.2
+    dev.ask("clear_faults")
+    assert dev.ask("fault", fault={"target": "bus", "kind": "duplicate", "probability": 0.5})["ok"]
+    client.drain()
+    assert np.any(np.diff(_counters(client, 200)) == 0)
+    dev.ask("clear_faults")
+    assert dev.ask("fault", fault={"target": "bus", "kind": "reorder", "probability": 0.3})["ok"]
+    client.drain()
+    assert np.any(np.diff(_counters(client, 200)) < 0)
+    assert dev.ask("status")["dropped_count"] > 0
+
+
+def test_bus_error_frames_appear(device):
+    dev, client = device
+    assert dev.ask("fault", fault={"target": "bus", "kind": "error_frames", "rate_hz": 50.0})["ok"]
+    seen = 0
+    for _ in range(400):
+        msg = client.bus.recv(timeout=0.2)
+        seen += bool(msg is not None and msg.is_error_frame)
+        if seen >= 3:
+            break
+    assert seen >= 3
+
+
+@pytest.mark.device_args("--scenario", "nominal")
+def test_bus_delay_shifts_arrival_against_device_clock(device):
+    """Generous margin (10 ms on a 30 ms delay): OS scheduling, not the device, varies."""
+    dev, client = device
+
+    def offset(n):
+        fr = client.frames(P.ENC, n)
+        return float(np.median([f["_t"] - f["device_time_us"] * 1e-6 for f in fr]))
+
+    before = offset(200)
+    assert dev.ask("fault", fault={"target": "bus", "kind": "delay", "delay_s": 0.03})["ok"]
+    client.drain()
+    client.frames(P.ENC, 50)
+    after = offset(200)
+    assert abs((after - before) - 0.03) < 0.01
+
+
+def test_lockstep_is_bit_identical_under_one_seed(twin):
+    a = _lockstep_stream(*twin(), 400)
+    b = _lockstep_stream(*twin(), 400)
+    assert np.array_equal(a, b)
+    assert np.ptp(a[:, 0]) > 10  # it did move
+
+
+def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
+    dev = DeviceProcess(fresh_bus_spec(), tmp_path)
+    assert dev.alive()
+    assert dev.stop() == 0
+    assert not Path(dev.control).exists()
+
+
+VCAN = Path("/sys/class/net/vcan0")
+
+
+@pytest.mark.skipif(not VCAN.exists(), reason="no vcan0 here (AF_CAN unsupported on this machine)")
+def test_socketcan_vcan0_serves_encoder_frames(tmp_path):
+    dev = DeviceProcess("vcan0", tmp_path)
+    client = Client("vcan0")
+    try:
+        frames = client.frames(P.ENC, 50)
+        assert np.all(np.diff([f["sample_counter"] for f in frames]) >= 1)
+    finally:
+        client.close()
+        dev.stop()
+
+
+def test_config_rad_per_count_is_quanser(cfg):
+    rig = cfg.rig.io()
+    assert rig.pitch_encoder.rad_per_count == pytest.approx(2 * math.pi / 4096)
+    assert rig.angles(-1, 1)[0] - rig.angles(0, 0)[0] == pytest.approx(2 * math.pi / 4096)

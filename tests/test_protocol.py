@@ -1,0 +1,88 @@
+"""The frame codec: what the DBC encodes, and every way a frame is refused."""
+
+import can
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from device_sim.faults import CampaignFault, FaultSet
+from heli_hil import protocol as P
+from heli_hil.bus import BusError, parse_spec
+
+
+def test_command_round_trip_and_strict_range():
+    msg = P.encode(P.CMD, {"pitch_board_v": 2.5, "yaw_board_v": -1.25, "seq": 9})
+    assert not msg.is_fd and len(msg.data) == 8
+    assert P.decode(msg, P.SERVICE_TX) == {"pitch_board_v": 2.5, "yaw_board_v": -1.25, "seq": 9}
+    with pytest.raises(Exception, match="pitch_board_v"):
+        P.encode(P.CMD, {"pitch_board_v": 12.0, "yaw_board_v": 0.0, "seq": 1})
+
+
+def test_encoder_frame_is_fd_with_32_bit_counts():
+    v = {"pitch_counts": -(2**31), "yaw_counts": 2**31 - 1, "sample_counter": 2**32 - 1,
+         "device_time_us": 5}  # fmt: skip
+    msg = P.encode(P.ENC, v)
+    assert msg.is_fd and len(msg.data) == 16
+    assert P.decode(msg, P.DEVICE_TX) == v
+
+
+def raw(frame_id, data, **kw):
+    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, **kw)
+
+
+@pytest.mark.parametrize(
+    ("msg", "reason"),
+    [
+        (raw(0x123, bytes(8)), "unexpected frame id"),
+        (raw(P.ENC, bytes(16), is_fd=True), "unexpected frame id"),  # right id, wrong sender
+        (raw(P.CMD, bytes(4)), "4 bytes, expected 8"),
+        (raw(P.CMD, (20000).to_bytes(2, "little", signed=True) + bytes(6)), "outside"),
+        (raw(P.CTRL, bytes([9, 1, 0]) + bytes(5)), "request = 9 outside"),
+        (can.Message(is_error_frame=True), "error frame"),
+        (can.Message(arbitration_id=P.CMD, data=bytes(8), is_extended_id=True), "unexpected"),
+    ],
+)
+def test_bad_frames_are_refused_with_a_reason(msg, reason):
+    with pytest.raises(P.FrameError, match=reason):
+        P.decode(msg, P.SERVICE_TX)
+
+
+def test_sequence_tracker_moves_forward_across_the_wrap():
+    s = P.SeqTracker()
+    assert s.accept(65534) and s.accept(65535) and s.accept(0) and s.accept(1)
+    assert not s.accept(1)  # repeated
+    assert not s.accept(65535)  # stale
+    assert s.accept(100)  # a gap forward is fine (a lost frame)
+
+
+@given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=64))
+def test_decode_never_crashes(frame_id, data):
+    msg = raw(frame_id, data, is_fd=len(data) > 8)
+    try:
+        values = P.decode(msg, P.SERVICE_TX)
+    except P.FrameError:
+        return
+    assert frame_id in P.SERVICE_TX and isinstance(values, dict)
+
+
+def test_bus_specs():
+    assert parse_spec("vcan0") == {"interface": "socketcan", "channel": "vcan0"}
+    assert parse_spec("udp_multicast")["hop_limit"] == 0
+    assert parse_spec("udp_multicast:239.1.2.3")["channel"] == "239.1.2.3"
+    assert parse_spec("virtual:x") == {"interface": "virtual", "channel": "x"}
+    assert parse_spec("pcan:PCAN_USBBUS1") == {"interface": "pcan", "channel": "PCAN_USBBUS1"}
+    assert parse_spec("default") == {}
+    for bad, why in (("", "empty"), ("nosuch:1", "unknown interface"), ("kvaser", "CHANNEL")):
+        with pytest.raises(BusError, match=why):
+            parse_spec(bad)
+
+
+def test_random_campaign_is_seeded():
+    def schedule(seed):
+        f = FaultSet()
+        f.add(CampaignFault(target="campaign", kind="random", seed=seed, for_s=60.0), 0.0)
+        return [(a.spec.target, a.spec.kind, a.start) for a in f._faults]
+
+    assert schedule(4) == schedule(4)
+    assert schedule(4) != schedule(5)
+    assert len(schedule(4)) > 5
