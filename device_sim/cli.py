@@ -9,6 +9,7 @@ heli-devsim clear-faults --bus udp_multicast
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import signal
 import sys
@@ -125,6 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     runner = Runner(device, bus, cfg.device, control)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.stop.set())
+    gc.collect()
+    gc.freeze()  # start-up objects never need scanning again: shorter collector pauses
     mode = "lockstep" if args.lockstep else "real time"
     print(f"{PROG}: ready on {args.bus} ({mode}), control {control_path}", flush=True)
     try:

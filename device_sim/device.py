@@ -24,6 +24,7 @@ from heli_hil.config import Config
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
 U32 = 1 << 32
+COMMAND_LOG = 4096  # (seq, device time) of the latest accepted commands, for latency reports
 
 
 class Device:
@@ -56,6 +57,7 @@ class Device:
         self._dist = (0.0, 0.0)
         self._next_dist_t = 0.0
         self._history: deque[tuple[float, int, int]] = deque()
+        self.command_log: deque[tuple[int, float]] = deque(maxlen=COMMAND_LOG)  # (seq, time)
 
     # -- physics -------------------------------------------------------------------
     def applied(self, now: float) -> tuple[float, float]:
@@ -103,6 +105,7 @@ class Device:
             abs(b * a.gain) > a.max_motor_volts for b, a in zip(self.board, amps, strict=True)
         )
         self.last_command_t = now
+        self.command_log.append((int(v["seq"]), now))
         return True
 
     def _control(self, v: dict[str, Any], now: float) -> None:
@@ -224,6 +227,7 @@ class Device:
             "dropped_count": self.dropped_count,
             "sample_counter": self.sample_counter,
             "faults": self.faults.describe(now),
+            "commands": [list(c) for c in self.command_log],
         }
 
 

@@ -36,6 +36,11 @@ class DeviceClock:
         self._t0 = time.monotonic()
         self._rate = 1.0 + drift_ppm * 1e-6
 
+    @property
+    def origin(self) -> float:
+        """time.monotonic() at device time 0 (the clock is shared by processes on a host)."""
+        return self._t0
+
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self._rate
 
@@ -159,7 +164,11 @@ class Runner:
     def _answer(self, req: dict[str, Any], now: float) -> dict[str, Any]:
         op = req.get("op")
         if op == "status":
-            return {"ok": True, **self.dev.summary(now)}
+            return {
+                "ok": True,
+                "clock_origin_monotonic": self._clock.origin,
+                **self.dev.summary(now),
+            }
         if op == "fault":
             try:
                 self.dev.faults.add(parse_fault(req.get("fault", {})), now)

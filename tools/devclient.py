@@ -1,0 +1,152 @@
+"""The device simulator as a real OS process, and a minimal client of the protocol:
+what tests and benchmarks use to drive a device over a real bus (docs/protocol.md)."""
+
+from __future__ import annotations
+
+import itertools
+import select
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+
+from device_sim.runner import control_request
+from heli_hil import protocol as P
+from heli_hil.bus import is_own_echo, open_bus
+
+READY_TIMEOUT_S = 20.0  # generous: a cold interpreter start on a loaded 2-core machine
+_groups = itertools.count(10)
+
+
+def fresh_bus_spec() -> str:
+    """A udp_multicast group no other test of this run uses."""
+    n = next(_groups)
+    return f"udp_multicast:239.74.{n // 250}.{n % 250 + 1}"
+
+
+class DeviceProcess:
+    """`heli-devsim` as a child process; started when its ready line appears."""
+
+    def __init__(self, bus: str, tmp: Path, *extra: str, config: Path | None = None):
+        self.bus = bus
+        self.control = tmp / f"devsim-{abs(hash(bus))}.sock"
+        cmd = [sys.executable, "-m", "device_sim", "--bus", bus, "--control", str(self.control)]
+        if config is not None:
+            cmd += ["--config", str(config)]
+        self.proc = subprocess.Popen(
+            [*cmd, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        self._wait_ready()
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        assert self.proc.stdout is not None
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([self.proc.stdout], [], [], 0.5)
+            if ready:
+                line = self.proc.stdout.readline()
+                if "ready" in line:
+                    return
+                if not line:
+                    break
+        err = self.proc.stderr.read() if self.proc.poll() is not None else ""
+        self.stop()
+        raise RuntimeError(f"heli-devsim did not become ready: {err}")
+
+    def ask(self, op: str, **kw: Any) -> dict[str, Any]:
+        return control_request(self.control, {"op": op, **kw})
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for s in (self.proc.stdout, self.proc.stderr):
+            if s:
+                s.close()
+        return self.proc.returncode
+
+
+class Client:
+    """The service's side of the protocol, stripped to what tests need."""
+
+    def __init__(self, bus_spec: str):
+        self.bus: can.BusABC = open_bus(bus_spec)
+        self.seq = 0
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def _next_seq(self) -> int:
+        self.seq = (self.seq + 1) % 65536
+        return self.seq
+
+    def request(self, req: P.Request) -> None:
+        self.bus.send(P.encode(P.CTRL, {"request": int(req), "seq": self._next_seq()}))
+
+    def command(self, pitch_board_v: float, yaw_board_v: float) -> None:
+        self.bus.send(
+            P.encode(
+                P.CMD,
+                {
+                    "pitch_board_v": pitch_board_v,
+                    "yaw_board_v": yaw_board_v,
+                    "seq": self._next_seq(),
+                },
+            )
+        )
+
+    def frames(self, frame_id: int, n: int, timeout: float = 10.0) -> list[dict[str, Any]]:
+        """The next `n` decoded frames with `frame_id` (others are skipped)."""
+        out: list[dict[str, Any]] = []
+        deadline = time.monotonic() + timeout
+        while len(out) < n and time.monotonic() < deadline:
+            msg = self.bus.recv(timeout=0.2)
+            if msg is None or is_own_echo(msg, P.SERVICE_TX) or msg.is_error_frame:
+                continue
+            if msg.arbitration_id == frame_id:
+                out.append(P.decode(msg, P.DEVICE_TX) | {"_t": time.monotonic()})
+        if len(out) < n:
+            raise TimeoutError(f"got {len(out)} of {n} frames 0x{frame_id:x}")
+        return out
+
+    def status_where(self, pred: Any, timeout: float = 10.0) -> dict[str, Any]:
+        """The first status frame for which pred(status) holds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            st = self.frames(P.STATUS, 1, timeout=deadline - time.monotonic())[0]
+            if pred(st):
+                return st
+        raise TimeoutError("no status frame matched")
+
+    def command_until(
+        self, board: tuple[float, float], pred: Any, period: float = 0.005, timeout: float = 10.0
+    ) -> dict[str, Any]:
+        """Command `board` every `period` s, as a service does, until a status frame
+        satisfies pred; returns that status."""
+        deadline = time.monotonic() + timeout
+        next_tx = time.monotonic()
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_tx:
+                self.command(*board)
+                next_tx += period
+            msg = self.bus.recv(timeout=max(0.0, next_tx - time.monotonic()))
+            if msg is None or msg.is_error_frame or msg.arbitration_id != P.STATUS:
+                continue
+            st = P.decode(msg, P.DEVICE_TX)
+            if pred(st):
+                return st
+        raise TimeoutError("no status frame matched while commanding")
+
+    def drain(self) -> None:
+        while self.bus.recv(timeout=0.0) is not None:
+            pass
