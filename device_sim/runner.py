@@ -143,8 +143,7 @@ class Runner:
         self._tx: list[tuple[float, int, can.Message]] = []  # (device time to send, n, msg)
         self._rx: list[tuple[float, int, can.Message]] = []  # frames held by a 'delay' fault
         self._n = itertools.count()
-        self._held_tx: can.Message | None = None  # 'reorder'
-        self._held_rx: can.Message | None = None
+        self._held: dict[str, can.Message] = {}  # per direction, held back by 'reorder'
         self._hb = 0
         self._last_status: bytes | None = None
         for spec in cfg.faults:
@@ -184,21 +183,25 @@ class Runner:
         return {"ok": False, "error": f"unknown op {op!r} (status, fault, clear_faults, stop)"}
 
     # -- bus in and out, with bus faults ---------------------------------------------
-    def _send(self, msg: can.Message, now: float) -> None:
+    def _through_faults(self, msg: can.Message, now: float, way: str) -> list[can.Message]:
+        """The frames that get through the drop, reorder and duplicate faults in force,
+        in order; `way` ('tx' or 'rx') keeps each direction's held-back frame apart."""
         f = self.dev.faults
         if (d := f.bus("drop", now)) and f.chance(d.probability):
             self.dev.dropped_count += 1
-            return
-        if (d := f.bus("reorder", now)) and self._held_tx is None and f.chance(d.probability):
-            self._held_tx = msg
-            return
+            return []
+        if (d := f.bus("reorder", now)) and way not in self._held and f.chance(d.probability):
+            self._held[way] = msg
+            return []
         out = [msg]
-        if self._held_tx is not None:
-            out.append(self._held_tx)
-            self._held_tx = None
+        if (held := self._held.pop(way, None)) is not None:
+            out.append(held)
         if (d := f.bus("duplicate", now)) and f.chance(d.probability):
             out.append(msg)
-        for m in out:
+        return out
+
+    def _send(self, msg: can.Message, now: float) -> None:
+        for m in self._through_faults(msg, now, "tx"):
             with contextlib.suppress(can.CanError):
                 self.bus.send(m)
 
@@ -208,24 +211,11 @@ class Runner:
 
     def _receive(self, msg: can.Message, now: float) -> bool:
         """Apply rx bus faults, then hand the frame to the device; True for a command."""
-        f = self.dev.faults
-        if (d := f.bus("drop", now)) and f.chance(d.probability):
-            self.dev.dropped_count += 1
-            return False
-        if (d := f.bus("delay", now)) is not None:
+        if (d := self.dev.faults.bus("delay", now)) is not None:
             heapq.heappush(self._rx, (now + d.delay_s, next(self._n), msg))
             return False
-        if (d := f.bus("reorder", now)) and self._held_rx is None and f.chance(d.probability):
-            self._held_rx = msg
-            return False
-        frames = [msg]
-        if self._held_rx is not None:
-            frames.append(self._held_rx)
-            self._held_rx = None
-        if (d := f.bus("duplicate", now)) and f.chance(d.probability):
-            frames.append(msg)
         stepped = False
-        for m in frames:
+        for m in self._through_faults(msg, now, "rx"):
             stepped |= self.dev.handle(m, now)
         return stepped
 
