@@ -133,3 +133,25 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
     clock_drift_ppm: 0.0        # device clock runs fast (+) or slow (-)
     seed: 11
   faults: []                    # started with the device; see docs/faults.md
+
+service:                 # heli-hil: the 5 ms loop (period: run.period_s)
+  rig: sim               # name in telemetry keys heli/<rig>/...
+  heartbeat_timeout_s: 2.0      # refuse to start without the device's heartbeat
+  stale_periods: 3       # fault when the newest sample is older than this many periods
+  counter_stall_periods: 3      # ... or its sample counter has not moved for this many
+  slew_rate_v_per_s: null       # optional limit on dV/dt per channel
+  overrun_policy: skip   # skip: drop missed cycles, stay on the grid; fault: stop safely
+  realtime:
+    sched_fifo_priority: 80     # used when permitted; 0 to not ask
+    cpu: null                   # pin the loop to this CPU, when permitted
+    mlockall: true
+    spin_s: 0.0002              # busy-wait the last part of each sleep (lateness vs CPU)
+
+telemetry:               # Zenoh (docs/telemetry.md)
+  enabled: true
+  mode: peer
+  listen: ["tcp/127.0.0.1:7447"]
+  connect: []
+  config_file: null      # a Zenoh JSON5 config file replaces the settings above
+  status_rate_hz: 10.0
+  timing_rate_hz: 1.0

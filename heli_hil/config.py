@@ -277,6 +277,33 @@ class DeviceConfig(_Strict):
     faults: list[dict[str, Any]]
 
 
+class RealtimeConfig(_Strict):
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)]
+    cpu: Annotated[int, Field(ge=0)] | None
+    mlockall: bool
+    spin_s: NonNeg
+
+
+class ServiceConfig(_Strict):
+    rig: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")]
+    heartbeat_timeout_s: Pos
+    stale_periods: Annotated[int, Field(ge=1)]
+    counter_stall_periods: Annotated[int, Field(ge=1)]
+    slew_rate_v_per_s: Pos | None
+    overrun_policy: Literal["skip", "fault"]
+    realtime: RealtimeConfig
+
+
+class TelemetryConfig(_Strict):
+    enabled: bool
+    mode: Literal["peer", "client"]
+    listen: list[str]
+    connect: list[str]
+    config_file: Path | None
+    status_rate_hz: Pos
+    timing_rate_hz: Pos
+
+
 class Config(_Strict):
     run: RunConfig
     rig: RigConfig
@@ -287,6 +314,8 @@ class Config(_Strict):
     references: ReferencesConfig
     mfdc: MfdcConfig
     device: DeviceConfig
+    service: ServiceConfig
+    telemetry: TelemetryConfig
     source_dir: Path = CONFIG_DIR
 
     @model_validator(mode="after")

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from pathlib import Path
 from typing import NamedTuple
+
+import numpy as np
 
 from heli_hil.config import ConfigError, HarmonicAxis, ReferencesConfig
 from heli_hil.units import deg2rad
@@ -132,6 +135,41 @@ class Harmonic(Reference):
         return RefSample((p[0], y[0]), (p[1], y[1]), (p[2], y[2]))
 
 
+class FileReference(Reference):
+    """A reference from a CSV file with columns t (s), theta_deg, psi_deg; linear
+    interpolation, derivatives from the samples (np.gradient), held after the end."""
+
+    name = "file"
+
+    def __init__(self, path: Path):
+        try:
+            table = np.genfromtxt(path, delimiter=",", names=True)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"reference {path}: unreadable ({exc})") from None
+        names = table.dtype.names or ()
+        if not {"t", "theta_deg", "psi_deg"} <= set(names):
+            raise ConfigError(
+                f"reference {path}: needs columns t, theta_deg, psi_deg; has {list(names)}"
+            )
+        t = np.atleast_1d(table["t"])
+        if len(t) < 3 or not np.all(np.diff(t) > 0):
+            raise ConfigError(f"reference {path}: t must increase over at least 3 rows")
+        pos = [deg2rad(np.atleast_1d(table[c])) for c in ("theta_deg", "psi_deg")]
+        if not all(np.all(np.isfinite(p)) for p in pos):
+            raise ConfigError(f"reference {path}: non-finite angle")
+        vel = [np.gradient(p, t) for p in pos]
+        acc = [np.gradient(v, t) for v in vel]
+        self._t, self._pos, self._vel, self._acc = t, pos, vel, acc
+
+    def sample(self, t: float) -> RefSample:
+        tt = self._t
+
+        def at(series: list[np.ndarray]) -> tuple[float, float]:
+            return float(np.interp(t, tt, series[0])), float(np.interp(t, tt, series[1]))
+
+        return RefSample(at(self._pos), at(self._vel), at(self._acc))
+
+
 def _rad2(pair: tuple[float, float]) -> tuple[float, float]:
     return deg2rad(pair[0]), deg2rad(pair[1])
 
@@ -152,4 +190,8 @@ def make_reference(name: str, cfg: ReferencesConfig) -> Reference:
         return Square(_rad2(q.center_deg), deg2rad(q.side_deg), q.period_s)
     if name == "harmonic":
         return Harmonic(cfg.harmonic.pitch, cfg.harmonic.yaw)
-    raise ConfigError(f"unknown reference '{name}' (choose from {', '.join(REFERENCE_NAMES)})")
+    if name.endswith(".csv"):
+        return FileReference(Path(name))
+    raise ConfigError(
+        f"unknown reference '{name}' (choose from {', '.join(REFERENCE_NAMES)}, or a .csv file)"
+    )

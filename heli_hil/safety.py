@@ -1,11 +1,14 @@
-"""The voltage clamp that sits below every controller, in one place.
+"""Safety below every controller, in one place.
 
 Every path from a controller to a plant or an amplifier goes through `VoltageClamp`:
-it refuses non-finite commands and limits each channel to its configured bound.
+it refuses non-finite commands and limits each channel to its configured bound. The
+service adds `Guard` (clamp, slew rate, sample freshness) and the `Supervisor` state
+machine on top of it.
 """
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 
 class NonFiniteCommand(RuntimeError):
@@ -29,3 +32,98 @@ class VoltageClamp:
             pm if up > pm else -pm if up < -pm else up,
             ym if uy > ym else -ym if uy < -ym else uy,
         )
+
+
+class SafetyFault(RuntimeError):
+    """A condition that stops the loop and latches FAULT, with its reason."""
+
+
+class State(Enum):
+    """INIT -> ARMED -> RUNNING -> STOPPING -> SAFE; FAULT is latched until reset."""
+
+    INIT = "INIT"
+    ARMED = "ARMED"
+    RUNNING = "RUNNING"
+    STOPPING = "STOPPING"
+    SAFE = "SAFE"
+    FAULT = "FAULT"
+
+
+_NEXT = {
+    State.INIT: {State.ARMED, State.STOPPING, State.FAULT},
+    State.ARMED: {State.RUNNING, State.STOPPING, State.FAULT},
+    State.RUNNING: {State.STOPPING, State.FAULT},
+    State.STOPPING: {State.SAFE, State.FAULT},
+    State.SAFE: set(),
+    State.FAULT: {State.INIT},  # only by an explicit reset
+}
+
+
+class Supervisor:
+    """The service's state machine; FAULT stays until `reset()`."""
+
+    def __init__(self) -> None:
+        self.state = State.INIT
+        self.fault: str | None = None
+
+    def go(self, new: State) -> None:
+        if self.state is State.FAULT and new is not State.INIT:
+            return  # latched
+        if new not in _NEXT[self.state]:
+            raise RuntimeError(f"no transition {self.state.value} -> {new.value}")
+        self.state = new
+
+    def trip(self, reason: str) -> None:
+        if self.state is not State.FAULT:
+            self.fault = reason
+            self.state = State.FAULT
+
+    def reset(self) -> None:
+        self.fault = None
+        self.state = State.INIT
+
+
+class Guard:
+    """Everything between a controller and the actuators, in one place: the clamp, the
+    optional slew-rate limit, and the freshness checks on the sample fed back."""
+
+    def __init__(
+        self,
+        clamp: VoltageClamp,
+        period: float,
+        stale_periods: int,
+        counter_stall_periods: int,
+        slew_rate: float | None,
+    ):
+        self.clamp = clamp
+        self._max_age = stale_periods * period
+        self._stall = counter_stall_periods
+        self._max_step = None if slew_rate is None else slew_rate * period
+        self._last_counter: int | None = None
+        self._same = 0
+        self.last = (0.0, 0.0)
+
+    def check_sample(self, counter: int, age_s: float) -> None:
+        """SafetyFault when the sample is stale or its counter has stopped."""
+        if age_s > self._max_age:
+            raise SafetyFault(f"stale encoder sample: {age_s * 1e3:.1f} ms old")
+        if counter == self._last_counter:
+            self._same += 1
+            if self._same >= self._stall:
+                raise SafetyFault(f"encoder sample counter stopped at {counter}")
+        else:
+            self._same = 0
+        self._last_counter = counter
+
+    def command(self, u: tuple[float, float]) -> tuple[float, float]:
+        """The voltages to apply for controller output `u`."""
+        try:
+            up, uy = self.clamp.apply(u)
+        except NonFiniteCommand as exc:
+            raise SafetyFault(str(exc)) from None
+        if self._max_step is not None:
+            s, (lp, ly) = self._max_step, self.last
+            up = min(lp + s, max(lp - s, up))
+            uy = min(ly + s, max(ly - s, uy))
+        self.last = (up, uy)
+        return self.last

@@ -1,0 +1,124 @@
+"""`heli-hil`: fly the helicopter with one controller through a backend, safely, with
+telemetry over Zenoh.
+
+    heli-hil --bus vcan0 --controller ipd_mfdc [--reference circle] [--duration 80]
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from controllers.registry import CONTROLLER_NAMES, make_controller
+from heli_hil.can_backend import CanBackend
+from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.references import REFERENCE_NAMES, make_reference
+from heli_hil.service import RunResult, Service
+from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
+from heli_hil.units import rad2deg
+from tools.cli import fail
+
+PROG = "heli-hil"
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--bus", required=True, help="vcan0, can0, udp_multicast[:GROUP], ...")
+    p.add_argument("--controller", required=True, help=", ".join(CONTROLLER_NAMES))
+    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    p.add_argument(
+        "--reference", default="circle", help=f"{', '.join(REFERENCE_NAMES)} or a .csv file"
+    )
+    p.add_argument("--duration", type=float, help="seconds (default: run.duration_s)")
+    p.add_argument("--rig", help="rig name in telemetry keys (default: service.rig)")
+    p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
+    p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
+    p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
+    p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
+    p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
+    p.add_argument("--log", type=Path, help="write the run's time series here (.csv)")
+    return p
+
+
+def overrides(args: argparse.Namespace) -> dict:
+    over: dict = {}
+    if args.period is not None:
+        over["run"] = {"period_s": args.period}
+    if args.rig is not None:
+        over["service"] = {"rig": args.rig}
+    tel: dict = {}
+    if args.no_telemetry:
+        tel["enabled"] = False
+    if args.zenoh_listen:
+        tel["listen"] = args.zenoh_listen
+    if args.zenoh_connect:
+        tel["connect"] = args.zenoh_connect
+    if tel:
+        over["telemetry"] = tel
+    return over
+
+
+def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) -> list[str]:
+    """What a user reads at the end of a run."""
+    t = res.timing
+    j = res.j_iae()
+    lines = [
+        f"{PROG}: {controller} on {reference}: {res.state.value}"
+        + (f" ({res.fault})" if res.fault else ""),
+        f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"
+        if j is not None
+        else "  J_IAE: -",
+        f"  cycles {t.cycles} at {cfg.run.period_s * 1e3:g} ms; wake-up lateness p50/p99/max "
+        f"{t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f} us; compute "
+        f"p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/{t.compute_us[2]:.0f} us; "
+        f"overruns {t.overruns}, missed cycles {t.missed_cycles}",
+    ]
+    lines += [f"  note: {n}" for n in res.notes]
+    return lines
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.duration is not None and args.duration <= 0:
+            raise ConfigError("--duration must be positive")
+        cfg = load_config(args.config, overrides(args))
+        controller = make_controller(args.controller, cfg, args.weights)
+        reference = make_reference(args.reference, cfg.references)
+        backend = CanBackend(
+            args.bus, cfg.rig.io(), lockstep=args.lockstep,
+            heartbeat_timeout_s=cfg.service.heartbeat_timeout_s,
+        )  # fmt: skip
+        telemetry = (
+            Telemetry(cfg.telemetry, cfg.service.rig) if cfg.telemetry.enabled else NoTelemetry()
+        )
+    except (ConfigError, TelemetryError) as exc:
+        return fail(PROG, exc)
+    service = Service(
+        cfg, backend, controller, reference, telemetry,
+        duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,
+    )  # fmt: skip
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: service.stop.set())
+    try:
+        result = service.run()
+    finally:
+        telemetry.close()
+        backend.close()
+    for line in summary_lines(cfg, result, controller.name, reference.name):
+        print(line, flush=True)
+    if args.log is not None:
+        names = list(result.log)
+        np.savetxt(args.log, np.column_stack([result.log[n] for n in names]), delimiter=",",
+                   header=",".join(names), comments="", fmt="%.9g")  # fmt: skip
+    return 0 if result.fault is None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

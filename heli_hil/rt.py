@@ -1,0 +1,132 @@
+"""Real-time plumbing for the loop: scheduling, memory locking, GC control, sleeping to
+absolute deadlines, and the timing statistics (as ros2_control and cyclictest report)."""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import gc
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from heli_hil.config import RealtimeConfig
+
+MCL_CURRENT = 1  # not MCL_FUTURE: it makes every later mapping fault in at once (docs)
+
+
+def make_realtime(cfg: RealtimeConfig) -> list[str]:
+    """Ask for SCHED_FIFO, CPU affinity and mlockall as configured; returns one line for
+    each that was refused (the caller says so once)."""
+    refused = []
+    if cfg.sched_fifo_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))
+        except (PermissionError, OSError, AttributeError) as exc:
+            refused.append(
+                f"SCHED_FIFO {cfg.sched_fifo_priority} refused ({exc}); normal scheduling"
+            )
+    if cfg.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cfg.cpu})
+        except (OSError, ValueError) as exc:
+            refused.append(f"affinity to CPU {cfg.cpu} refused ({exc})")
+    if cfg.mlockall:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT) != 0:
+            refused.append(f"mlockall refused ({os.strerror(ctypes.get_errno())})")
+    return refused
+
+
+def undo_realtime() -> None:
+    """Back to normal scheduling (for the slow work after the loop)."""
+    with contextlib.suppress(PermissionError, OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+class GcHold:
+    """Garbage collection out of the loop: freeze what exists, disable the collector,
+    and collect only at safe points."""
+
+    def __enter__(self) -> GcHold:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def safe_point(self) -> None:
+        """A cheap young-generation collection, called where the loop has slack."""
+        gc.collect(0)
+
+    def __exit__(self, *exc: object) -> None:
+        gc.enable()
+        gc.unfreeze()
+
+
+def sleep_until(deadline: float, spin_s: float) -> float:
+    """Sleep until `deadline` (time.monotonic), busy-waiting the last `spin_s`; returns
+    the wake-up time."""
+    coarse = deadline - spin_s - time.monotonic()
+    if coarse > 0:
+        time.sleep(coarse)
+    now = time.monotonic()
+    while now < deadline:
+        now = time.monotonic()
+    return now
+
+
+@dataclass
+class TimingSummary:
+    cycles: int
+    lateness_us: tuple[float, float, float]  # p50, p99, max
+    compute_us: tuple[float, float, float]
+    overruns: int
+    missed_cycles: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {
+            "cycles": self.cycles,
+            "lateness_p50_us": self.lateness_us[0],
+            "lateness_p99_us": self.lateness_us[1],
+            "lateness_max_us": self.lateness_us[2],
+            "compute_p50_us": self.compute_us[0],
+            "compute_p99_us": self.compute_us[1],
+            "compute_max_us": self.compute_us[2],
+            "overruns": self.overruns,
+            "missed_cycles": self.missed_cycles,
+        }
+
+
+class TimingStats:
+    """Wake-up lateness and compute time per cycle, in preallocated arrays."""
+
+    def __init__(self, capacity: int):
+        self.lateness = np.zeros(capacity)
+        self.compute = np.zeros(capacity)
+        self.n = 0
+        self.overruns = 0
+        self.missed = 0
+
+    def add(self, lateness: float, compute: float) -> None:
+        i = self.n % len(self.lateness)
+        self.lateness[i] = lateness
+        self.compute[i] = compute
+        self.n += 1
+
+    def summary(self, last: int | None = None) -> TimingSummary:
+        """Statistics over all cycles kept, or the `last` ones."""
+        n = min(self.n, len(self.lateness))
+        idx = np.arange(self.n - min(n, last or n), self.n) % len(self.lateness)
+        if len(idx) == 0:
+            zero = (0.0, 0.0, 0.0)
+            return TimingSummary(0, zero, zero, self.overruns, self.missed)
+
+        def pct(x: np.ndarray) -> tuple[float, float, float]:
+            p50, p99 = np.percentile(x, [50, 99])
+            return (float(p50) * 1e6, float(p99) * 1e6, float(x.max()) * 1e6)
+
+        return TimingSummary(
+            self.n, pct(self.lateness[idx]), pct(self.compute[idx]), self.overruns, self.missed
+        )

@@ -1,0 +1,217 @@
+"""The controller service's loop: read the newest sample, run the controller, clamp,
+write, publish; on absolute deadlines of the monotonic clock, or in lockstep with the
+device. Every path out of the loop (end, signal, fault, exception) commands 0 V and
+disarms the amplifiers before it returns."""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controllers.base import Controller
+from heli_hil.backend import Backend, BackendError
+from heli_hil.config import Config
+from heli_hil.metrics import j_iae
+from heli_hil.references import Reference
+from heli_hil.rt import (
+    GcHold,
+    TimingStats,
+    TimingSummary,
+    make_realtime,
+    sleep_until,
+    undo_realtime,
+)
+from heli_hil.safety import Guard, SafetyFault, State, Supervisor, VoltageClamp
+from heli_hil.telemetry import NoTelemetry, Telemetry
+
+LOG_COLUMNS = (
+    "t",
+    "theta",
+    "psi",
+    "theta_ref",
+    "psi_ref",
+    "u_cmd_theta",
+    "u_cmd_psi",
+    "u_theta",
+    "u_psi",
+)
+
+
+@dataclass
+class RunResult:
+    """How a run ended, its timing, and its time series (measured angles, rad)."""
+
+    state: State
+    fault: str | None
+    timing: TimingSummary
+    log: dict[str, np.ndarray]
+    notes: list[str] = field(default_factory=list)
+
+    def j_iae(self) -> float | None:
+        """Eq. (63) on the measured angles, rad (None for a run too short)."""
+        d = self.log
+        if len(d["t"]) < 2:
+            return None
+        return j_iae(d["t"], d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"])
+
+
+class Service:
+    def __init__(
+        self,
+        cfg: Config,
+        backend: Backend,
+        controller: Controller,
+        reference: Reference,
+        telemetry: Telemetry | NoTelemetry,
+        *,
+        duration: float,
+        lockstep: bool,
+    ):
+        self.cfg, self.backend, self.ctrl, self.ref = cfg, backend, controller, reference
+        self.tel, self.duration, self.lockstep = telemetry, duration, lockstep
+        self.period = cfg.run.period_s
+        s = cfg.service
+        self.guard = Guard(
+            VoltageClamp(*cfg.safety.max_motor_volts), self.period,
+            s.stale_periods, s.counter_stall_periods, s.slew_rate_v_per_s,
+        )  # fmt: skip
+        self.sup = Supervisor()
+        self.stop = threading.Event()
+        self._last_status: tuple[Any, ...] | None = None
+
+    # -- telemetry helpers (after the command is written) ------------------------------
+    def _status(self, force: bool = False) -> None:
+        st = self.backend.status()
+        key = (self.sup.state, self.sup.fault, st.enabled, st.watchdog_expired, st.saturated)
+        if force or key != self._last_status:
+            self._last_status = key
+            self.tel.publish(
+                "status",
+                {
+                    "state": self.sup.state.value,
+                    "fault": self.sup.fault,
+                    "controller": self.ctrl.name,
+                    "device": {
+                        "enabled": st.enabled,
+                        "watchdog_expired": st.watchdog_expired,
+                        "saturated": list(st.saturated),
+                        "motor_volts": list(st.motor_volts),
+                        "rejected": st.rejected,
+                        "dropped": st.dropped,
+                        "heartbeat_age_s": st.heartbeat_age_s
+                        if math.isfinite(st.heartbeat_age_s)
+                        else None,
+                    },
+                },
+            )
+
+    # -- the loop --------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        n_max = round(self.duration / self.period) + 1
+        log = np.zeros((n_max, len(LOG_COLUMNS)))
+        stats = TimingStats(n_max)
+        notes: list[str] = []
+        k = 0
+        try:
+            self.backend.open()
+            if not self.lockstep:
+                notes += make_realtime(self.cfg.service.realtime)
+            k = self._loop(log, stats)
+        except (SafetyFault, BackendError) as exc:
+            self.sup.trip(str(exc))
+        except Exception as exc:  # a bug: make safe first, then show it in full
+            self.sup.trip(f"internal error: {type(exc).__name__}: {exc}")
+            traceback.print_exc(file=sys.stderr)
+        finally:
+            notes += self._make_safe()
+        data = {c: log[:k, i] for i, c in enumerate(LOG_COLUMNS)}
+        return RunResult(self.sup.state, self.sup.fault, stats.summary(), data, notes)
+
+    def _loop(self, log: np.ndarray, stats: TimingStats) -> int:
+        period, spin = self.period, self.cfg.service.realtime.spin_s
+        backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
+        n_max = len(log)
+        status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
+        timing_every = max(1, round(1.0 / (self.cfg.telemetry.timing_rate_hz * period)))
+        policy_fault = self.cfg.service.overrun_policy == "fault"
+        u = (0.0, 0.0)
+        with GcHold() as gc_hold:
+            # arm last: the device's watchdog runs from ENABLE to the first command
+            backend.arm()
+            self.sup.go(State.ARMED)
+            self.sup.go(State.RUNNING)
+            t0 = time.monotonic()
+            k = 0
+            while k < n_max and not self.stop.is_set():
+                deadline = t0 + k * period
+                wake = time.monotonic() if self.lockstep else sleep_until(deadline, spin)
+                sample = backend.read_sample()
+                if not self.lockstep:
+                    guard.check_sample(sample.counter, sample.age_s)
+                t = k * period
+                r = ref.sample(t)
+                u_cmd = ctrl.step(t, sample.angles, r, u)
+                u = guard.command(u_cmd)
+                backend.write(u)
+                done = time.monotonic()
+                stats.add(0.0 if self.lockstep else wake - deadline, done - wake)
+                y = sample.angles
+                log[k] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
+                tel.publish(
+                    "state",
+                    {
+                        "t": t, "k": k, "y": y, "y_ref": r.pos,
+                        "e": (y[0] - r.pos[0], y[1] - r.pos[1]), "u_cmd": u_cmd, "u": u,
+                        "age_s": sample.age_s, "counter": sample.counter,
+                        "internals": ctrl.internals(),
+                    },
+                )  # fmt: skip
+                if k % status_every == 0:
+                    self._status(force=True)
+                    dev = backend.status()
+                    if dev.watchdog_expired or not dev.enabled:
+                        raise SafetyFault(
+                            "device watchdog expired"
+                            if dev.watchdog_expired
+                            else "device amplifiers disabled under the loop"
+                        )
+                if k % timing_every == timing_every - 1:
+                    tel.publish("timing", stats.summary(last=timing_every).as_dict())
+                    gc_hold.safe_point()
+                k += 1
+                if not self.lockstep:
+                    behind = time.monotonic() - (t0 + k * period)
+                    if behind > 0:
+                        stats.overruns += 1
+                        missed = int(behind // period)
+                        if missed and policy_fault:
+                            raise SafetyFault(f"overrun: {missed} cycle(s) missed at k={k}")
+                        stats.missed += missed
+                        k += missed  # stay on the grid: the reference follows the clock
+            return min(k, n_max)
+
+    def _make_safe(self) -> list[str]:
+        """0 V, disarm, and the state that says how it ended."""
+        notes = []
+        if self.sup.state is not State.FAULT:
+            self.sup.go(State.STOPPING)
+        try:
+            self.backend.disarm()
+        except BackendError as exc:
+            notes.append(f"disarm: {exc}")
+        finally:
+            undo_realtime()
+        if self.sup.state is State.STOPPING:
+            self.sup.go(State.SAFE)
+        try:
+            self._status(force=True)
+        except Exception as exc:  # telemetry must not hide the safe state
+            notes.append(f"final status not published: {exc}")
+        return notes

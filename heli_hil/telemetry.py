@@ -1,0 +1,92 @@
+"""Telemetry over Zenoh (docs/telemetry.md): a state sample every control period, status
+on change and at a fixed rate, timing statistics, and a liveliness token.
+
+Payloads are JSON objects with a schema version `v` and a per-stream sequence number
+`seq`, so a subscriber can check them against `heli_hil/telemetry_schema.json` and count
+losses. Publishers drop rather than block (CongestionControl.DROP): publishing never
+waits for the network.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from heli_hil.config import TelemetryConfig
+
+SCHEMA_VERSION = 1
+SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
+STREAMS = ("state", "status", "timing")
+
+
+class TelemetryError(RuntimeError):
+    """Zenoh could not be set up, with the reason in one line."""
+
+
+def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
+    """The session config: a Zenoh file if given, else peer mode, no multicast scouting,
+    and the configured endpoints (127.0.0.1 by default)."""
+    if cfg.config_file is not None:
+        try:
+            return zenoh.Config.from_file(str(cfg.config_file))
+        except Exception as exc:  # zenoh raises its own error type
+            raise TelemetryError(f"zenoh config {cfg.config_file}: {exc}") from None
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(cfg.mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    c.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    return c
+
+
+def open_session(cfg: TelemetryConfig) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except Exception as exc:
+        raise TelemetryError(f"cannot open a Zenoh session ({exc})") from None
+
+
+def key(rig: str, stream: str) -> str:
+    return f"heli/{rig}/{stream}"
+
+
+class Telemetry:
+    """Publishes the service's streams under heli/<rig>/..."""
+
+    def __init__(self, cfg: TelemetryConfig, rig: str):
+        self._session = open_session(cfg)
+        opts = {"congestion_control": zenoh.CongestionControl.DROP}
+        self._pub = {
+            "state": self._session.declare_publisher(
+                key(rig, "state"), priority=zenoh.Priority.REAL_TIME, express=True, **opts
+            ),
+            "status": self._session.declare_publisher(key(rig, "status"), **opts),
+            "timing": self._session.declare_publisher(key(rig, "timing"), **opts),
+        }
+        self._seq = dict.fromkeys(STREAMS, 0)
+        self._token = self._session.liveliness().declare_token(key(rig, "alive"))
+
+    def publish(self, stream: str, payload: dict[str, Any]) -> None:
+        """Put one sample on `stream`, numbered."""
+        self._seq[stream] += 1
+        body = {"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload}
+        self._pub[stream].put(json.dumps(body, separators=(",", ":")))
+
+    def close(self) -> None:
+        self._token.undeclare()
+        for p in self._pub.values():
+            p.undeclare()
+        self._session.close()
+
+
+class NoTelemetry:
+    """The same interface when telemetry is off."""
+
+    def publish(self, stream: str, payload: dict[str, Any]) -> None:
+        return None
+
+    def close(self) -> None:
+        return None
