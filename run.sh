@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One entry point for a fresh machine: creates .venv, installs the project, then runs
-#   ./run.sh demo   the main job (now: the paper comparison in simulation, into results/paper)
+#   ./run.sh demo   the main job: the HIL demo (heli-devsim + heli-hil, 80 s on the circle)
+#   ./run.sh paper  the paper comparison in simulation, into results/paper
 #   ./run.sh test   the whole test suite
 #   ./run.sh bench  the benchmarks behind docs/benchmarks.md
 set -euo pipefail
@@ -31,8 +32,9 @@ cmd=${1:-demo}
 shift || true
 setup
 case "$cmd" in
-    demo)  exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
-    test)  exec "$VENV/bin/python" -m pytest -n 2 "$@" ;;
+    demo)  exec "$VENV/bin/heli-demo" "$@" ;;
+    paper) exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
+    test)  exec "$VENV/bin/python" -m pytest -n 2 --dist loadgroup "$@" ;;
     bench) exec "$VENV/bin/python" -m tools.bench_sim "$@" ;;
-    *) echo "usage: ./run.sh [demo|test|bench] [args...]" >&2; exit 2 ;;
+    *) echo "usage: ./run.sh [demo|paper|test|bench] [args...]" >&2; exit 2 ;;
 esac

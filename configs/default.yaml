@@ -133,6 +133,11 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
     clock_drift_ppm: 0.0        # device clock runs fast (+) or slow (-)
     seed: 11
   faults: []                    # started with the device; see docs/faults.md
+  realtime:                     # a board has hard timing: the simulator asks for it too
+    sched_fifo_priority: 70     # below the service's 80; 0 to not ask
+    cpu: null
+    mlockall: false
+    spin_s: 0.0
 
 service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   rig: sim               # name in telemetry keys heli/<rig>/...

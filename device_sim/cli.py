@@ -22,6 +22,7 @@ from device_sim.faults import FaultError, parse_fault
 from device_sim.runner import ControlServer, Runner, control_request, default_control_path
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import ConfigError, load_config
+from heli_hil.rt import make_realtime
 from tools.cli import fail
 
 PROG = "heli-devsim"
@@ -126,6 +127,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     runner = Runner(device, bus, cfg.device, control)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: runner.stop.set())
+    if not args.lockstep:
+        for note in make_realtime(cfg.device.realtime):
+            print(f"{PROG}: {note}", file=sys.stderr, flush=True)
     gc.collect()
     gc.freeze()  # start-up objects never need scanning again: shorter collector pauses
     mode = "lockstep" if args.lockstep else "real time"

@@ -227,6 +227,24 @@ class Runner:
             self._send(msg, now)
 
     # -- real time ----------------------------------------------------------------------
+    def _arrival(self, msg: can.Message, now: float) -> float:
+        """The device time `msg` arrived, from its receive timestamp (kernel time on
+        socketcan and udp_multicast), never before the physics already integrated."""
+        age = time.time() - msg.timestamp
+        if not 0.0 <= age < 1.0:  # no usable timestamp: take it as it comes
+            return now
+        return max(self.dev.t, now - age)
+
+    def _samples_until(self, t: float, k: int, enc_dt: float) -> int:
+        """Take the encoder samples due up to device time t; returns the next index."""
+        dev = self.dev
+        while k * enc_dt <= t:
+            t_k = k * enc_dt
+            dev.check_watchdog(t_k)
+            self._queue_tx(dev.sample(t_k), t_k + self._delay())
+            k += 1
+        return k
+
     def run_realtime(self, duration: float | None = None) -> None:
         """Sample at the encoder rate on the device clock until stopped."""
         c, dev, clock = self.cfg, self.dev, self._clock
@@ -246,20 +264,21 @@ class Runner:
             wait = min(max(0.0, clock.wall(min(due))), RECV_SLICE_S)
             msg = self.bus.recv(timeout=wait)
             now = clock.now()
-            # events due before the frame arrived happen first
-            while k * enc_dt <= now:
-                t_k = k * enc_dt
-                dev.check_watchdog(t_k)
-                self._queue_tx(dev.sample(t_k), t_k + self._delay())
-                k += 1
-            if dev.check_watchdog(now):
-                self._status_if_changed(now)
+            frames = []
+            while msg is not None:
+                frames.append((self._arrival(msg, now), msg))
+                msg = self.bus.recv(timeout=0.0)
+            # in time order: samples and the watchdog up to each frame's arrival, then the
+            # frame itself, as a board sees it (even when this process ran late)
+            for arrival, m in sorted(frames, key=lambda f: f[0]):
+                k = self._samples_until(arrival, k, enc_dt)
+                dev.check_watchdog(arrival)
+                dev.advance(arrival)
+                self._receive(m, arrival)
+            k = self._samples_until(now, k, enc_dt)
+            dev.check_watchdog(now)
             while self._rx and self._rx[0][0] <= now:
                 dev.handle(heapq.heappop(self._rx)[2], now)
-            while msg is not None:
-                dev.advance(now)
-                self._receive(msg, now)
-                msg = self.bus.recv(timeout=0.0)
             self._status_if_changed(now)
             if now >= next_status:
                 self._status_if_changed(now, force=True)

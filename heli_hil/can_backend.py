@@ -14,6 +14,7 @@ from heli_hil.bus import BusError, is_own_echo, open_bus
 from heli_hil.rig import RigIO
 
 ARM_TIMEOUT_S = 2.0
+ARM_FEED_S = 0.005  # 0 V commands while arming: well inside any watchdog timeout
 LOCKSTEP_TIMEOUT_S = 2.0
 
 
@@ -80,11 +81,21 @@ class CanBackend(Backend):
     def arm(self) -> None:
         self._send(P.CTRL, {"request": int(P.Request.CLEAR)})
         self._send(P.CTRL, {"request": int(P.Request.ENABLE)})
-        self._wait_for(
-            lambda: bool(self._status.get("enabled")), ARM_TIMEOUT_S, "device not enabled"
-        )
-        if self.lockstep:
+        enabled = lambda: bool(self._status.get("enabled"))  # noqa: E731
+        if self.lockstep:  # a command would step the plant: just wait
+            self._wait_for(enabled, ARM_TIMEOUT_S, "device not enabled")
             self._wait_for(lambda: self._enc is not None, ARM_TIMEOUT_S, "no first sample")
+            return
+        # the watchdog runs from ENABLE: feed it 0 V until the device confirms, so a slow
+        # status path cannot starve it
+        deadline = time.monotonic() + ARM_TIMEOUT_S
+        while not enabled():
+            if time.monotonic() > deadline:
+                raise BackendError(
+                    f"device not enabled on bus '{self.spec}' within {ARM_TIMEOUT_S:g} s"
+                )
+            self.write((0.0, 0.0))
+            self._drain(ARM_FEED_S)
 
     def read_sample(self) -> Sample:
         if self.lockstep:

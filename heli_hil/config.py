@@ -258,6 +258,13 @@ class MfdcConfig(_Strict):
     train: MfdcTrainConfig
 
 
+class RealtimeConfig(_Strict):
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)]
+    cpu: Annotated[int, Field(ge=0)] | None
+    mlockall: bool
+    spin_s: NonNeg
+
+
 class TimingConfig(_Strict):
     latency_s: NonNeg
     jitter: Literal["none", "normal", "uniform", "exponential"]
@@ -275,13 +282,7 @@ class DeviceConfig(_Strict):
     max_substep_s: Pos
     timing: TimingConfig
     faults: list[dict[str, Any]]
-
-
-class RealtimeConfig(_Strict):
-    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)]
-    cpu: Annotated[int, Field(ge=0)] | None
-    mlockall: bool
-    spin_s: NonNeg
+    realtime: RealtimeConfig
 
 
 class ServiceConfig(_Strict):

@@ -118,12 +118,12 @@ class Service:
         log = np.zeros((n_max, len(LOG_COLUMNS)))
         stats = TimingStats(n_max)
         notes: list[str] = []
-        k = 0
+        self.cycles = 0
         try:
             self.backend.open()
             if not self.lockstep:
                 notes += make_realtime(self.cfg.service.realtime)
-            k = self._loop(log, stats)
+            self._loop(log, stats)
         except (SafetyFault, BackendError) as exc:
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
@@ -131,10 +131,10 @@ class Service:
             traceback.print_exc(file=sys.stderr)
         finally:
             notes += self._make_safe()
-        data = {c: log[:k, i] for i, c in enumerate(LOG_COLUMNS)}
+        data = {c: log[: self.cycles, i] for i, c in enumerate(LOG_COLUMNS)}
         return RunResult(self.sup.state, self.sup.fault, stats.summary(), data, notes)
 
-    def _loop(self, log: np.ndarray, stats: TimingStats) -> int:
+    def _loop(self, log: np.ndarray, stats: TimingStats) -> None:
         period, spin = self.period, self.cfg.service.realtime.spin_s
         backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
         n_max = len(log)
@@ -164,6 +164,7 @@ class Service:
                 stats.add(0.0 if self.lockstep else wake - deadline, done - wake)
                 y = sample.angles
                 log[k] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
+                self.cycles = k + 1
                 tel.publish(
                     "state",
                     {
@@ -195,7 +196,6 @@ class Service:
                             raise SafetyFault(f"overrun: {missed} cycle(s) missed at k={k}")
                         stats.missed += missed
                         k += missed  # stay on the grid: the reference follows the clock
-            return min(k, n_max)
 
     def _make_safe(self) -> list[str]:
         """0 V, disarm, and the state that says how it ended."""

@@ -13,6 +13,7 @@ from heli_hil.config import ScenarioConfig, load_config
 from tests.harness import Client, DeviceProcess, fresh_bus_spec
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
+pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
 
 
 def enable(client: Client) -> None:

@@ -80,7 +80,7 @@ def test_unreadable_and_wrong_kind_of_file(tmp_path):
     junk.write_bytes(b"not a zip")
     with pytest.raises(DataError, match="unreadable"):
         load_training_data(junk)
-    with pytest.raises(DataError, match=r"must be \.npz or \.csv"):
+    with pytest.raises(DataError, match=r"must be \.npz, \.csv or a \.mcap"):
         load_training_data(tmp_path / "x.parquet")
     with pytest.raises(DataError, match="no such file"):
         load_training_data(tmp_path / "missing.npz")

@@ -127,9 +127,28 @@ def save_training_data(path: Path, columns: dict[str, np.ndarray], meta: dict[st
         raise DataError(f"{path}: training data must be .npz or .csv")
 
 
+def _from_recording(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Training columns from a heli-telemetry recording of an iPD-based controller."""
+    from tools.recording import RecordingError, state_columns
+
+    try:
+        rec = state_columns(path)
+    except RecordingError as exc:
+        raise DataError(str(exc)) from None
+    if "de_theta" not in rec:
+        raise DataError(f"{path}: the recording has no iPD internals (record ipd or ipd_mfdc)")
+    cols = {c: rec[c] for c in ("t", *STATE_COLUMNS, "u_theta", "u_psi")}
+    # u_mfc is the iPD's own share; a plain iPD run has no compensator (u_mfc = u_cmd)
+    cols["u_mfc_theta"] = rec.get("u_mfc_theta", rec["u_cmd_theta"])
+    cols["u_mfc_psi"] = rec.get("u_mfc_psi", rec["u_cmd_psi"])
+    return cols, {"source": "heli-telemetry recording", "file": str(path)}
+
+
 def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    if path.suffix == ".mcap":
+        return _from_recording(path)
     if path.suffix not in (".npz", ".csv"):
-        raise DataError(f"{path}: training data must be .npz or .csv")
+        raise DataError(f"{path}: training data must be .npz, .csv or a .mcap recording")
     if not path.is_file():
         raise DataError(f"{path}: no such file")
     try:
@@ -148,7 +167,7 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if isinstance(exc, DataError):
             raise
         raise DataError(f"{path}: unreadable training data ({exc})") from None
-    raise DataError(f"{path}: training data must be .npz or .csv")
+    raise DataError(f"{path}: training data must be .npz, .csv or a .mcap recording")
 
 
 def load_training_data(path: Path, min_samples: int = 50) -> TrainingData:

@@ -1,0 +1,257 @@
+"""The controller service end to end: real heli-devsim and heli-hil processes on a real
+bus (udp_multicast in the test run's namespace), real Zenoh sessions, a real recorder."""
+
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from controllers.base import Controller
+from controllers.registry import make_controller
+from heli_hil.can_backend import CanBackend
+from heli_hil.config import load_config
+from heli_hil.metrics import j_iae
+from heli_hil.references import make_reference
+from heli_hil.safety import State
+from heli_hil.service import Service
+from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
+from tests.harness import fresh_bus_spec
+from tools.recording import read_stream
+from tools.simulate import simulate
+
+# the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
+# the way out), but no mlockall of the whole test process
+IN_PROCESS = {"service": {"realtime": {"mlockall": False}}}
+pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
+WAIT_S = 30.0  # generous bound for conditions to appear on a loaded 2-core machine
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def offline_jiae(controller, seconds):
+    run = simulate(load_config(), controller, "circle", "uncertain", duration=seconds)
+    d = run.data
+    return j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+
+
+def hil(bus, *args, **kw):
+    cmd = [sys.executable, "-m", "heli_hil", "--bus", bus, *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def wait_until(pred, what):
+    deadline = time.monotonic() + WAIT_S
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.02)
+    raise TimeoutError(what)
+
+
+def jiae_of_log(path):
+    t = np.genfromtxt(path, delimiter=",", names=True)
+    return j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
+
+
+@pytest.mark.device_args("--lockstep", "--scenario", "uncertain")
+def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
+    dev, _ = device
+    log = tmp_path / "run.csv"
+    proc = hil(dev.bus, "--controller", "ipd", "--lockstep", "--duration", "20",
+               "--no-telemetry", "--log", str(log))  # fmt: skip
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "SAFE" in out
+    assert jiae_of_log(log) == pytest.approx(offline_jiae("ipd", 20.0), rel=0.02)
+
+
+def test_three_processes_track_record_and_match_offline(device, tmp_path):
+    """Issue bar: device, service and recorder as OS processes, real time, real Zenoh."""
+    dev, _ = device
+    port = free_port()
+    rec_file = tmp_path / "run.mcap"
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "tools.telemetry_cli", "record", "--out", str(rec_file),
+         "--listen", f"tcp/127.0.0.1:{port}", "--duration", "120"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert "recording" in rec.stdout.readline()
+    log = tmp_path / "run.csv"
+    svc = hil(dev.bus, "--controller", "ipd_mfdc", "--duration", "15", "--log", str(log),
+              "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+              "--zenoh-connect", f"tcp/127.0.0.1:{port}")  # fmt: skip
+    out, err = svc.communicate(timeout=120)
+    if svc.returncode != 0:
+        st = dev.ask("status")
+        pytest.fail(
+            f"{out}{err} device: { {k: v for k, v in st.items() if k not in ('commands',)} }"
+        )
+    rec_out, _ = rec.communicate(timeout=60)
+    assert rec.returncode == 0
+    # the device simulator runs the nominal scenario here (device fixture default), so
+    # compare with the offline run of the same scenario
+    cfg = load_config()
+    run = simulate(cfg, "ipd_mfdc", "circle", "nominal", duration=15.0)
+    d = run.data
+    offline = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    assert jiae_of_log(log) == pytest.approx(offline, rel=0.20)
+    states = read_stream(rec_file, "state")
+    seqs = [s["seq"] for s in states]
+    assert seqs == list(range(1, len(seqs) + 1))  # every sequence number, in order
+    cycles = int(out.split("cycles ")[1].split()[0])
+    assert len(seqs) == cycles and f"state {cycles} samples (0 missing)" in rec_out
+    required = json.loads(SCHEMA_PATH.read_text())["$defs"]["state"]["required"]
+    assert all(set(required) <= set(s) for s in states)
+    statuses = read_stream(rec_file, "status")
+    assert statuses[-1]["state"] == "SAFE" and statuses[-1]["device"]["enabled"] is False
+
+
+def _running(dev):
+    st = dev.ask("status")
+    return st["enabled"] and st["rx_count"] > 100
+
+
+def test_sigterm_mid_run_leaves_the_amplifier_at_zero_and_disarmed(device):
+    dev, _ = device
+    svc = hil(dev.bus, "--controller", "lqr", "--duration", "60", "--no-telemetry")
+    wait_until(lambda: _running(dev), "service never got going")
+    svc.send_signal(signal.SIGTERM)
+    out, err = svc.communicate(timeout=30)
+    assert svc.returncode == 0, err
+    assert "SAFE" in out
+    st = dev.ask("status")
+    assert not st["enabled"] and st["motor_v"] == [0.0, 0.0] and not st["watchdog_expired"]
+
+
+def test_sigkill_lets_the_device_watchdog_zero_the_outputs(device):
+    dev, _ = device
+    svc = hil(dev.bus, "--controller", "lqr", "--duration", "60", "--no-telemetry")
+    wait_until(lambda: _running(dev), "service never got going")
+    svc.kill()
+    svc.communicate(timeout=30)
+    st = wait_until(
+        lambda: (s := dev.ask("status"))["watchdog_expired"] and s, "watchdog never tripped"
+    )
+    assert st["motor_v"] == [0.0, 0.0]
+    assert st["trip_latency_s"] <= 0.050 + 0.002
+
+
+def test_no_heartbeat_no_start(netns):
+    proc = hil(fresh_bus_spec(), "--controller", "ipd", "--no-telemetry")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "FAULT (no heartbeat" in out and "Traceback" not in err
+
+
+class NaNAfter(Controller):
+    """A controller with a bug: fine for `n` steps, then NaN."""
+
+    name = "nan_after"
+
+    def __init__(self, inner, n):
+        self.inner, self.n, self.k = inner, n, 0
+
+    def reset(self):
+        self.inner.reset()
+
+    def step(self, t, y, ref, u_prev):
+        self.k += 1
+        return (math.nan, 0.0) if self.k > self.n else self.inner.step(t, y, ref, u_prev)
+
+
+def in_process(dev, controller, overrides=None, seconds=5.0):
+    over = {"service": {**IN_PROCESS["service"], **(overrides or {}).get("service", {})}}
+    over |= {k: v for k, v in (overrides or {}).items() if k != "service"}
+    cfg = load_config(overrides=over)
+    backend = CanBackend(dev.bus, cfg.rig.io(), lockstep=False, heartbeat_timeout_s=5.0)
+    svc = Service(cfg, backend, controller, make_reference("circle", cfg.references),
+                  NoTelemetry(), duration=seconds, lockstep=False)  # fmt: skip
+    try:
+        return svc.run()
+    finally:
+        backend.close()
+
+
+def assert_device_safe_after_clear(dev):
+    """With every frame dropped the service cannot reach the device: its watchdog must
+    have zeroed the outputs instead."""
+    dev.ask("clear_faults")
+    try:
+        st = wait_until(lambda: (s := dev.ask("status")) and s["watchdog_expired"] and s, "no trip")
+    except TimeoutError:
+        s = dev.ask("status")
+        s.pop("commands")
+        raise TimeoutError(f"no trip: {s}") from None
+    assert st["motor_v"] == [0.0, 0.0]
+
+
+def assert_device_safe(dev):
+    st = wait_until(lambda: (s := dev.ask("status")) and not s["enabled"] and s, "still enabled")
+    assert st["motor_v"] == [0.0, 0.0]
+
+
+def test_nan_output_faults_and_makes_safe(device):
+    dev, _ = device
+    res = in_process(dev, NaNAfter(make_controller("lqr", load_config()), 100))
+    assert res.state is State.FAULT and "not finite" in res.fault
+    assert len(res.log["t"]) == 100  # the NaN never reached the amplifier
+    assert_device_safe(dev)
+
+
+GAP = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5}  # frames stop
+
+
+def test_stale_samples_fault(device):
+    dev, _ = device
+    assert dev.ask("fault", fault=GAP)["ok"]
+    res = in_process(dev, make_controller("lqr", load_config()),
+                     {"service": {"counter_stall_periods": 1000}})  # fmt: skip
+    assert res.state is State.FAULT and "stale encoder sample" in res.fault
+    assert 0.5 < res.log["t"][-1] < 2.0  # it flew until the frames stopped
+    assert_device_safe_after_clear(dev)
+
+
+def test_stopped_counter_faults(device):
+    dev, _ = device
+    assert dev.ask("fault", fault=GAP)["ok"]
+    res = in_process(dev, make_controller("lqr", load_config()),
+                     {"service": {"stale_periods": 1000}})  # fmt: skip
+    assert res.state is State.FAULT and "counter stopped" in res.fault
+    assert_device_safe_after_clear(dev)
+
+
+def test_clamps_bound_every_applied_voltage(device):
+    dev, _ = device
+    res = in_process(dev, make_controller("lqr", load_config()),
+                     {"safety": {"max_motor_volts": [8.0, 3.0]}}, seconds=3.0)  # fmt: skip
+    assert res.state is State.SAFE
+    assert np.abs(res.log["u_cmd_theta"]).max() > 8.0  # it asked for more ...
+    assert np.abs(res.log["u_theta"]).max() <= 8.0  # ... and never got it
+    assert np.abs(res.log["u_psi"]).max() <= 3.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--controller", "pid"], "unknown controller 'pid'"),
+        (["--controller", "ipd", "--reference", "nope.csv"], "reference nope.csv"),
+        (["--controller", "ipd", "--duration", "-1"], "--duration must be positive"),
+        (["--controller", "ipd", "--rig", "a/b"], "service.rig"),
+    ],
+)
+def test_bad_cli_input_is_one_line(args, message):
+    proc = subprocess.run([sys.executable, "-m", "heli_hil", "--bus", "virtual", *args],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,54 @@
+"""`heli-demo`: the HIL demo on this machine's default bus. Starts heli-devsim (uncertain
+plant, real time) and the heli-hil service together on python-can's udp_multicast (hop
+limit 0: the frames never leave the host), tracks the circle for 80 s with iPD-MFDDC,
+prints the J_IAE and the timing summary, and stops the device.
+
+    heli-demo [--controller ipd_mfdc] [--reference circle] [--duration 80]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from heli_hil import cli as hil
+from heli_hil.bus import DEFAULT_GROUP
+from tools.cli import fail
+from tools.devclient import DeviceProcess
+
+DEMO_BUS = f"udp_multicast:{DEFAULT_GROUP}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="heli-demo", description=__doc__.splitlines()[0])
+    p.add_argument("--controller", default="ipd_mfdc")
+    p.add_argument("--reference", default="circle")
+    p.add_argument("--duration", type=float, default=80.0)
+    p.add_argument("--scenario", default="uncertain", help="the simulated plant's scenario")
+    p.add_argument("--bus", default=DEMO_BUS)
+    args, service_args = p.parse_known_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f"heli-demo: starting heli-devsim on {args.bus} ({args.scenario} plant)", flush=True)
+        try:
+            dev = DeviceProcess(args.bus, Path(tmp), "--scenario", args.scenario)
+        except RuntimeError as exc:
+            return fail("heli-demo", exc)
+        try:
+            print(
+                f"heli-demo: heli-hil flies {args.controller} on the {args.reference} for "
+                f"{args.duration:g} s; watch it with: heli-telemetry echo",
+                flush=True,
+            )
+            return hil.main(
+                ["--bus", args.bus, "--controller", args.controller, "--reference",
+                 args.reference, "--duration", str(args.duration), *service_args]
+            )  # fmt: skip
+        finally:
+            dev.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Telemetry recordings: MCAP files with one JSON-schema channel per stream, written as
+samples arrive (nothing is dropped between Zenoh and the file), read back as the time
+series the experiment report, the figures and the MFDDC data loader take."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from heli_hil.telemetry import SCHEMA_PATH, STREAMS
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read, with what is wrong."""
+
+
+class Recorder:
+    """Writes telemetry payloads to MCAP and counts what is missing per stream."""
+
+    def __init__(self, path: Path, rig: str):
+        self._fh: BinaryIO = path.open("wb")
+        self._w = Writer(self._fh)
+        self._w.start(profile="", library="heli_hil")
+        defs = json.loads(SCHEMA_PATH.read_text())["$defs"]
+        self._ch = {}
+        for stream in STREAMS:
+            schema = {**defs[stream], "$defs": defs}
+            sid = self._w.register_schema(
+                name=f"heli_hil.{stream}", encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            self._ch[stream] = self._w.register_channel(
+                topic=f"heli/{rig}/{stream}", message_encoding="json", schema_id=sid
+            )
+        self.count = dict.fromkeys(STREAMS, 0)
+        self.missing = dict.fromkeys(STREAMS, 0)
+        self.invalid = 0
+        self._last: dict[str, int] = {}
+
+    def add(self, stream: str, payload: bytes, t_ns: int) -> None:
+        try:
+            seq = int(json.loads(payload)["seq"])
+        except (ValueError, KeyError, TypeError):
+            self.invalid += 1
+            return
+        last = self._last.get(stream)
+        if last is not None and seq > last + 1:
+            self.missing[stream] += seq - last - 1
+        self._last[stream] = seq
+        self.count[stream] += 1
+        self._w.add_message(
+            self._ch[stream], log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq
+        )
+
+    def close(self) -> None:
+        self._w.finish()
+        self._fh.close()
+
+
+def read_stream(path: Path, stream: str) -> list[dict[str, Any]]:
+    """Every payload of one stream in a recording, in order."""
+    try:
+        with path.open("rb") as fh:
+            out = []
+            for _, channel, message in make_reader(fh).iter_messages():
+                if channel.topic.endswith(f"/{stream}"):
+                    out.append(json.loads(message.data))
+            return out
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
+    except Exception as exc:  # mcap raises several types on a damaged file
+        raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
+def state_columns(path: Path) -> dict[str, np.ndarray]:
+    """The state stream as columns (SI units, rad), internals included."""
+    rows = read_stream(path, "state")
+    if len(rows) < 2:
+        raise RecordingError(f"{path}: {len(rows)} state samples, need at least 2")
+    cols: dict[str, np.ndarray] = {
+        "t": np.array([r["t"] for r in rows]),
+        "theta": np.array([r["y"][0] for r in rows]),
+        "psi": np.array([r["y"][1] for r in rows]),
+        "theta_ref": np.array([r["y_ref"][0] for r in rows]),
+        "psi_ref": np.array([r["y_ref"][1] for r in rows]),
+        "u_cmd_theta": np.array([r["u_cmd"][0] for r in rows]),
+        "u_cmd_psi": np.array([r["u_cmd"][1] for r in rows]),
+        "u_theta": np.array([r["u"][0] for r in rows]),
+        "u_psi": np.array([r["u"][1] for r in rows]),
+    }
+    keys = set(rows[0]["internals"])
+    for k in sorted(keys):
+        if all(k in r["internals"] for r in rows):
+            cols[k] = np.array([r["internals"][k] for r in rows])
+    return cols

@@ -1,0 +1,217 @@
+"""`heli-telemetry`: watch, record and plot the service's telemetry (docs/telemetry.md).
+
+heli-telemetry echo   [--rig sim] [--stream state|status|timing|all] [--every 20]
+heli-telemetry record --out run.mcap [--duration S]
+heli-telemetry plot   run.mcap --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from heli_hil.config import ConfigError, load_config
+from heli_hil.telemetry import STREAMS, TelemetryError, key, open_session
+from heli_hil.units import rad2deg
+from tools.cli import fail
+from tools.recording import Recorder, RecordingError
+
+PROG = "heli-telemetry"
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def _session(args: argparse.Namespace):
+    over = {
+        "telemetry": {
+            "listen": args.listen or [],
+            "connect": args.connect or ([] if args.listen else [DEFAULT_CONNECT]),
+        }
+    }
+    cfg = load_config(args.config, over)
+    return cfg, open_session(cfg.telemetry)
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _line(stream: str, d: dict) -> str:
+    if stream == "state":
+        y, r, u = d["y"], d["y_ref"], d["u"]
+        return (
+            f"state  #{d['seq']:7d} t={d['t']:8.3f}s theta={rad2deg(y[0]):7.2f} deg "
+            f"(ref {rad2deg(r[0]):7.2f}) psi={rad2deg(y[1]):7.2f} deg (ref {rad2deg(r[1]):7.2f}) "
+            f"V=({u[0]:6.2f}, {u[1]:6.2f}) age={d['age_s'] * 1e3:.1f} ms"
+        )
+    if stream == "status":
+        dev = d["device"]
+        return (
+            f"status #{d['seq']:7d} {d['state']}{' (' + d['fault'] + ')' if d['fault'] else ''} "
+            f"enabled={dev['enabled']} watchdog_expired={dev['watchdog_expired']} "
+            f"motor_V={dev['motor_volts']}"
+        )
+    return (
+        f"timing #{d['seq']:7d} lateness p50/p99/max {d['lateness_p50_us']:.0f}/"
+        f"{d['lateness_p99_us']:.0f}/{d['lateness_max_us']:.0f} us, compute p99 "
+        f"{d['compute_p99_us']:.0f} us, overruns {d['overruns']}, missed {d['missed_cycles']}"
+    )
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    cfg, session = _session(args)
+    rig = args.rig or cfg.service.rig
+    streams = STREAMS if args.stream == "all" else (args.stream,)
+    q: collections.deque[tuple[str, bytes]] = collections.deque()
+    subs = [
+        session.declare_subscriber(
+            key(rig, s), lambda smp, s=s: q.append((s, bytes(smp.payload.to_bytes())))
+        )
+        for s in streams
+    ]
+    stop = _stop_on_signals()
+    print(f"{PROG}: listening on heli/{rig}/ ({', '.join(streams)}); Ctrl-C to stop", flush=True)
+    n = 0
+    try:
+        while not stop.is_set() and (args.count is None or n < args.count):
+            if not q:
+                time.sleep(0.01)
+                continue
+            stream, payload = q.popleft()
+            d = json.loads(payload)
+            if stream == "state" and d["seq"] % args.every:
+                continue
+            print(_line(stream, d), flush=True)
+            n += 1
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    if args.out.suffix != ".mcap":
+        raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
+    cfg, session = _session(args)
+    rig = args.rig or cfg.service.rig
+    q: collections.deque[tuple[str, bytes, int]] = collections.deque()
+    alive = {"seen": False, "gone": False}
+
+    def on_token(sample) -> None:
+        if str(sample.kind).endswith("PUT"):
+            alive["seen"] = True
+        elif alive["seen"]:
+            alive["gone"] = True
+
+    subs = [
+        session.declare_subscriber(
+            key(rig, s),
+            lambda smp, s=s: q.append((s, bytes(smp.payload.to_bytes()), time.time_ns())),
+        )
+        for s in STREAMS
+    ]
+    token_sub = session.liveliness().declare_subscriber(key(rig, "alive"), on_token, history=True)
+    recorder = Recorder(args.out, rig)
+    stop = _stop_on_signals()
+    t_end = None if args.duration is None else time.monotonic() + args.duration
+    print(f"{PROG}: recording heli/{rig}/ to {args.out}", flush=True)
+    ended = False  # the service's last status (SAFE or FAULT) marks the end of its run
+    try:
+        while not stop.is_set():
+            while q:
+                stream, payload, t_ns = q.popleft()
+                recorder.add(stream, payload, t_ns)
+                if stream == "status" and json.loads(payload).get("state") in ("SAFE", "FAULT"):
+                    ended = True
+            if ended or alive["gone"] or (t_end is not None and time.monotonic() >= t_end):
+                break
+            time.sleep(0.005)
+    finally:
+        for s in subs:
+            s.undeclare()
+        token_sub.undeclare()
+        while q:  # what arrived before the subscribers closed is kept too
+            recorder.add(*q.popleft())
+        recorder.close()
+        session.close()
+    c, m = recorder.count, recorder.missing
+    print(
+        f"{PROG}: wrote {args.out}: "
+        + ", ".join(f"{s} {c[s]} samples ({m[s]} missing)" for s in STREAMS),
+        flush=True,
+    )
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tools.figures import tracking_figure, voltage_figure
+    from tools.recording import state_columns
+    from tools.report import jiae_deg, markdown_table
+    from tools.simulate import SimResult
+
+    cols = state_columns(args.recording)
+    controller = args.label or args.recording.stem
+    run = SimResult(controller, "recording", "hil", 0, cols)
+    args.out.mkdir(parents=True, exist_ok=True)
+    tracking_figure([run], args.out / "tracking.png")
+    voltage_figure([run], args.out / "voltages.png")
+    j = jiae_deg(run)
+    table = markdown_table({"recording": {controller: j}})
+    (args.out / "report.md").write_text(
+        f"# HIL recording {args.recording.name}\n\n{len(cols['t'])} samples, "
+        f"{cols['t'][-1] - cols['t'][0]:.2f} s. J_IAE (eq. 63, measured angles), degrees:\n\n"
+        f"{table}\n\n![tracking](tracking.png)\n\n![voltages](voltages.png)\n"
+    )
+    print(f"{PROG}: J_IAE {j:.3f} deg over {len(cols['t'])} samples; figures in {args.out}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    for name in ("echo", "record"):
+        s = sub.add_parser(name)
+        s.add_argument("--rig", help="rig name (default: service.rig)")
+        s.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+        s.add_argument(
+            "--connect", action="append", help=f"Zenoh endpoint (default {DEFAULT_CONNECT})"
+        )
+        s.add_argument("--listen", action="append", help="Zenoh endpoint to listen on instead")
+    echo = sub.choices["echo"]
+    echo.add_argument("--stream", choices=[*STREAMS, "all"], default="all")
+    echo.add_argument("--every", type=int, default=20, help="print every Nth state sample")
+    echo.add_argument("--count", type=int, help="stop after this many lines")
+    rec = sub.choices["record"]
+    rec.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    rec.add_argument(
+        "--duration", type=float, help="seconds at most (default: until the service's run ends)"
+    )
+    pl = sub.add_parser("plot", help="paper-style figures and J_IAE from a recording")
+    pl.add_argument("recording", type=Path)
+    pl.add_argument("--out", type=Path, required=True)
+    pl.add_argument("--label", help="name for the run in figures (default: the file name)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if getattr(args, "every", 1) < 1:
+            raise ConfigError("--every must be at least 1")
+        return {"echo": cmd_echo, "record": cmd_record, "plot": cmd_plot}[args.command](args)
+    except (ConfigError, TelemetryError, RecordingError) as exc:
+        return fail(PROG, exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
