@@ -378,12 +378,28 @@ def _describe(err: ValidationError) -> str:
     return f"{loc or 'config'}: {first['msg']}{suffix}"
 
 
+PATH_KEYS = (("controllers", "ipd_mfdc", "weights"), ("telemetry", "config_file"))
+
+
+def _anchor_paths(data: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """Relative paths in a config file made absolute against that file's folder, so a
+    path keeps meaning what it meant where it was written, whatever is merged over it."""
+    for keys in PATH_KEYS:
+        node = data
+        for k in keys[:-1]:
+            node = node.get(k) if isinstance(node, dict) else None
+        if isinstance(node, dict) and isinstance(node.get(keys[-1]), str):
+            p = Path(node[keys[-1]])
+            node[keys[-1]] = str(p if p.is_absolute() else folder / p)
+    return data
+
+
 def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
     """The default config, with the file at `path` and then `overrides` merged over it."""
-    data = read_yaml(DEFAULT_CONFIG)
+    data = _anchor_paths(read_yaml(DEFAULT_CONFIG), CONFIG_DIR)
     source_dir = CONFIG_DIR
     if path is not None:
-        data = _merge(data, read_yaml(path))
+        data = _merge(data, _anchor_paths(read_yaml(path), path.resolve().parent))
         source_dir = path.resolve().parent
     if overrides:
         data = _merge(data, overrides)

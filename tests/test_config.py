@@ -85,3 +85,14 @@ def test_bad_weights_file_is_refused(tmp_path, cfg):
     w.write_text(yaml.safe_dump(broken))
     with pytest.raises(ConfigError, match="format must be"):
         make_controller("ipd_mfdc", cfg, weights=w)
+
+
+def test_relative_paths_keep_the_folder_of_the_file_that_wrote_them(tmp_path):
+    user = tmp_path / "mine.yaml"
+    user.write_text("run: {seed: 3}\n")
+    cfg = load_config(user)  # the default's weights path is not re-rooted in tmp_path
+    assert cfg.resolve(cfg.controllers.ipd_mfdc.weights) == CONFIG_DIR / "weights/learned_sim.yaml"
+    (tmp_path / "w").mkdir()
+    user.write_text("controllers: {ipd_mfdc: {weights: w/x.yaml}}\n")
+    cfg = load_config(user)
+    assert cfg.resolve(cfg.controllers.ipd_mfdc.weights) == tmp_path / "w/x.yaml"

@@ -55,6 +55,8 @@ def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
             capture_output=True, text=True, timeout=seconds + 60,
         )  # fmt: skip
         print(svc.stdout.strip())
+        if svc.returncode != 0:
+            print(f"heli-hil exited {svc.returncode}: {svc.stderr.strip()}")
         rec.wait(timeout=30)
         print(rec.stdout.read().strip())
     finally:
