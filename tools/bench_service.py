@@ -27,9 +27,10 @@ def free_port() -> int:
 
 
 KHZ_CONFIG = """
-device: {encoder_rate_hz: 2000.0}
-service: {stale_periods: 10, counter_stall_periods: 10}
-"""  # at 1 kHz the device samples faster than the loop and the freshness limits are 10 ms
+device: {encoder_rate_hz: 2000.0, realtime: {cpu: 0}}
+service: {stale_periods: 10, counter_stall_periods: 10, realtime: {cpu: 1}}
+"""  # at 1 kHz: the device samples faster than the loop, freshness limits of 10 ms, and
+# the device and the loop each on a CPU of their own
 
 
 def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
