@@ -55,10 +55,11 @@ def _line(stream: str, d: dict) -> str:
         )
     if stream == "status":
         dev = d["device"]
+        mv = dev["motor_volts"]
         return (
             f"status #{d['seq']:7d} {d['state']}{' (' + d['fault'] + ')' if d['fault'] else ''} "
             f"enabled={dev['enabled']} watchdog_expired={dev['watchdog_expired']} "
-            f"motor_V={dev['motor_volts']}"
+            f"motor_V=({mv[0]:.2f}, {mv[1]:.2f})"
         )
     return (
         f"timing #{d['seq']:7d} lateness p50/p99/max {d['lateness_p50_us']:.0f}/"
