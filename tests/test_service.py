@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from tests.harness import fresh_bus_spec
+from tools.mfdc_data import DataError, load_training_data
 from tools.recording import read_stream
 from tools.simulate import simulate
 
@@ -76,6 +78,10 @@ def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     assert jiae_of_log(log) == pytest.approx(offline_jiae("ipd", 20.0), rel=0.02)
 
 
+TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
+
+
+@pytest.mark.device_args("--config", TOLERANT)
 def test_three_processes_track_record_and_match_offline(device, tmp_path):
     """Issue bar: device, service and recorder as OS processes, real time, real Zenoh."""
     dev, _ = device
@@ -89,6 +95,7 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     assert "recording" in rec.stdout.readline()
     log = tmp_path / "run.csv"
     svc = hil(dev.bus, "--controller", "ipd_mfdc", "--duration", "15", "--log", str(log),
+              "--config", TOLERANT,
               "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
               "--zenoh-connect", f"tcp/127.0.0.1:{port}")  # fmt: skip
     out, err = svc.communicate(timeout=120)
@@ -115,6 +122,22 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     assert all(set(required) <= set(s) for s in states)
     statuses = read_stream(rec_file, "status")
     assert statuses[-1]["state"] == "SAFE" and statuses[-1]["device"]["enabled"] is False
+    # the recording is training data for the MFDDC trainer (which needs a fixed sample
+    # time, so a run with missed cycles is refused, saying why) and input to the report
+    missed = int(out.split("missed cycles ")[1].split()[0])
+    if missed == 0:
+        data = load_training_data(rec_file)
+        assert len(data.t) == cycles and data.dt == pytest.approx(0.005)
+    else:
+        with pytest.raises(DataError, match="equal steps"):
+            load_training_data(rec_file)
+    plot = subprocess.run(
+        [sys.executable, "-m", "tools.telemetry_cli", "plot", str(rec_file), "--out",
+         str(tmp_path / "plot")], capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "plot" / "tracking.png").stat().st_size > 10_000
+    assert "J_IAE" in (tmp_path / "plot" / "report.md").read_text()
 
 
 def _running(dev):
@@ -252,6 +275,21 @@ def test_clamps_bound_every_applied_voltage(device):
 )
 def test_bad_cli_input_is_one_line(args, message):
     proc = subprocess.run([sys.executable, "-m", "heli_hil", "--bus", "virtual", *args],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["record", "--out", "x.txt"], "recordings are MCAP files"),
+        (["plot", "missing.mcap", "--out", "o"], "missing.mcap: cannot read"),
+        (["echo", "--every", "0"], "--every must be at least 1"),
+    ],
+)
+def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "tools.telemetry_cli", *args], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,8 @@
+# For the end-to-end test of tracking, recording and offline equivalence: limits that ride
+# out the scheduling stalls of a shared 2-vCPU VM (seen here: up to 150 ms). The watchdogs
+# themselves have their own tests at the default limits.
+device:
+  watchdog_timeout_s: 0.5
+service:
+  stale_periods: 40
+  counter_stall_periods: 40
