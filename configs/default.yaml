@@ -160,3 +160,4 @@ telemetry:               # Zenoh (docs/telemetry.md)
   config_file: null      # a Zenoh JSON5 config file replaces the settings above
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
+  wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber

@@ -43,6 +43,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
     p.add_argument("--log", type=Path, help="write the run's time series here (.csv)")
+    p.add_argument(
+        "--wait-for-subscriber", type=float, metavar="S",
+        help="before arming, wait up to S s for a telemetry subscriber (e.g. a recorder)",
+    )  # fmt: skip
     return p
 
 
@@ -59,6 +63,8 @@ def overrides(args: argparse.Namespace) -> dict:
         tel["listen"] = args.zenoh_listen
     if args.zenoh_connect:
         tel["connect"] = args.zenoh_connect
+    if args.wait_for_subscriber is not None:
+        tel["wait_for_subscriber_s"] = args.wait_for_subscriber
     if tel:
         over["telemetry"] = tel
     return over

@@ -303,6 +303,7 @@ class TelemetryConfig(_Strict):
     config_file: Path | None
     status_rate_hz: Pos
     timing_rate_hz: Pos
+    wait_for_subscriber_s: NonNeg
 
 
 class Config(_Strict):

@@ -121,6 +121,9 @@ class Service:
         self.cycles = 0
         try:
             self.backend.open()
+            wait = self.cfg.telemetry.wait_for_subscriber_s
+            if wait > 0 and not self.tel.wait_for_subscriber(wait):
+                notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
             if not self.lockstep:
                 notes += make_realtime(self.cfg.service.realtime)
             self._loop(log, stats)
@@ -163,8 +166,9 @@ class Service:
                 done = time.monotonic()
                 stats.add(0.0 if self.lockstep else wake - deadline, done - wake)
                 y = sample.angles
-                log[k] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
-                self.cycles = k + 1
+                row = self.cycles  # one row per cycle run; skipped cycles have none
+                log[row] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
+                self.cycles = row + 1
                 tel.publish(
                     "state",
                     {

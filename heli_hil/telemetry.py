@@ -10,6 +10,7 @@ waits for the network.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,8 @@ from heli_hil.config import TelemetryConfig
 SCHEMA_VERSION = 1
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
 STREAMS = ("state", "status", "timing")
+TX_QUEUE_BATCHES = 16
+DROP_WAIT_US = 50
 
 
 class TelemetryError(RuntimeError):
@@ -39,6 +42,13 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     c.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    # room for 80 ms of state samples if the TX thread is late (the default is 2
+    # batches), and never more than 50 us of waiting before a sample is dropped
+    for queue in ("real_time", "data"):
+        c.insert_json5(f"transport/link/tx/queue/size/{queue}", str(TX_QUEUE_BATCHES))
+    c.insert_json5(
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop", str(DROP_WAIT_US)
+    )
     return c
 
 
@@ -69,6 +79,15 @@ class Telemetry:
         self._seq = dict.fromkeys(STREAMS, 0)
         self._token = self._session.liveliness().declare_token(key(rig, "alive"))
 
+    def wait_for_subscriber(self, timeout: float) -> bool:
+        """Wait until the state stream has a subscriber (routes set up), up to `timeout`."""
+        deadline = time.monotonic() + timeout
+        while not self._pub["state"].matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def publish(self, stream: str, payload: dict[str, Any]) -> None:
         """Put one sample on `stream`, numbered."""
         self._seq[stream] += 1
@@ -84,6 +103,9 @@ class Telemetry:
 
 class NoTelemetry:
     """The same interface when telemetry is off."""
+
+    def wait_for_subscriber(self, timeout: float) -> bool:
+        return False
 
     def publish(self, stream: str, payload: dict[str, Any]) -> None:
         return None

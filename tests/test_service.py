@@ -95,7 +95,7 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     assert "recording" in rec.stdout.readline()
     log = tmp_path / "run.csv"
     svc = hil(dev.bus, "--controller", "ipd_mfdc", "--duration", "15", "--log", str(log),
-              "--config", TOLERANT,
+              "--config", TOLERANT, "--wait-for-subscriber", "20",
               "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
               "--zenoh-connect", f"tcp/127.0.0.1:{port}")  # fmt: skip
     out, err = svc.communicate(timeout=120)
@@ -235,6 +235,7 @@ def test_nan_output_faults_and_makes_safe(device):
 GAP = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5}  # frames stop
 
 
+@pytest.mark.device_args("--config", TOLERANT)  # only the service's own check may fire
 def test_stale_samples_fault(device):
     dev, _ = device
     assert dev.ask("fault", fault=GAP)["ok"]
@@ -245,6 +246,7 @@ def test_stale_samples_fault(device):
     assert_device_safe_after_clear(dev)
 
 
+@pytest.mark.device_args("--config", TOLERANT)
 def test_stopped_counter_faults(device):
     dev, _ = device
     assert dev.ask("fault", fault=GAP)["ok"]

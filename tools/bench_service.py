@@ -51,6 +51,7 @@ def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
         svc = subprocess.run(
             [sys.executable, "-m", "heli_hil", "--bus", spec, "--controller", controller,
              "--duration", str(seconds), "--period", str(period), "--config", str(cfg),
+             "--wait-for-subscriber", "20",
              "--zenoh-listen", f"tcp/127.0.0.1:{svc_port}",
              "--zenoh-connect", f"tcp/127.0.0.1:{rec_port}"],
             capture_output=True, text=True, timeout=seconds + 60,
