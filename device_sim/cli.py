@@ -22,8 +22,8 @@ from device_sim.faults import FaultError, parse_fault
 from device_sim.runner import ControlServer, Runner, control_request, default_control_path
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import ConfigError, load_config
+from heli_hil.console import fail
 from heli_hil.rt import make_realtime
-from tools.cli import fail
 
 PROG = "heli-devsim"
 CONTROL_OPS = ("fault", "status", "clear-faults", "stop")

@@ -17,11 +17,11 @@ import numpy as np
 from controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.can_backend import CanBackend
 from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.console import fail
 from heli_hil.references import REFERENCE_NAMES, make_reference
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
 from heli_hil.units import rad2deg
-from tools.cli import fail
 
 PROG = "heli-hil"
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from rich.console import Console
 
 from heli_hil.config import ConfigError, load_config
-from tools.cli import fail
+from heli_hil.console import fail
 from tools.mfdc_data import DataError, collect_simulated, save_training_data
 
 console = Console()

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
-from tools.cli import fail
+from heli_hil.console import fail
 from tools.devclient import DeviceProcess
 
 DEMO_BUS = f"udp_multicast:{DEFAULT_GROUP}"

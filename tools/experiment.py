@@ -20,9 +20,9 @@ from rich.table import Table
 
 from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.console import fail
 from heli_hil.references import REFERENCE_NAMES
 from tools import figures, report
-from tools.cli import fail
 from tools.simulate import SimResult, simulate
 
 console = Console()

@@ -18,9 +18,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil.config import ConfigError, load_config
+from heli_hil.console import fail
 from heli_hil.telemetry import STREAMS, TelemetryError, key, open_session
 from heli_hil.units import rad2deg
-from tools.cli import fail
 from tools.recording import Recorder, RecordingError
 
 PROG = "heli-telemetry"

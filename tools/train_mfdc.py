@@ -17,7 +17,7 @@ from rich.console import Console
 
 from controllers.weights import Weights, save_weights
 from heli_hil.config import ConfigError, MfdcTrainConfig, load_config
-from tools.cli import fail
+from heli_hil.console import fail
 from tools.irl import Basis, IterationReport, TrainingError, TrainingResult, policy_iteration
 from tools.mfdc_data import STATE_COLUMNS, DataError, TrainingData, load_training_data
 
