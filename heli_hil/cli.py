@@ -12,12 +12,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.can_backend import CanBackend
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import fail
+from heli_hil.csvio import write_columns
 from heli_hil.references import REFERENCE_NAMES, make_reference
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
@@ -120,9 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line in summary_lines(cfg, result, controller.name, reference.name):
         print(line, flush=True)
     if args.log is not None:
-        names = list(result.log)
-        np.savetxt(args.log, np.column_stack([result.log[n] for n in names]), delimiter=",",
-                   header=",".join(names), comments="", fmt="%.9g")  # fmt: skip
+        write_columns(args.log, result.log)
     return 0 if result.fault is None else 1
 
 

@@ -344,11 +344,12 @@ class Config(_Strict):
         return path if path.is_absolute() else self.source_dir / path
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """`over` merged into a copy of `base`, key by key at every depth."""
     out = copy.deepcopy(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge(out[key], value)
         else:
             out[key] = value
     return out
@@ -400,10 +401,10 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
     data = _anchor_paths(read_yaml(DEFAULT_CONFIG), CONFIG_DIR)
     source_dir = CONFIG_DIR
     if path is not None:
-        data = _merge(data, _anchor_paths(read_yaml(path), path.resolve().parent))
+        data = merge(data, _anchor_paths(read_yaml(path), path.resolve().parent))
         source_dir = path.resolve().parent
     if overrides:
-        data = _merge(data, overrides)
+        data = merge(data, overrides)
     return validate_config(data, source_dir, path)
 
 

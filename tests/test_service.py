@@ -16,7 +16,7 @@ import pytest
 from controllers.base import Controller
 from controllers.registry import make_controller
 from heli_hil.can_backend import CanBackend
-from heli_hil.config import load_config
+from heli_hil.config import load_config, merge
 from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference
 from heli_hil.safety import State
@@ -194,9 +194,7 @@ class NaNAfter(Controller):
 
 
 def in_process(dev, controller, overrides=None, seconds=5.0):
-    over = {"service": {**IN_PROCESS["service"], **(overrides or {}).get("service", {})}}
-    over |= {k: v for k, v in (overrides or {}).items() if k != "service"}
-    cfg = load_config(overrides=over)
+    cfg = load_config(overrides=merge(IN_PROCESS, overrides or {}))
     backend = CanBackend(dev.bus, cfg.rig.io(), lockstep=False, heartbeat_timeout_s=5.0)
     svc = Service(cfg, backend, controller, make_reference("circle", cfg.references),
                   NoTelemetry(), duration=seconds, lockstep=False)  # fmt: skip

@@ -22,6 +22,7 @@ from scipy.signal import butter, filtfilt
 
 from controllers.ipd_mfdc import IPDMFDC
 from heli_hil.config import Config
+from heli_hil.csvio import write_columns
 from heli_hil.references import Step
 from heli_hil.units import deg2rad
 from tools.simulate import simulate
@@ -121,8 +122,7 @@ def save_training_data(path: Path, columns: dict[str, np.ndarray], meta: dict[st
         meta_json = json.dumps({"format": FORMAT, "columns": list(COLUMNS), **meta})
         np.savez(path, meta=np.array(meta_json), **{c: np.asarray(columns[c]) for c in COLUMNS})
     elif path.suffix == ".csv":
-        table = np.column_stack([columns[c] for c in COLUMNS])
-        np.savetxt(path, table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.12g")
+        write_columns(path, {c: columns[c] for c in COLUMNS}, fmt="%.12g")
     else:
         raise DataError(f"{path}: training data must be .npz or .csv")
 

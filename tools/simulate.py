@@ -14,6 +14,7 @@ from controllers.registry import canonical_name, make_controller
 from device_sim.plant import Plant
 from device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.config import Config
+from heli_hil.csvio import write_columns
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, make_reference
 from heli_hil.safety import VoltageClamp
@@ -49,9 +50,7 @@ class SimResult:
 
     def save_csv(self, path: Path) -> None:
         """All columns as CSV with a header line; SI units, rad."""
-        names = list(self.data)
-        table = np.column_stack([self.data[n] for n in names])
-        np.savetxt(path, table, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        write_columns(path, self.data)
 
 
 def simulate(
