@@ -4,8 +4,10 @@ import numpy as np
 
 
 def j_e(e_theta: np.ndarray, e_psi: np.ndarray) -> np.ndarray:
-    """Eq. (62): log10((|e_theta| + |e_psi|) / 2), sample by sample, in the errors' unit."""
-    return np.log10((np.abs(e_theta) + np.abs(e_psi)) / 2.0)
+    """Eq. (62): log10((|e_theta| + |e_psi|) / 2), sample by sample, in the errors' unit.
+    A sample with zero error gives -inf (plots leave it out)."""
+    with np.errstate(divide="ignore"):
+        return np.log10((np.abs(e_theta) + np.abs(e_psi)) / 2.0)
 
 
 def j_iae(t: np.ndarray, e_theta: np.ndarray, e_psi: np.ndarray) -> float:

@@ -73,3 +73,11 @@ def test_metrics():
     assert j_e(np.array([1.0]), np.array([-1.0]))[0] == pytest.approx(0.0)
     with pytest.raises(ValueError):
         j_iae(t[:1], e1[:1], e2[:1])
+
+
+def test_j_e_of_zero_error_is_minus_infinity_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert j_e(np.array([0.0]), np.array([0.0]))[0] == -np.inf
