@@ -3,7 +3,7 @@
 # A file passed with --config is merged over this one, key by key.
 
 run:
-  period_s: 0.005        # control period, Section V-B (Delta t = 0.005 s)
+  period_s: 0.005        # control period, Section V-B (Delta t = 0.005 s); 0.2 ms to 20 ms, and the watchdog must outlast 3
   duration_s: 80.0       # T in eq. (63)
   substeps: 5            # RK4 physics steps inside each control period
   seed: 2024             # seeds disturbance and sensor noise
@@ -21,9 +21,9 @@ rig:
     b_p: 0.800           # N m s / rad
     b_y: 0.318           # N m s / rad
     gravity: 9.81        # m / s^2
-  amplifier:             # Quanser UPM-24-05 (pitch) and UPM-15-03 (yaw)
-    pitch: {gain: 5.0, max_motor_volts: 24.0}
-    yaw: {gain: 3.0, max_motor_volts: 15.0}
+  amplifier:             # a named model (its rated volts come from heli_hil/rig.py) and the UPM gain cable (1, 3 or 5)
+    pitch: {model: UPM-24-05, gain: 5}
+    yaw: {model: UPM-15-03, gain: 3}
   encoder:               # Quanser 2-DOF Heli: pitch counts down as the nose rises
     pitch: {counts_per_rev: 4096, sign: -1}
     yaw: {counts_per_rev: 8192, sign: 1}
@@ -125,6 +125,9 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
   status_rate_hz: 10.0   # and on every change
   heartbeat_rate_hz: 10.0
   watchdog_timeout_s: 0.05      # Quanser semantics: expire -> 0 V, latched until CLEAR
+  lockstep_watchdog_s: 1.0      # in lockstep the watchdog runs on the host clock (docs/protocol.md)
+  session_lease_s: 1.5          # a session silent this long may be replaced by a new OPEN
+  device_id: null               # 1-65535 in STATUS and HEARTBEAT; null: random per start
   max_substep_s: 0.001          # physics step bound when integrating real held intervals
   timing:
     latency_s: 0.0              # sample-to-send delay added on top of the OS
@@ -142,6 +145,7 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
 service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   rig: sim               # name in telemetry keys heli/<rig>/...
   heartbeat_timeout_s: 2.0      # refuse to start without the device's heartbeat
+  device_silence_s: 0.5         # fault when the device's status or heartbeat stops this long
   stale_periods: 3       # fault when the newest sample is older than this many periods
   counter_stall_periods: 3      # ... or its sample counter has not moved for this many
   slew_rate_v_per_s: null       # optional limit on dV/dt per channel

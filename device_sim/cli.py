@@ -61,6 +61,7 @@ def run_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
     p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
     p.add_argument("--lockstep", action="store_true", help="one control period per command")
+    p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
     p.add_argument("--duration", type=float, help="stop after this many device seconds")
     p.add_argument("--fault", action="append", default=[], help="JSON fault to start with")
     p.add_argument("--control", type=Path, help="control socket path")
@@ -109,7 +110,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return control_main(argv[0], argv[1:])
     args = run_parser().parse_args(argv)
     try:
-        cfg = load_config(args.config)
+        cfg = load_config(
+            args.config, {"run": {"period_s": args.period}} if args.period is not None else None
+        )
         faults = list(cfg.device.faults) + [json.loads(f) for f in args.fault]
         for spec in faults:
             parse_fault(spec)

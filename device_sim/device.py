@@ -2,14 +2,21 @@
 encoders (counts, sign) on top of the plant, driven by frames and a clock.
 
 No I/O and no clock of its own: the runner (device_sim.runner) feeds it frames with
-their arrival time and asks for samples at the device's sample times, in real time or
-in lockstep. Physics integrates over the time each command was actually held.
+their arrival time (and the host time, for the session lease and the lockstep watchdog)
+and asks for samples at the device's sample times, in real time or in lockstep. Physics
+integrates over the time each command was actually held.
+
+Sessions (docs/protocol.md): one service at a time holds the device. OPEN takes an idle
+device (or one whose session has been silent past the lease) and restarts the sequence
+window; every other frame must carry the session's id and a sequence number that moves
+forward. A latched watchdog survives sessions: only CLEAR, inside a session, releases it.
 """
 
 from __future__ import annotations
 
 import bisect
 import math
+import secrets
 from collections import deque
 from typing import Any
 
@@ -38,10 +45,17 @@ class Device:
         self.streams = RandomStreams(Uncertainty.from_config(scen), seed)
         self.rig = cfg.rig.io()
         self.period = cfg.run.period_s
+        self.encoder_rate_hz = d.encoder_rate_hz
         self.max_substep = d.max_substep_s
-        self.timeout = d.watchdog_timeout_s
+        self._timeouts = (d.watchdog_timeout_s, d.lockstep_watchdog_s)
+        self.lease = d.session_lease_s
+        self.device_id = d.device_id or secrets.randbelow(65535) + 1
         self.faults = FaultSet(seed)
         self.lockstep = False  # set by the lockstep runner, reported in status
+        self.session = 0  # the session served (0: none)
+        self.open_request = 0  # id of the last OPEN processed, accepted or not
+        self.status_due = False  # a session request waits for its status answer
+        self._session_seen = -math.inf  # host time of the session's last valid frame
         self.t = 0.0  # device time the physics has reached
         self.enabled = False
         self.expired = False
@@ -77,10 +91,17 @@ class Device:
         self.t = now
 
     # -- frames in -------------------------------------------------------------------
-    def handle(self, msg: can.Message, now: float) -> bool:
-        """Take a frame that arrived at `now`. True when it was a valid amplifier
-        command (the lockstep runner then steps the physics). Its own frames (the
-        udp_multicast echo) are ignored; anything else invalid is rejected and counted."""
+    @property
+    def timeout(self) -> float:
+        """The watchdog timeout in force: on the device clock in real time, on the host
+        clock in lockstep (where device time stands still between commands)."""
+        return self._timeouts[self.lockstep]
+
+    def handle(self, msg: can.Message, now: float, host: float) -> bool:
+        """Take a frame that arrived at device time `now` (host time `host`). True when
+        it was a valid amplifier command (the lockstep runner then steps the physics).
+        Its own frames (the udp_multicast echo) are ignored; anything else invalid is
+        rejected and counted."""
         if is_own_echo(msg, P.DEVICE_TX):
             return False
         try:
@@ -89,12 +110,37 @@ class Device:
             self.rejected_count += 1
             return False
         if msg.arbitration_id == P.CMD:
-            return self._command(values, now)
-        self._control(values, now)
+            return self._command(values, now, host)
+        self._control(values, now, host)
         return False
 
-    def _command(self, v: dict[str, Any], now: float) -> bool:
-        if not self.enabled or self.expired or not self.seq.accept(int(v["seq"])):
+    def _in_session(self, v: dict[str, Any], host: float) -> bool:
+        """A frame of the session served, with a sequence number that moves forward."""
+        if self.session == 0 or int(v["session"]) != self.session:
+            return False
+        if not self.seq.accept(int(v["seq"])):
+            return False
+        self._session_seen = host
+        return True
+
+    def _open(self, v: dict[str, Any], host: float) -> None:
+        """OPEN: take the device unless another live session holds it."""
+        sid = int(v["session"])
+        self.open_request, self.status_due = sid, True
+        held = self.session
+        if held not in (0, sid) and host - self._session_seen < self.lease:
+            self.rejected_count += 1  # busy: the holder was heard from within the lease
+            return
+        self.rx_count += 1
+        self.session = sid
+        self.seq.restart(int(v["seq"]))
+        self._session_seen = host
+        if held != sid:  # a new session starts disabled (a latched watchdog stays latched)
+            self.enabled = False
+            self.board = self.motor = (0.0, 0.0)
+
+    def _command(self, v: dict[str, Any], now: float, host: float) -> bool:
+        if not self._in_session(v, host) or not self.enabled or self.expired:
             self.rejected_count += 1  # Quanser: I/O refused while expired, until clear
             return False
         self.rx_count += 1
@@ -104,24 +150,31 @@ class Device:
         self.saturated = tuple(  # type: ignore[assignment]
             abs(b * a.gain) > a.max_motor_volts for b, a in zip(self.board, amps, strict=True)
         )
-        self.last_command_t = now
+        self.last_command_t = host if self.lockstep else now
         self.command_log.append((int(v["seq"]), now))
         return True
 
-    def _control(self, v: dict[str, Any], now: float) -> None:
-        if not self.seq.accept(int(v["seq"])):
+    def _control(self, v: dict[str, Any], now: float, host: float) -> None:
+        req = int(v["request"])
+        if req == P.Request.OPEN:
+            self._open(v, host)
+            return
+        if not self._in_session(v, host):
             self.rejected_count += 1
             return
         self.rx_count += 1
-        req = int(v["request"])
-        if req == P.Request.CLEAR:  # release the latch; motion needs a fresh ENABLE
+        if req == P.Request.CLOSE:
+            self.session, self.status_due = 0, True
+            self.enabled = False
+            self.board = self.motor = (0.0, 0.0)
+        elif req == P.Request.CLEAR:  # release the latch; motion needs a fresh ENABLE
             self.expired = False
             self.enabled = False
             self.board = self.motor = (0.0, 0.0)
             self.trip_latency_s = None
         elif req == P.Request.ENABLE and not self.expired:
             self.enabled = True
-            self.last_command_t = now  # the watchdog runs from here
+            self.last_command_t = host if self.lockstep else now  # the watchdog runs from here
         elif req == P.Request.DISABLE:
             self.enabled = False
             self.board = self.motor = (0.0, 0.0)
@@ -132,20 +185,23 @@ class Device:
 
     # -- watchdog ----------------------------------------------------------------------
     def watchdog_deadline(self) -> float | None:
-        """When the watchdog expires if no valid command arrives before."""
+        """When the watchdog expires if no valid command arrives before (on the
+        watchdog's clock: device time in real time, host time in lockstep)."""
         if not self.enabled or self.expired or self.last_command_t is None:
             return None
         return self.last_command_t + self.timeout
 
-    def check_watchdog(self, now: float) -> bool:
-        """Expire if the deadline has passed; True when the state changed."""
+    def check_watchdog(self, now: float, clock: float | None = None) -> bool:
+        """Expire if the deadline has passed on the watchdog's clock (`clock`, default
+        `now`); the physics runs to device time `now`. True when the state changed."""
+        clock = now if clock is None else clock
         deadline = self.watchdog_deadline()
-        if deadline is None or now < deadline:
+        if deadline is None or clock < deadline:
             return False
         self.advance(now)
         self.expired = True
         self.board = self.motor = (0.0, 0.0)  # expiration state: 0 V, latched
-        self.trip_latency_s = now - (self.last_command_t or now)
+        self.trip_latency_s = clock - (self.last_command_t or clock)
         return True
 
     # -- frames out ----------------------------------------------------------------------
@@ -197,18 +253,35 @@ class Device:
                 "pitch_saturated": int(self.saturated[0]),
                 "yaw_saturated": int(self.saturated[1]),
                 "lockstep": int(self.lockstep),
-                "fault_bits": int(bool(self.faults.describe(now))),
+                "fault_bits": int(self.faults.any_live(now)),
                 "rx_count": self.rx_count % 65536,
                 "rejected_count": self.rejected_count % 65536,
                 "dropped_count": self.dropped_count % 65536,
                 "last_seq": self.seq.last or 0,
                 "pitch_motor_v": round(applied[0], 2),
                 "yaw_motor_v": round(applied[1], 2),
+                "session": self.session,
+                "open_request": self.open_request,
+                "device_id": self.device_id,
+                "period_us": round(self.period * 1e6),
+                "encoder_rate_hz": round(self.encoder_rate_hz),
+                "watchdog_ms": max(1, round(self.timeout * 1e3)),
             },
         )
 
+    def status_key(self, now: float) -> tuple[Any, ...]:
+        """What a change of is sent at once (flags, faults, session)."""
+        return (
+            self.enabled, self.expired, self.saturated, self.faults.any_live(now),
+            self.session, self.open_request,
+        )  # fmt: skip
+
     def heartbeat(self, now: float, counter: int) -> can.Message:
-        return P.encode(P.HEARTBEAT, {"uptime_ms": int(now * 1e3) % U32, "counter": counter % 256})
+        return P.encode(
+            P.HEARTBEAT,
+            {"uptime_ms": int(now * 1e3) % U32, "counter": counter % 256,
+             "device_id": self.device_id},
+        )  # fmt: skip
 
     def summary(self, now: float) -> dict[str, Any]:
         """Everything a test or a user may ask the running device (control socket)."""
@@ -227,7 +300,9 @@ class Device:
             "dropped_count": self.dropped_count,
             "sample_counter": self.sample_counter,
             "faults": self.faults.describe(now),
-            "commands": [list(c) for c in self.command_log],
+            "session": self.session,
+            "device_id": self.device_id,
+            "lockstep": self.lockstep,
         }
 
 

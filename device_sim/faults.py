@@ -87,51 +87,83 @@ class _Active:
         return self.start <= now < self.end
 
 
+PRUNE_AFTER_S = 1.0  # an ended fault is forgotten this long after its end
+
+
+class _Campaign:
+    """A seeded sequence of random encoder, amplifier and bus faults, drawn one at a
+    time as the device clock reaches them (never the whole horizon at once)."""
+
+    CHOICES: tuple[dict[str, str], ...] = (
+        *(
+            {"target": f"encoder.{ch}", "kind": k}
+            for ch in ("pitch", "yaw")
+            for k in ("stuck", "offset", "slow", "delayed", "intermittent", "drift", "garbage")
+        ),
+        *(
+            {"target": f"amplifier.{ch}", "kind": k}
+            for ch in ("pitch", "yaw")
+            for k in ("dead", "gain")
+        ),
+        *({"target": "bus", "kind": k} for k in ("drop", "duplicate", "reorder", "delay")),
+    )
+
+    def __init__(self, spec: CampaignFault, start: float, end: float):
+        self.spec, self.end = spec, end
+        self._rng = random.Random(spec.seed)
+        self.next_t = start + self._rng.expovariate(1.0 / spec.mean_interval_s)
+
+    def due(self, now: float) -> list[_Active]:
+        """The faults of the campaign that start by `now` and were not drawn yet."""
+        out, rng, spec = [], self._rng, self.spec
+        while self.next_t <= now and self.next_t < self.end:
+            pick = parse_fault(dict(rng.choice(self.CHOICES)))
+            length = rng.expovariate(1.0 / spec.mean_length_s)
+            out.append(_Active(pick, self.next_t, min(self.next_t + length, self.end)))
+            self.next_t += length + rng.expovariate(1.0 / spec.mean_interval_s)
+        return out
+
+
 class FaultSet:
     """The faults in force, applied by the device at its I/O points."""
 
     def __init__(self, seed: int = 0) -> None:
         self._faults: list[_Active] = []
+        self._campaigns: list[_Campaign] = []
         self._rng = random.Random(seed)
 
     def add(self, spec: Any, now: float) -> None:
         start = now + spec.at_s
         end = start + spec.for_s if spec.for_s is not None else math.inf
         if isinstance(spec, CampaignFault):
-            self._expand_campaign(spec, start, end)
+            self._campaigns.append(_Campaign(spec, start, end))
         else:
             self._faults.append(_Active(spec, start, end))
 
-    def _expand_campaign(self, spec: CampaignFault, start: float, end: float) -> None:
-        """A seeded sequence of random encoder, amplifier and bus faults."""
-        rng = random.Random(spec.seed)
-        horizon = start + 3600.0 if math.isinf(end) else end
-        t = start + rng.expovariate(1.0 / spec.mean_interval_s)
-        choices: list[dict[str, Any]] = [
-            {"target": f"encoder.{ch}", "kind": k}
-            for ch in ("pitch", "yaw")
-            for k in ("stuck", "offset", "slow", "delayed", "intermittent", "drift", "garbage")
-        ]
-        choices += [
-            {"target": f"amplifier.{ch}", "kind": k}
-            for ch in ("pitch", "yaw")
-            for k in ("dead", "gain")
-        ]
-        choices += [{"target": "bus", "kind": k} for k in ("drop", "duplicate", "reorder", "delay")]
-        while t < horizon:
-            pick = dict(rng.choice(choices))
-            length = rng.expovariate(1.0 / spec.mean_length_s)
-            self._faults.append(_Active(parse_fault(pick), t, min(t + length, horizon)))
-            t += length + rng.expovariate(1.0 / spec.mean_interval_s)
-
     def clear(self) -> None:
         self._faults.clear()
+        self._campaigns.clear()
+
+    def _refresh(self, now: float) -> None:
+        """Draw campaign faults that are due and forget those long ended."""
+        if self._campaigns:
+            for c in self._campaigns:
+                self._faults += c.due(now)
+            self._campaigns = [c for c in self._campaigns if c.next_t < c.end]
+            self._faults = [f for f in self._faults if f.end > now - PRUNE_AFTER_S]
 
     def describe(self, now: float) -> list[dict[str, Any]]:
         """The faults in force at `now`, as specs."""
+        self._refresh(now)
         return [f.spec.model_dump() for f in self._faults if f.live(now)]
 
+    def any_live(self, now: float) -> bool:
+        """Whether any fault is in force at `now`."""
+        self._refresh(now)
+        return any(f.live(now) for f in self._faults)
+
     def _live(self, target: str, now: float) -> list[_Active]:
+        self._refresh(now)
         return [f for f in self._faults if f.spec.target == target and f.live(now)]
 
     # -- encoder -----------------------------------------------------------------

@@ -34,11 +34,11 @@ class Plant:
 
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
-        amp = cfg.rig.amplifier
+        rig = cfg.rig.io()
         return cls(
             cfg.rig.params.to_params(),
             Uncertainty.from_config(scenario),
-            (amp.pitch.max_motor_volts, amp.yaw.max_motor_volts),
+            (rig.pitch_amp.max_motor_volts, rig.yaw_amp.max_motor_volts),
             (deg2rad(cfg.rig.pitch_stops_deg[0]), deg2rad(cfg.rig.pitch_stops_deg[1])),
             (deg2rad(cfg.rig.rest_pose_deg[0]), deg2rad(cfg.rig.rest_pose_deg[1])),
         )

@@ -145,7 +145,7 @@ class Runner:
         self._n = itertools.count()
         self._held: dict[str, can.Message] = {}  # per direction, held back by 'reorder'
         self._hb = 0
-        self._last_status: bytes | None = None
+        self._last_status: tuple[Any, ...] | None = None
         for spec in cfg.faults:
             device.faults.add(parse_fault(spec), 0.0)
 
@@ -168,6 +168,8 @@ class Runner:
                 "clock_origin_monotonic": self._clock.origin,
                 **self.dev.summary(now),
             }
+        if op == "commands":  # a copy: the control thread serialises it, not this loop
+            return {"ok": True, "commands": list(self.dev.command_log)}
         if op == "fault":
             try:
                 self.dev.faults.add(parse_fault(req.get("fault", {})), now)
@@ -180,7 +182,10 @@ class Runner:
         if op == "stop":
             self.stop.set()
             return {"ok": True}
-        return {"ok": False, "error": f"unknown op {op!r} (status, fault, clear_faults, stop)"}
+        return {
+            "ok": False,
+            "error": f"unknown op {op!r} (status, commands, fault, clear_faults, stop)",
+        }
 
     # -- bus in and out, with bus faults ---------------------------------------------
     def _through_faults(self, msg: can.Message, now: float, way: str) -> list[can.Message]:
@@ -215,16 +220,19 @@ class Runner:
             heapq.heappush(self._rx, (now + d.delay_s, next(self._n), msg))
             return False
         stepped = False
+        host = time.monotonic()
         for m in self._through_faults(msg, now, "rx"):
-            stepped |= self.dev.handle(m, now)
+            stepped |= self.dev.handle(m, now, host)
         return stepped
 
     def _status_if_changed(self, now: float, force: bool = False) -> None:
-        msg = self.dev.status(now)
-        key = bytes(msg.data[:2])  # flags and fault bits: a change is sent at once
-        if force or key != self._last_status:
-            self._last_status = key
-            self._send(msg, now)
+        """A status frame when asked, when a session request waits for its answer, or
+        when a flag, the fault state or the session changed."""
+        dev = self.dev
+        key = dev.status_key(now)
+        if force or dev.status_due or key != self._last_status:
+            self._last_status, dev.status_due = key, False
+            self._send(dev.status(now), now)
 
     # -- real time ----------------------------------------------------------------------
     def _arrival(self, msg: can.Message, now: float) -> float:
@@ -278,7 +286,7 @@ class Runner:
             k = self._samples_until(now, k, enc_dt)
             dev.check_watchdog(now)
             while self._rx and self._rx[0][0] <= now:
-                dev.handle(heapq.heappop(self._rx)[2], now)
+                dev.handle(heapq.heappop(self._rx)[2], now, time.monotonic())
             self._status_if_changed(now)
             if now >= next_status:
                 self._status_if_changed(now, force=True)
@@ -297,7 +305,8 @@ class Runner:
     # -- lockstep -------------------------------------------------------------------------
     def run_lockstep(self, duration: float | None = None) -> None:
         """Advance exactly one control period per valid command and answer with the
-        sample for the new time; the first sample goes out when the service enables."""
+        sample for the new time; the first sample goes out when the service enables.
+        The watchdog runs on the host clock (`device.lockstep_watchdog_s`)."""
         dev = self.dev
         dev.lockstep = True
         period = dev.period
@@ -315,7 +324,8 @@ class Runner:
                 if stepped:
                     dev.advance(dev.t + period)
                     self._send(dev.sample(dev.t), dev.t)
-                self._status_if_changed(dev.t)
+            dev.check_watchdog(dev.t, time.monotonic())
+            self._status_if_changed(dev.t)
             if time.monotonic() >= next_hb:
                 self._send(dev.heartbeat(dev.t, self._hb), dev.t)
                 self._status_if_changed(dev.t, force=True)

@@ -10,7 +10,13 @@ from typing import Any
 
 
 class BackendError(RuntimeError):
-    """The rig cannot be reached or refuses, with what to do in one line."""
+    """The rig cannot be reached, refuses, or fails under the loop: a FAULT, with what
+    happened in one line."""
+
+
+class BackendRefused(BackendError):
+    """The rig does not match what this run was asked to do (a user mistake: mode,
+    period, rates): refused before anything is armed."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -41,11 +47,16 @@ class Backend(ABC):
 
     @abstractmethod
     def open(self) -> None:
-        """Connect and wait for the rig's heartbeat; BackendError if there is none."""
+        """Connect, wait for the rig's heartbeat and check that it matches this run:
+        BackendError if there is no rig (or more than one), BackendRefused on a
+        mismatch."""
 
     @abstractmethod
-    def arm(self) -> None:
-        """Enable the amplifiers (outputs at 0 V)."""
+    def arm(self, clear_watchdog: bool) -> list[str]:
+        """Take the rig for this run and enable the amplifiers (outputs at 0 V),
+        confirmed by the rig. A latched watchdog is cleared only when `clear_watchdog`
+        is set (a deliberate act, as Quanser's watchdog_clear); otherwise BackendError
+        saying so. Returns notes for the user (e.g. that a latch was cleared)."""
 
     @abstractmethod
     def read_sample(self) -> Sample:
@@ -57,7 +68,8 @@ class Backend(ABC):
 
     @abstractmethod
     def disarm(self) -> None:
-        """0 V on both channels, amplifiers disabled. Must be safe to call at any time."""
+        """0 V on both channels, amplifiers disabled, the rig released; safe to call at
+        any time. BackendError when the rig does not confirm it."""
 
     @abstractmethod
     def status(self) -> BackendStatus:

@@ -1,71 +1,214 @@
 """The Backend on the CAN device protocol (docs/protocol.md), over any python-can bus.
 
-Frames are drained without blocking inside the loop's own thread (no receive thread to
-compete for the GIL); in lockstep the sample answering the last command is waited for.
+A run is a session: OPEN gives it a clean sequence window on the device; every request
+is confirmed by a status frame of this session whose `last_seq` has reached it, so a
+stale status of an earlier run never counts. Every wait sends at most one command per
+control period, whatever the bus echoes. Frames are drained without blocking inside
+the loop's own thread (no receive thread to compete for the GIL); in lockstep the
+sample answering the last command is waited for.
 """
 
 from __future__ import annotations
 
+import contextlib
+import secrets
 import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import can
 
 from heli_hil import protocol as P
-from heli_hil.backend import Backend, BackendError, BackendStatus, Sample
-from heli_hil.bus import BusError, is_own_echo, open_bus
+from heli_hil.backend import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.bus import BusError, open_bus
+from heli_hil.config import Config
 from heli_hil.rig import RigIO
 
+OPEN_TIMEOUT_S = 3.0  # rides out the lease of a session whose service died (1.5 s)
 ARM_TIMEOUT_S = 2.0
-ARM_FEED_S = 0.005  # 0 V commands while arming: well inside any watchdog timeout
+RETRY_S = 0.1  # an unanswered request is sent again this often
 LOCKSTEP_TIMEOUT_S = 2.0
+FOREIGN_LIVE_S = 0.3  # another service's frame this recent: that service is running
+OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show meanwhile
+WATCHDOG_PERIODS = 3  # the device's watchdog must outlast this many control periods
+SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
+
+Status = dict[str, Any]
 
 
 class CanBackend(Backend):
-    def __init__(self, bus_spec: str, rig: RigIO, *, lockstep: bool, heartbeat_timeout_s: float):
-        self.spec, self.rig, self.lockstep = bus_spec, rig, lockstep
-        self.heartbeat_timeout_s = heartbeat_timeout_s
-        self.bus = None
+    def __init__(
+        self,
+        bus_spec: str,
+        rig: RigIO,
+        *,
+        period: float,
+        lockstep: bool,
+        heartbeat_timeout_s: float,
+        silence_s: float,
+    ):
+        self.spec, self.rig, self.period, self.lockstep = bus_spec, rig, period, lockstep
+        self.heartbeat_timeout_s, self.silence_s = heartbeat_timeout_s, silence_s
+        self.max_lag = max(10, round(0.1 / period))  # frames in flight, generously
+        self.bus: can.BusABC | None = None
+        self.session = 0  # this run's session id (offered, then held)
+        self._held = False  # the device took the session
         self._seq = 0
+        self._sent: deque[bytes] = deque(maxlen=SENT_KEPT)
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
         self._enc_t = 0.0
         self._consumed = -1
-        self._status: dict[str, object] = {}
+        self._status: Status = {}
+        self._status_t = -float("inf")
         self._heartbeat_t = -float("inf")
+        self._heartbeats = 0
+        self._device_id: int | None = None
+        self._foreign: tuple[int, float] | None = None  # another service's session, when
+        self._problem: str | None = None  # a session or bus fault seen while draining
+        self._armed = False
         self.rejected_frames = 0
 
+    @classmethod
+    def from_config(cls, bus_spec: str, cfg: Config, *, lockstep: bool) -> CanBackend:
+        """The backend for a run of `cfg` (its period, rig and service limits)."""
+        return cls(
+            bus_spec, cfg.rig.io(), period=cfg.run.period_s, lockstep=lockstep,
+            heartbeat_timeout_s=cfg.service.heartbeat_timeout_s,
+            silence_s=cfg.service.device_silence_s,
+        )  # fmt: skip
+
     # -- frames ----------------------------------------------------------------------
-    def _take(self, msg) -> None:
-        if is_own_echo(msg, P.SERVICE_TX):
+    def _take(self, msg: can.Message) -> None:
+        now = time.monotonic()
+        if not msg.is_error_frame and msg.arbitration_id in P.SERVICE_TX:
+            if bytes(msg.data) not in self._sent:  # not our echo: another service
+                try:
+                    v = P.decode(msg, P.SERVICE_TX)
+                except P.FrameError:
+                    return
+                if int(v["session"]) != self.session:
+                    self._foreign = (int(v["session"]), now)
             return
         try:
             v = P.decode(msg, P.DEVICE_TX)
         except P.FrameError:
             self.rejected_frames += 1
             return
-        now = time.monotonic()
         if msg.arbitration_id == P.ENC:
             self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), int(v["sample_counter"]))
             self._enc_t = now
-        elif msg.arbitration_id == P.STATUS:
-            self._status = v
+            return
+        self._check_device(int(v["device_id"]))
+        if msg.arbitration_id == P.STATUS:
+            self._status, self._status_t = v, now
+            if self._armed:
+                self._check_session(v)
         else:
             self._heartbeat_t = now
+            self._heartbeats += 1
+
+    def _check_device(self, device_id: int) -> None:
+        if self._device_id is None:
+            self._device_id = device_id
+        elif device_id != self._device_id and self._problem is None:
+            self._problem = (
+                f"two devices answer on bus '{self.spec}' (ids {self._device_id} and "
+                f"{device_id}): stop the one that should not be there"
+            )
+
+    def _check_session(self, st: Status) -> None:
+        if self._problem is not None:
+            return
+        if int(st["session"]) != self.session:
+            self._problem = (
+                f"the device no longer serves this session (0x{self.session:04x}; it serves "
+                f"0x{int(st['session']):04x})"
+            )
+        elif (lag := P.seq_lag(self._seq, int(st["last_seq"]))) > self.max_lag:
+            self._problem = (
+                f"the device refuses this session's frames (last accepted seq "
+                f"{int(st['last_seq'])}, {lag} behind)"
+            )
 
     def _drain(self, wait: float = 0.0) -> None:
+        assert self.bus is not None
         msg = self.bus.recv(timeout=wait)
         while msg is not None:
             self._take(msg)
             msg = self.bus.recv(timeout=0.0)
 
-    def _wait_for(self, pred, timeout: float, what: str) -> None:
+    def _check_alive(self) -> None:
+        """BackendError for a problem seen on the bus or a device gone silent."""
+        if self._problem is not None:
+            raise BackendError(self._problem)
+        now = time.monotonic()
+        silent = now - min(self._heartbeat_t, self._status_t)
+        if silent > self.silence_s:
+            raise BackendError(
+                f"the device stopped answering on bus '{self.spec}' (no heartbeat or status "
+                f"for {silent * 1e3:.0f} ms)"
+            )
+
+    def _wait_for(self, pred: Callable[[], bool], timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
         while not pred():
+            if self._problem is not None:
+                raise BackendError(self._problem)
             left = deadline - time.monotonic()
             if left <= 0:
                 raise BackendError(f"{what} on bus '{self.spec}' within {timeout:g} s")
             self._drain(min(left, 0.05))
 
-    def _send(self, frame_id: int, signals: dict[str, object]) -> None:
-        self._seq = (self._seq + 1) % 65536
-        self.bus.send(P.encode(frame_id, {**signals, "seq": self._seq}))
+    def _send(self, frame_id: int, signals: dict[str, object]) -> int:
+        """Send a frame of this session; returns its sequence number (one counter for
+        HELI_CMD and HELI_CTRL)."""
+        assert self.bus is not None
+        self._seq = (self._seq + 1) % P.SEQ_MODULO
+        msg = P.encode(frame_id, {**signals, "seq": self._seq, "session": self.session})
+        self._sent.append(bytes(msg.data))
+        self.bus.send(msg)
+        return self._seq
+
+    def _request(self, req: P.Request) -> int:
+        return self._send(P.CTRL, {"request": int(req)})
+
+    def _exchange(
+        self,
+        req: P.Request,
+        answered: Callable[[Status, int], bool],
+        timeout: float,
+        what: str,
+        *,
+        feed: bool = False,
+        heed_problems: bool = True,
+    ) -> Status:
+        """Send `req` (again every RETRY_S) until a status answers it; with `feed`, also
+        0 V once per control period, as the device's watchdog needs after ENABLE. A
+        problem seen on the bus meanwhile ends the wait, unless `heed_problems` is off
+        (making the rig safe goes on whatever else is wrong)."""
+        now = time.monotonic()
+        deadline, retry, next_cmd = now + timeout, now + RETRY_S, now
+        first = self._request(req)
+        while not (self._status and answered(self._status, first)):
+            if heed_problems and self._problem is not None:
+                raise BackendError(self._problem)
+            now = time.monotonic()
+            if now >= deadline:
+                raise BackendError(f"{what} on bus '{self.spec}' within {timeout:g} s")
+            if feed and now >= next_cmd:
+                self.write((0.0, 0.0))
+                next_cmd = max(next_cmd + self.period, now)
+            if now >= retry:
+                self._request(req)
+                retry += RETRY_S
+            wake = min(deadline, retry, next_cmd if feed else deadline)
+            self._drain(max(0.0, wake - time.monotonic()))
+        return self._status
+
+    def _mine(self, st: Status, seq: int) -> bool:
+        """A status of this session that has seen the frame numbered `seq`."""
+        return int(st["session"]) == self.session and P.seq_reached(int(st["last_seq"]), seq)
 
     # -- Backend ------------------------------------------------------------------------
     def open(self) -> None:
@@ -74,28 +217,93 @@ class CanBackend(Backend):
         except BusError as exc:
             raise BackendError(str(exc)) from None
         self._wait_for(
-            lambda: self._heartbeat_t > 0, self.heartbeat_timeout_s,
+            lambda: self._heartbeats >= OPEN_HEARTBEATS and bool(self._status),
+            self.heartbeat_timeout_s,
             "no heartbeat from the device (is heli-devsim or the rig running?)",
-        )  # fmt: skip
+        )
+        self._check_timing(self._status)
 
-    def arm(self) -> None:
-        self._send(P.CTRL, {"request": int(P.Request.CLEAR)})
-        self._send(P.CTRL, {"request": int(P.Request.ENABLE)})
-        enabled = lambda: bool(self._status.get("enabled"))  # noqa: E731
-        if self.lockstep:  # a command would step the plant: just wait
-            self._wait_for(enabled, ARM_TIMEOUT_S, "device not enabled")
-            self._wait_for(lambda: self._enc is not None, ARM_TIMEOUT_S, "no first sample")
-            return
-        # the watchdog runs from ENABLE: feed it 0 V until the device confirms, so a slow
-        # status path cannot starve it
-        deadline = time.monotonic() + ARM_TIMEOUT_S
-        while not enabled():
-            if time.monotonic() > deadline:
-                raise BackendError(
-                    f"device not enabled on bus '{self.spec}' within {ARM_TIMEOUT_S:g} s"
+    def _check_timing(self, st: Status) -> None:
+        """BackendRefused when the device's mode, period or rates do not fit this run."""
+        period_ms = self.period * 1e3
+        if bool(st["lockstep"]) != self.lockstep:
+            raise BackendRefused(
+                f"the device on bus '{self.spec}' runs in "
+                + ("lockstep: add --lockstep" if st["lockstep"] else "real time: drop --lockstep")
+            )
+        if self.lockstep and int(st["period_us"]) != round(self.period * 1e6):
+            raise BackendRefused(
+                f"the lockstep device steps {int(st['period_us']) / 1e3:g} ms per command but "
+                f"this run's period is {period_ms:g} ms: give heli-devsim and heli-hil the "
+                "same --period"
+            )
+        if not self.lockstep:
+            if int(st["encoder_rate_hz"]) * self.period < 1.0:
+                raise BackendRefused(
+                    f"the device samples its encoders at {int(st['encoder_rate_hz'])} Hz, "
+                    f"slower than this run's {1 / self.period:g} Hz loop"
                 )
-            self.write((0.0, 0.0))
-            self._drain(ARM_FEED_S)
+            if int(st["watchdog_ms"]) < WATCHDOG_PERIODS * period_ms:
+                raise BackendRefused(
+                    f"the device's watchdog ({int(st['watchdog_ms'])} ms) is shorter than "
+                    f"{WATCHDOG_PERIODS} periods of this run ({period_ms:g} ms)"
+                )
+
+    def arm(self, clear_watchdog: bool) -> list[str]:
+        notes: list[str] = []
+        self._open_session()
+        if self._status["watchdog_expired"]:
+            if not clear_watchdog:
+                raise BackendError(
+                    "the device's watchdog is latched (it expired in an earlier run: a "
+                    "service that died or stalled); find out why, then run with "
+                    "--clear-watchdog"
+                )
+            self._exchange(
+                P.Request.CLEAR,
+                lambda st, seq: self._mine(st, seq) and not st["watchdog_expired"],
+                ARM_TIMEOUT_S, "the device did not confirm CLEAR",
+            )  # fmt: skip
+            notes.append("cleared the device's latched watchdog (--clear-watchdog)")
+        self._armed = True  # from here every status is checked against the session
+        self._exchange(
+            P.Request.ENABLE,
+            lambda st, seq: (
+                self._mine(st, seq) and bool(st["enabled"]) and not st["watchdog_expired"]
+            ),
+            ARM_TIMEOUT_S, "the device did not confirm ENABLE",
+            feed=not self.lockstep,  # in lockstep a command would step the plant
+        )  # fmt: skip
+        if self.lockstep:  # the device answers ENABLE with its first sample
+            self._wait_for(lambda: self._enc is not None, ARM_TIMEOUT_S, "no first sample")
+        return notes
+
+    def _open_session(self) -> None:
+        """OPEN until the device takes this run's session; BackendError when another
+        live service holds it."""
+        held = {int(self._status.get("session", 0)), int(self._status.get("open_request", 0))}
+        sid = next(s for s in iter(lambda: secrets.randbelow(65535) + 1, 0) if s not in held)
+        self.session = sid
+
+        def answered(st: Status, _seq: int) -> bool:
+            if int(st["open_request"]) != sid:
+                return False
+            if int(st["session"]) == sid:
+                return True
+            f = self._foreign
+            live = f is not None and time.monotonic() - f[1] < FOREIGN_LIVE_S
+            if f is not None and live and f[0] == int(st["session"]):
+                raise BackendError(
+                    f"the device on bus '{self.spec}' is in use by another service "
+                    f"(session 0x{f[0]:04x}); stop it first"
+                )
+            return False  # a silent holder: its lease runs out, OPEN again
+
+        self._exchange(
+            P.Request.OPEN, answered, OPEN_TIMEOUT_S,
+            "the device did not accept a session (held by a silent service?)",
+        )  # fmt: skip
+        self._held = True
 
     def read_sample(self) -> Sample:
         if self.lockstep:
@@ -105,6 +313,7 @@ class CanBackend(Backend):
             )  # fmt: skip
         else:
             self._drain()
+        self._check_alive()
         if self._enc is None:
             raise BackendError(f"no encoder sample yet on bus '{self.spec}'")
         pc, yc, counter = self._enc
@@ -116,14 +325,30 @@ class CanBackend(Backend):
         self._send(P.CMD, {"pitch_board_v": round(bp, 3), "yaw_board_v": round(by, 3)})
 
     def disarm(self) -> None:
-        if self.bus is None:
-            return
-        self._send(P.CMD, {"pitch_board_v": 0.0, "yaw_board_v": 0.0})
-        self._send(P.CTRL, {"request": int(P.Request.DISABLE)})
-        self._wait_for(
-            lambda: not self._status.get("enabled", True), ARM_TIMEOUT_S,
-            "the device did not confirm 0 V and disabled",
-        )  # fmt: skip
+        if self.bus is None or not self._held:
+            return  # the device never served this run: nothing of it to make safe
+        self._armed = False  # whatever went wrong, still make the device safe
+        if self._status.get("enabled") and not self._status.get("watchdog_expired"):
+            self.write((0.0, 0.0))
+        try:
+            self._exchange(
+                P.Request.DISABLE,
+                lambda st, seq: self._mine(st, seq) and not st["enabled"],
+                ARM_TIMEOUT_S, "the device did not confirm 0 V and disabled",
+                heed_problems=False,
+            )  # fmt: skip
+        finally:
+            self._close_session()
+
+    def _close_session(self) -> None:
+        """CLOSE, so that the next run need not wait out the lease (best effort: the
+        device drops a silent session after its lease anyway)."""
+        with contextlib.suppress(BackendError):
+            self._exchange(
+                P.Request.CLOSE, lambda st, _seq: int(st["session"]) != self.session,
+                4 * RETRY_S, "no answer to CLOSE", heed_problems=False,
+            )  # fmt: skip
+        self._held = False
 
     def status(self) -> BackendStatus:
         s = self._status

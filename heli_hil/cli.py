@@ -1,12 +1,16 @@
-"""`heli-hil`: fly the helicopter with one controller through a backend, safely, with
-telemetry over Zenoh.
+"""`heli-hil`: fly the helicopter with one controller through a backend, safely.
 
     heli-hil --bus vcan0 --controller ipd_mfdc [--reference circle] [--duration 80]
+
+Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
+mistake (command line, config, output path, or a rig that does not match the run;
+nothing was armed), 3 internal error (after the rig was made safe).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 from collections.abc import Sequence
@@ -16,7 +20,7 @@ from controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.can_backend import CanBackend
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import fail
-from heli_hil.csvio import write_columns
+from heli_hil.csvio import OutputFile
 from heli_hil.references import REFERENCE_NAMES, make_reference
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
@@ -26,7 +30,11 @@ PROG = "heli-hil"
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description="\n".join(__doc__.splitlines()[2:]),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--bus", required=True, help="vcan0, can0, udp_multicast[:GROUP], ...")
     p.add_argument("--controller", required=True, help=", ".join(CONTROLLER_NAMES))
     p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
@@ -42,6 +50,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
     p.add_argument("--log", type=Path, help="write the run's time series here (.csv)")
+    p.add_argument(
+        "--clear-watchdog", action="store_true",
+        help="clear a watchdog latched in an earlier run (look at why it expired first)",
+    )  # fmt: skip
     p.add_argument(
         "--wait-for-subscriber", type=float, metavar="S",
         help="before arming, wait up to S s for a telemetry subscriber (e.g. a recorder)",
@@ -75,17 +87,28 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
     j = res.j_iae()
     lines = [
         f"{PROG}: {controller} on {reference}: {res.state.value}"
-        + (f" ({res.fault})" if res.fault else ""),
-        f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"
-        if j is not None
-        else "  J_IAE: -",
-        f"  cycles {t.cycles} at {cfg.run.period_s * 1e3:g} ms; wake-up lateness p50/p99/max "
-        f"{t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f} us; compute "
-        f"p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/{t.compute_us[2]:.0f} us; "
-        f"overruns {t.overruns}, missed cycles {t.missed_cycles}",
+        + (f" ({res.fault})" if res.fault else "")
     ]
+    if t.cycles:  # a run that never flew has no figures to show
+        lines += [
+            f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"
+            if j is not None
+            else "  J_IAE: -",
+            f"  cycles {t.cycles} at {cfg.run.period_s * 1e3:g} ms; wake-up lateness "
+            f"p50/p99/max {t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f}"
+            f" us; compute p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/"
+            f"{t.compute_us[2]:.0f} us; overruns {t.overruns}, missed cycles {t.missed_cycles}",
+        ]
     lines += [f"  note: {n}" for n in res.notes]
     return lines
+
+
+def open_log(path: Path) -> OutputFile:
+    """The --log file, claimed before anything is armed so a bad path flies nothing."""
+    try:
+        return OutputFile(path)
+    except OSError as exc:
+        raise ConfigError(f"--log {path}: cannot write ({exc.strerror or exc})") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -96,31 +119,38 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config, overrides(args))
         controller = make_controller(args.controller, cfg, args.weights)
         reference = make_reference(args.reference, cfg.references)
-        backend = CanBackend(
-            args.bus, cfg.rig.io(), lockstep=args.lockstep,
-            heartbeat_timeout_s=cfg.service.heartbeat_timeout_s,
-        )  # fmt: skip
-        telemetry = (
-            Telemetry(cfg.telemetry, cfg.service.rig) if cfg.telemetry.enabled else NoTelemetry()
-        )
-    except (ConfigError, TelemetryError) as exc:
+        log = open_log(args.log) if args.log is not None else None
+    except ConfigError as exc:
         return fail(PROG, exc)
-    service = Service(
-        cfg, backend, controller, reference, telemetry,
-        duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,
-    )  # fmt: skip
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: service.stop.set())
-    try:
+    with contextlib.ExitStack() as stack:
+        if log is not None:
+            stack.enter_context(log)
+        try:
+            telemetry = (
+                Telemetry(cfg.telemetry, cfg.service.rig)
+                if cfg.telemetry.enabled
+                else NoTelemetry()
+            )
+        except TelemetryError as exc:
+            return fail(PROG, exc)
+        stack.callback(telemetry.close)
+        backend = CanBackend.from_config(args.bus, cfg, lockstep=args.lockstep)
+        stack.callback(backend.close)
+        service = Service(
+            cfg, backend, controller, reference, telemetry,
+            duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,
+            clear_watchdog=args.clear_watchdog,
+        )  # fmt: skip
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: service.stop.set())
         result = service.run()
-    finally:
-        telemetry.close()
-        backend.close()
-    for line in summary_lines(cfg, result, controller.name, reference.name):
-        print(line, flush=True)
-    if args.log is not None:
-        write_columns(args.log, result.log)
-    return 0 if result.fault is None else 1
+        if result.refused:
+            return fail(PROG, RuntimeError(result.fault))
+        for line in summary_lines(cfg, result, controller.name, reference.name):
+            print(line, flush=True)
+        if log is not None and result.timing.cycles:
+            log.write(result.log)
+        return result.exit_code
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from heli_hil.model import HeliParams
-from heli_hil.rig import AmplifierSpec, EncoderSpec, RigIO
+from heli_hil.rig import AMPLIFIER_RATINGS_V, UPM_CABLE_GAINS, AmplifierSpec, EncoderSpec, RigIO
 from heli_hil.units import deg2rad
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -32,11 +32,16 @@ class ConfigError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+MIN_PERIOD_S = 2e-4  # 5 kHz: faster than any loop Python can hold on a normal kernel
+MAX_PERIOD_S = 0.02  # 50 Hz: slower loses the helicopter's pitch dynamics
+WATCHDOG_PERIODS = 3  # the amplifier watchdog must outlast this many control periods
 
 
 class RunConfig(_Strict):
-    period_s: Pos
+    period_s: Annotated[float, Field(ge=MIN_PERIOD_S, le=MAX_PERIOD_S)]
     duration_s: Pos
     substeps: Annotated[int, Field(ge=1, le=1000)]
     seed: int
@@ -59,12 +64,19 @@ class ParamsConfig(_Strict):
         return HeliParams(**self.model_dump())
 
 
+AmplifierModel = Literal[tuple(AMPLIFIER_RATINGS_V)]  # type: ignore[valid-type]
+CableGain = Literal[UPM_CABLE_GAINS]  # type: ignore[valid-type]
+
+
 class AmplifierConfig(_Strict):
-    gain: Pos
-    max_motor_volts: Pos
+    """A named amplifier model (its rating comes from the datasheet table in
+    heli_hil.rig) and the gain cable fitted."""
+
+    model: AmplifierModel
+    gain: CableGain
 
     def to_spec(self) -> AmplifierSpec:
-        return AmplifierSpec(self.gain, self.max_motor_volts)
+        return AmplifierSpec(float(self.gain), AMPLIFIER_RATINGS_V[self.model])
 
 
 class EncoderConfig(_Strict):
@@ -275,19 +287,32 @@ class TimingConfig(_Strict):
 
 class DeviceConfig(_Strict):
     scenario: str
-    encoder_rate_hz: Pos
+    encoder_rate_hz: Annotated[float, Field(ge=1, le=65535)]
     status_rate_hz: Pos
     heartbeat_rate_hz: Pos
-    watchdog_timeout_s: Pos
+    watchdog_timeout_s: Annotated[float, Field(ge=1e-3, le=10)]
+    lockstep_watchdog_s: Annotated[float, Field(ge=1e-3, le=60)]
+    session_lease_s: Pos
+    device_id: Annotated[int, Field(ge=1, le=65535)] | None
     max_substep_s: Pos
     timing: TimingConfig
     faults: list[dict[str, Any]]
     realtime: RealtimeConfig
 
+    @model_validator(mode="after")
+    def _lease_outlasts_watchdogs(self) -> DeviceConfig:
+        if self.session_lease_s <= max(self.watchdog_timeout_s, self.lockstep_watchdog_s):
+            raise ValueError(
+                "session_lease_s must be longer than both watchdogs, so that a session "
+                "whose service died is expired before another may open"
+            )
+        return self
+
 
 class ServiceConfig(_Strict):
     rig: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")]
     heartbeat_timeout_s: Pos
+    device_silence_s: Pos
     stale_periods: Annotated[int, Field(ge=1)]
     counter_stall_periods: Annotated[int, Field(ge=1)]
     slew_rate_v_per_s: Pos | None
@@ -324,11 +349,23 @@ class Config(_Strict):
     def _clamps_within_amplifiers(self) -> Config:
         amp = (self.rig.amplifier.pitch, self.rig.amplifier.yaw)
         for name, limit, a in zip(("pitch", "yaw"), self.safety.max_motor_volts, amp, strict=True):
-            if limit > a.max_motor_volts:
+            rating = a.to_spec().max_motor_volts
+            if limit > rating:
                 raise ValueError(
-                    f"safety.max_motor_volts {name} {limit} V is above the amplifier's "
-                    f"{a.max_motor_volts} V; clamps may be lowered, never raised"
+                    f"safety.max_motor_volts {name} {limit} V is above the {a.model}'s rating "
+                    f"of {rating} V; clamps may be lowered, never raised"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _watchdog_outlasts_periods(self) -> Config:
+        wd, period = self.device.watchdog_timeout_s, self.run.period_s
+        if wd < WATCHDOG_PERIODS * period:
+            raise ValueError(
+                f"run.period_s {period:g} s is too long for the amplifier watchdog "
+                f"(device.watchdog_timeout_s {wd:g} s): the watchdog must outlast "
+                f"{WATCHDOG_PERIODS} periods"
+            )
         return self
 
     def scenario(self, name: str) -> ScenarioConfig:

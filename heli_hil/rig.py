@@ -29,6 +29,16 @@ class EncoderSpec:
         return self.sign * counts * self.rad_per_count
 
 
+# Rated output voltage of each amplifier model heli_hil knows, from its datasheet
+# (../shared/reference/rig-and-stack-facts.md). A config names the model; the rating
+# is never a free number, so no config can drive a motor past its amplifier.
+AMPLIFIER_RATINGS_V: dict[str, float] = {
+    "UPM-24-05": 24.0,  # Quanser UPM, 24 V / 5 A: the 2-DOF helicopter's pitch motor
+    "UPM-15-03": 15.0,  # Quanser UPM, 15 V / 3 A: its yaw motor
+}
+UPM_CABLE_GAINS = (1, 3, 5)  # the gain cables a Quanser UPM takes (board volts to motor volts)
+
+
 @dataclass(frozen=True, slots=True)
 class AmplifierSpec:
     """A Quanser UPM channel: board volts times gain, saturating at +-max motor volts."""

@@ -1,7 +1,8 @@
 """The controller service's loop: read the newest sample, run the controller, clamp,
 write, publish; on absolute deadlines of the monotonic clock, or in lockstep with the
 device. Every path out of the loop (end, signal, fault, exception) commands 0 V and
-disarms the amplifiers before it returns."""
+disarms the amplifiers before it returns, and the run ends SAFE only when the rig
+confirmed it."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
-from heli_hil.backend import Backend, BackendError
+from heli_hil.backend import Backend, BackendError, BackendRefused
 from heli_hil.config import Config
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
@@ -44,6 +45,9 @@ LOG_COLUMNS = (
 )
 
 
+EXIT_SAFE, EXIT_FAULT, EXIT_REFUSED, EXIT_INTERNAL = 0, 1, 2, 3  # docs/service.md
+
+
 @dataclass
 class RunResult:
     """How a run ended, its timing, and its time series (measured angles, rad)."""
@@ -53,6 +57,17 @@ class RunResult:
     timing: TimingSummary
     log: dict[str, np.ndarray]
     notes: list[str] = field(default_factory=list)
+    refused: bool = False  # the rig did not match the run: nothing was armed
+    internal: bool = False  # a bug ended the run (after the rig was made safe)
+
+    @property
+    def exit_code(self) -> int:
+        """0 SAFE, 1 FAULT, 2 refused as a user mistake, 3 internal error."""
+        if self.internal:
+            return EXIT_INTERNAL
+        if self.refused:
+            return EXIT_REFUSED
+        return EXIT_SAFE if self.state is State.SAFE else EXIT_FAULT
 
     def j_iae(self) -> float | None:
         """Eq. (63) on the measured angles, rad (None for a run too short)."""
@@ -73,9 +88,11 @@ class Service:
         *,
         duration: float,
         lockstep: bool,
+        clear_watchdog: bool = False,
     ):
         self.cfg, self.backend, self.ctrl, self.ref = cfg, backend, controller, reference
         self.tel, self.duration, self.lockstep = telemetry, duration, lockstep
+        self.clear_watchdog = clear_watchdog
         self.period = cfg.run.period_s
         s = cfg.service
         self.guard = Guard(
@@ -119,6 +136,7 @@ class Service:
         stats = TimingStats(n_max)
         notes: list[str] = []
         self.cycles = 0
+        refused = internal = False
         try:
             self.backend.open()
             wait = self.cfg.telemetry.wait_for_subscriber_s
@@ -126,18 +144,24 @@ class Service:
                 notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
             if not self.lockstep:
                 notes += make_realtime(self.cfg.service.realtime)
-            self._loop(log, stats)
+            self._loop(log, stats, notes)
+        except BackendRefused as exc:
+            refused = True
+            self.sup.trip(str(exc))
         except (SafetyFault, BackendError) as exc:
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
+            internal = True
             self.sup.trip(f"internal error: {type(exc).__name__}: {exc}")
             traceback.print_exc(file=sys.stderr)
         finally:
             notes += self._make_safe()
         data = {c: log[: self.cycles, i] for i, c in enumerate(LOG_COLUMNS)}
-        return RunResult(self.sup.state, self.sup.fault, stats.summary(), data, notes)
+        return RunResult(
+            self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal
+        )
 
-    def _loop(self, log: np.ndarray, stats: TimingStats) -> None:
+    def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
         period, spin = self.period, self.cfg.service.realtime.spin_s
         backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
         n_max = len(log)
@@ -147,7 +171,7 @@ class Service:
         u = (0.0, 0.0)
         with GcHold() as gc_hold:
             # arm last: the device's watchdog runs from ENABLE to the first command
-            backend.arm()
+            notes += backend.arm(self.clear_watchdog)
             self.sup.go(State.ARMED)
             self.sup.go(State.RUNNING)
             t0 = time.monotonic()
@@ -178,15 +202,15 @@ class Service:
                         "internals": ctrl.internals(),
                     },
                 )  # fmt: skip
+                dev = backend.status()
+                if dev.watchdog_expired or not dev.enabled:
+                    raise SafetyFault(
+                        "device watchdog expired"
+                        if dev.watchdog_expired
+                        else "device amplifiers disabled under the loop"
+                    )
                 if k % status_every == 0:
                     self._status(force=True)
-                    dev = backend.status()
-                    if dev.watchdog_expired or not dev.enabled:
-                        raise SafetyFault(
-                            "device watchdog expired"
-                            if dev.watchdog_expired
-                            else "device amplifiers disabled under the loop"
-                        )
                 if k % timing_every == timing_every - 1:
                     tel.publish("timing", stats.summary(last=timing_every).as_dict())
                     gc_hold.safe_point()
@@ -202,14 +226,17 @@ class Service:
                         k += missed  # stay on the grid: the reference follows the clock
 
     def _make_safe(self) -> list[str]:
-        """0 V, disarm, and the state that says how it ended."""
+        """0 V, disarm, and the state that says how it ended: SAFE only when the rig
+        confirmed 0 V and disabled; an unconfirmed disarm is a FAULT."""
         notes = []
         if self.sup.state is not State.FAULT:
             self.sup.go(State.STOPPING)
         try:
             self.backend.disarm()
         except BackendError as exc:
-            notes.append(f"disarm: {exc}")
+            if self.sup.state is State.FAULT:
+                notes.append(f"disarm unconfirmed: {exc}")
+            self.sup.trip(f"disarm unconfirmed: {exc}")
         finally:
             undo_realtime()
         if self.sup.state is State.STOPPING:

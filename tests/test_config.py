@@ -96,3 +96,29 @@ def test_relative_paths_keep_the_folder_of_the_file_that_wrote_them(tmp_path):
     user.write_text("controllers: {ipd_mfdc: {weights: w/x.yaml}}\n")
     cfg = load_config(user)
     assert cfg.resolve(cfg.controllers.ipd_mfdc.weights) == tmp_path / "w/x.yaml"
+
+
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        # ratings come from the named amplifier model, never from a free number
+        ({"rig": {"amplifier": {"pitch": {"max_motor_volts": 48.0}}}}, "max_motor_volts: Extra"),
+        ({"rig": {"amplifier": {"pitch": {"model": "UPM-48-10"}}}}, "rig.amplifier.pitch.model"),
+        ({"rig": {"amplifier": {"yaw": {"gain": 7}}}}, "rig.amplifier.yaw.gain"),
+        ({"safety": {"max_motor_volts": [48.0, 15.0]}}, "above the UPM-24-05's rating of 24"),
+        ({"safety": {"max_motor_volts": [".inf", 15.0]}}, "finite number"),
+        ({"controllers": {"ipd": {"kp": [".nan", 3.0]}}}, "finite number"),
+        # the period: sane bounds, and well inside the amplifier watchdog
+        ({"run": {"period_s": 0.1}}, "run.period_s: Input should be less than or equal to 0.02"),
+        ({"run": {"period_s": 1e-7}}, "run.period_s: Input should be greater than or equal"),
+        ({"device": {"watchdog_timeout_s": 0.01}}, "watchdog must outlast 3 periods"),
+        ({"device": {"session_lease_s": 0.5}}, "session_lease_s must be longer than both"),
+    ],
+)
+def test_config_holes_against_physics_are_closed(tmp_path, over, message):
+    text = yaml.safe_dump(over).replace("'.inf'", ".inf").replace("'.nan'", ".nan")
+    path = tmp_path / "user.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match="config") as exc:
+        load_config(path)
+    assert message in str(exc.value) and "\n" not in str(exc.value)

@@ -17,6 +17,7 @@ pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at
 
 
 def enable(client: Client) -> None:
+    client.open_session()
     client.request(P.Request.ENABLE)
 
 

@@ -11,11 +11,14 @@ from heli_hil.bus import BusError, parse_spec
 
 
 def test_command_round_trip_and_strict_range():
-    msg = P.encode(P.CMD, {"pitch_board_v": 2.5, "yaw_board_v": -1.25, "seq": 9})
+    v = {"pitch_board_v": 2.5, "yaw_board_v": -1.25, "seq": 9, "session": 0xBEEF}
+    msg = P.encode(P.CMD, v)
     assert not msg.is_fd and len(msg.data) == 8
-    assert P.decode(msg, P.SERVICE_TX) == {"pitch_board_v": 2.5, "yaw_board_v": -1.25, "seq": 9}
+    assert P.decode(msg, P.SERVICE_TX) == v
     with pytest.raises(Exception, match="pitch_board_v"):
-        P.encode(P.CMD, {"pitch_board_v": 12.0, "yaw_board_v": 0.0, "seq": 1})
+        P.encode(P.CMD, {**v, "pitch_board_v": 12.0})
+    with pytest.raises(Exception, match="session"):  # 0 is no session: never sent
+        P.encode(P.CMD, {**v, "session": 0})
 
 
 def test_encoder_frame_is_fd_with_32_bit_counts():
@@ -53,6 +56,13 @@ def test_sequence_tracker_moves_forward_across_the_wrap():
     assert not s.accept(1)  # repeated
     assert not s.accept(65535)  # stale
     assert s.accept(100)  # a gap forward is fine (a lost frame)
+    s.restart(7)  # a session OPEN: a fresh window after its own number
+    assert not s.accept(7) and s.accept(8)
+
+
+def test_sequence_reached_and_lag_across_the_wrap():
+    assert P.seq_reached(3, 65534) and P.seq_reached(5, 5) and not P.seq_reached(65534, 3)
+    assert P.seq_lag(3, 65534) == 5 and P.seq_lag(65534, 3) == 0
 
 
 @given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=64))
@@ -81,8 +91,20 @@ def test_random_campaign_is_seeded():
     def schedule(seed):
         f = FaultSet()
         f.add(CampaignFault(target="campaign", kind="random", seed=seed, for_s=60.0), 0.0)
-        return [(a.spec.target, a.spec.kind, a.start) for a in f._faults]
+        seen = [(d["target"], d["kind"]) for k in range(6000) for d in f.describe(k * 0.01)]
+        return seen
 
     assert schedule(4) == schedule(4)
     assert schedule(4) != schedule(5)
-    assert len(schedule(4)) > 5
+    assert len(set(schedule(4))) > 5
+
+
+def test_endless_campaign_is_drawn_as_it_goes():
+    """Without for_s a campaign runs for ever: the device holds only the faults near
+    its clock, not an hour of them (which overloaded the simulator's loop)."""
+    f = FaultSet()
+    f.add(CampaignFault(target="campaign", kind="random", seed=1, mean_interval_s=0.05), 0.0)
+    for k in range(20000):  # 1000 s of device time
+        f.any_live(k * 0.05)
+    assert len(f._faults) < 100
+    assert f.describe(1000.0) == f.describe(1000.0)  # and it still goes on

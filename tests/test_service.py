@@ -7,7 +7,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,7 @@ from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
-from tests.harness import fresh_bus_spec
+from tests.harness import fresh_bus_spec, hil, wait_until
 from tools.mfdc_data import DataError, load_training_data
 from tools.recording import read_stream
 from tools.simulate import simulate
@@ -31,7 +30,6 @@ from tools.simulate import simulate
 # the way out), but no mlockall of the whole test process
 IN_PROCESS = {"service": {"realtime": {"mlockall": False}}}
 pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
-WAIT_S = 30.0  # generous bound for conditions to appear on a loaded 2-core machine
 
 
 def free_port():
@@ -44,21 +42,6 @@ def offline_jiae(controller, seconds):
     run = simulate(load_config(), controller, "circle", "uncertain", duration=seconds)
     d = run.data
     return j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
-
-
-def hil(bus, *args, **kw):
-    cmd = [sys.executable, "-m", "heli_hil", "--bus", bus, *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
-
-
-def wait_until(pred, what):
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        value = pred()
-        if value:
-            return value
-        time.sleep(0.02)
-    raise TimeoutError(what)
 
 
 def jiae_of_log(path):
@@ -195,7 +178,7 @@ class NaNAfter(Controller):
 
 def in_process(dev, controller, overrides=None, seconds=5.0):
     cfg = load_config(overrides=merge(IN_PROCESS, overrides or {}))
-    backend = CanBackend(dev.bus, cfg.rig.io(), lockstep=False, heartbeat_timeout_s=5.0)
+    backend = CanBackend.from_config(dev.bus, cfg, lockstep=False)
     svc = Service(cfg, backend, controller, make_reference("circle", cfg.references),
                   NoTelemetry(), duration=seconds, lockstep=False)  # fmt: skip
     try:
@@ -212,7 +195,6 @@ def assert_device_safe_after_clear(dev):
         st = wait_until(lambda: (s := dev.ask("status")) and s["watchdog_expired"] and s, "no trip")
     except TimeoutError:
         s = dev.ask("status")
-        s.pop("commands")
         raise TimeoutError(f"no trip: {s}") from None
     assert st["motor_v"] == [0.0, 0.0]
 
@@ -271,6 +253,8 @@ def test_clamps_bound_every_applied_voltage(device):
         (["--controller", "ipd", "--reference", "nope.csv"], "reference nope.csv"),
         (["--controller", "ipd", "--duration", "-1"], "--duration must be positive"),
         (["--controller", "ipd", "--rig", "a/b"], "service.rig"),
+        (["--controller", "ipd", "--period", "0.1"], "run.period_s"),
+        (["--controller", "ipd", "--log", "/nonexistent/run.csv"], "--log /nonexistent/run.csv"),
     ],
 )
 def test_bad_cli_input_is_one_line(args, message):
@@ -286,6 +270,7 @@ def test_bad_cli_input_is_one_line(args, message):
         (["record", "--out", "x.txt"], "recordings are MCAP files"),
         (["plot", "missing.mcap", "--out", "o"], "missing.mcap: cannot read"),
         (["echo", "--every", "0"], "--every must be at least 1"),
+        (["record", "--out", "/nonexistent/r.mcap"], "--out /nonexistent/r.mcap: cannot write"),
     ],
 )
 def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
@@ -293,3 +278,18 @@ def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.device_args("--lockstep")
+def test_a_refused_run_flies_nothing_and_keeps_the_old_log(device, tmp_path):
+    """A run the device refuses (here: lockstep device, real-time service) leaves an
+    existing --log file as it was, and the device never saw a session."""
+    dev, _ = device
+    log = tmp_path / "earlier.csv"
+    log.write_text("t,theta\n0,1\n")
+    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--log", str(log))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "runs in lockstep" in err and out == ""
+    assert log.read_text() == "t,theta\n0,1\n"
+    st = dev.ask("status")
+    assert st["session"] == 0 and st["rx_count"] == 0

@@ -36,6 +36,7 @@ def lockstep(tmp: Path, steps: int) -> tuple[float, np.ndarray]:
     dev = DeviceProcess(spec, tmp, "--lockstep", "--scenario", "uncertain")
     client = Client(spec)
     try:
+        client.open_session()
         client.request(P.Request.ENABLE)
         client.frames(P.ENC, 1)
         rtt = np.empty(steps)
@@ -56,6 +57,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
     dev = DeviceProcess(spec, tmp, "--scenario", "uncertain", config=config)
     client = Client(spec)
     try:
+        client.open_session()
         client.request(P.Request.ENABLE)
         arrivals: list[tuple[float, int]] = []  # (monotonic arrival, device time us)
         sent: dict[int, float] = {}
@@ -70,7 +72,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
             msg = client.bus.recv(timeout=max(0.0, next_cmd - time.monotonic()))
             if msg is not None and msg.arbitration_id == P.ENC and not msg.is_error_frame:
                 arrivals.append((time.monotonic(), P.decode(msg, P.DEVICE_TX)["device_time_us"]))
-        st = dev.ask("status")
+        commands = dev.ask("commands")["commands"]
     finally:
         client.close()
         dev.stop()
@@ -78,7 +80,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
     t_dev = np.array([d for _, d in arrivals]) * 1e-6
     periods = np.diff(t_arr[len(t_arr) // 10 :]) * 1e6
     latency = []
-    for seq, t_applied in st["commands"]:
+    for seq, t_applied in commands:
         if seq not in sent:
             continue
         j = np.searchsorted(t_dev, t_applied)  # first sample taken after the command applied

@@ -3,8 +3,11 @@ what tests and benchmarks use to drive a device over a real bus (docs/protocol.m
 
 from __future__ import annotations
 
+import ctypes
 import itertools
+import secrets
 import select
+import signal
 import subprocess
 import sys
 import time
@@ -18,7 +21,15 @@ from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo, open_bus
 
 READY_TIMEOUT_S = 20.0  # generous: a cold interpreter start on a loaded 2-core machine
+PR_SET_PDEATHSIG = 1
 _groups = itertools.count(10)
+
+
+def die_with_parent() -> None:
+    """In a child before exec: the kernel sends it SIGTERM when its parent dies, so a
+    device simulator never outlives the tool or test that started it (even after a
+    SIGKILL of the parent)."""
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 def fresh_bus_spec() -> str:
@@ -37,8 +48,9 @@ class DeviceProcess:
         if config is not None:
             cmd += ["--config", str(config)]
         self.proc = subprocess.Popen(
-            [*cmd, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
+            [*cmd, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            preexec_fn=die_with_parent,
+        )  # fmt: skip
         self._wait_ready()
 
     def _wait_ready(self) -> None:
@@ -77,11 +89,13 @@ class DeviceProcess:
 
 
 class Client:
-    """The service's side of the protocol, stripped to what tests need."""
+    """The service's side of the protocol, stripped to what tests need: an independent
+    client written from docs/protocol.md (it shares only the DBC codec)."""
 
     def __init__(self, bus_spec: str):
         self.bus: can.BusABC = open_bus(bus_spec)
         self.seq = 0
+        self.session = secrets.randbelow(65535) + 1
 
     def close(self) -> None:
         self.bus.shutdown()
@@ -91,7 +105,16 @@ class Client:
         return self.seq
 
     def request(self, req: P.Request) -> None:
-        self.bus.send(P.encode(P.CTRL, {"request": int(req), "seq": self._next_seq()}))
+        self.bus.send(
+            P.encode(
+                P.CTRL, {"request": int(req), "seq": self._next_seq(), "session": self.session}
+            )
+        )
+
+    def open_session(self, timeout: float = 10.0) -> dict[str, Any]:
+        """OPEN this client's session; returns the status that confirms it."""
+        self.request(P.Request.OPEN)
+        return self.status_where(lambda s: s["session"] == self.session, timeout)
 
     def command(self, pitch_board_v: float, yaw_board_v: float) -> None:
         self.bus.send(
@@ -101,6 +124,7 @@ class Client:
                     "pitch_board_v": pitch_board_v,
                     "yaw_board_v": yaw_board_v,
                     "seq": self._next_seq(),
+                    "session": self.session,
                 },
             )
         )

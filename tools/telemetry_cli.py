@@ -103,8 +103,17 @@ def cmd_echo(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     if args.out.suffix != ".mcap":
         raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
-    cfg, session = _session(args)
+    cfg = load_config(args.config)
     rig = args.rig or cfg.service.rig
+    try:  # before any subscription: a path that cannot be written records nothing
+        recorder = Recorder(args.out, rig)
+    except OSError as exc:
+        raise ConfigError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
+    try:
+        cfg, session = _session(args)
+    except Exception:
+        recorder.close()
+        raise
     q: collections.deque[tuple[str, bytes, int]] = collections.deque()
     alive = {"seen": False, "gone": False}
 
@@ -122,7 +131,6 @@ def cmd_record(args: argparse.Namespace) -> int:
         for s in STREAMS
     ]
     token_sub = session.liveliness().declare_subscriber(key(rig, "alive"), on_token, history=True)
-    recorder = Recorder(args.out, rig)
     stop = _stop_on_signals()
     t_end = None if args.duration is None else time.monotonic() + args.duration
     print(f"{PROG}: recording heli/{rig}/ to {args.out}", flush=True)

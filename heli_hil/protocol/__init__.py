@@ -7,6 +7,7 @@ from heli_hil.protocol.codec import (
     DEVICE_TX,
     ENC,
     HEARTBEAT,
+    SEQ_MODULO,
     SERVICE_TX,
     STATUS,
     FrameError,
@@ -14,6 +15,8 @@ from heli_hil.protocol.codec import (
     SeqTracker,
     decode,
     encode,
+    seq_lag,
+    seq_reached,
 )
 
 __all__ = [
@@ -22,6 +25,7 @@ __all__ = [
     "DEVICE_TX",
     "ENC",
     "HEARTBEAT",
+    "SEQ_MODULO",
     "SERVICE_TX",
     "STATUS",
     "FrameError",
@@ -29,4 +33,6 @@ __all__ = [
     "SeqTracker",
     "decode",
     "encode",
+    "seq_lag",
+    "seq_reached",
 ]

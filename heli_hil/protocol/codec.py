@@ -34,6 +34,8 @@ class Request(IntEnum):
     ENABLE = 2
     DISABLE = 3
     ZERO_ENCODERS = 4
+    OPEN = 5
+    CLOSE = 6
 
 
 class FrameError(ValueError):
@@ -72,15 +74,27 @@ def decode(msg: can.Message, accept: frozenset[int]) -> dict[str, Any]:
     return values
 
 
+def seq_reached(seq: int, target: int) -> bool:
+    """True when the rolling counter `seq` is at or past `target` (modulo 2^16)."""
+    return (seq - target) % SEQ_MODULO < SEQ_MODULO // 2
+
+
+def seq_lag(ahead: int, behind: int) -> int:
+    """How many counts `behind` trails `ahead` (modulo 2^16; 0 when it does not)."""
+    d = (ahead - behind) % SEQ_MODULO
+    return d if d < SEQ_MODULO // 2 else 0
+
+
 class SeqTracker:
     """Accepts a 16-bit rolling counter only when it moves forward (by less than half
-    the modulo); stale and repeated values are refused."""
+    the modulo); stale and repeated values are refused. A session OPEN restarts it."""
 
     def __init__(self) -> None:
         self.last: int | None = None
 
-    def reset(self) -> None:
-        self.last = None
+    def restart(self, seq: int | None) -> None:
+        """A fresh window: the next accepted value is anything after `seq`."""
+        self.last = seq
 
     def accept(self, seq: int) -> bool:
         if self.last is not None and not 0 < (seq - self.last) % SEQ_MODULO < SEQ_MODULO // 2:

@@ -1,0 +1,209 @@
+"""Session integrity over a real bus: one heli-devsim process, many heli-hil runs, each
+ending in its documented state and exit code (docs/service.md), arming paced at one
+command per period, two devices and mismatched timing refused."""
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_hil import protocol as P
+from tests.harness import DeviceProcess, hil, wait_until
+
+pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
+TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
+RUN = ("--controller", "ipd", "--no-telemetry", "--config", TOLERANT)
+
+
+def flying(dev):
+    """The device serves a session, enabled, and has taken commands from it."""
+    st = dev.ask("status")
+    return st["session"] != 0 and st["enabled"] and st["rx_count"] > 50
+
+
+def finish(proc, timeout=60):
+    out, err = proc.communicate(timeout=timeout)
+    assert not Path(f"/proc/{proc.pid}").exists()  # reaped: no orphan of this run
+    return proc.returncode, out, err
+
+
+def assert_device_safe(dev):
+    st = dev.ask("status")
+    assert not st["enabled"] and st["motor_v"] == [0.0, 0.0], st
+    return st
+
+
+def first_line(text):
+    return text.strip().splitlines()[0] if text.strip() else ""
+
+
+def children_of(pid):
+    """PIDs whose parent is `pid` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+@pytest.mark.device_args("--config", TOLERANT)
+def test_ten_runs_against_one_device_each_end_as_documented(device):
+    """Issue 8's lifecycle bar: normal end, SIGINT, SIGTERM, a concurrent second service,
+    SIGKILL, the latched watchdog without and with --clear-watchdog, an injected fault,
+    and runs after them that arm and fly."""
+    dev, _ = device
+    before = set(children_of(os.getpid()))
+    seen = []
+
+    def run(*extra, duration="2"):
+        code, out, err = finish(hil(dev.bus, *RUN, "--duration", duration, *extra))
+        seen.append((extra, code, first_line(out) or first_line(err)))
+        return code, out, err
+
+    def signalled(sig):
+        proc = hil(dev.bus, *RUN, "--duration", "60")
+        wait_until(lambda: flying(dev), "service never got going")
+        proc.send_signal(sig)
+        return finish(proc)
+
+    # 1 a normal end
+    code, out, _ = run()
+    assert code == 0 and ": SAFE" in out
+    assert_device_safe(dev)
+    # 2, 3 SIGINT and SIGTERM
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        code, out, err = signalled(sig)
+        assert code == 0 and ": SAFE" in out, err
+        assert_device_safe(dev)
+    # 4 a second service while one flies: refused, and the first flies on to SAFE
+    first = hil(dev.bus, *RUN, "--duration", "6")
+    wait_until(lambda: flying(dev), "service never got going")
+    code, out, _ = run()
+    assert code == 1 and "in use by another service" in out
+    code, out, err = finish(first)
+    assert code == 0 and ": SAFE" in out, err
+    # 5 SIGKILL: the device's watchdog zeroes the outputs and latches
+    proc = hil(dev.bus, *RUN, "--duration", "60")
+    wait_until(lambda: flying(dev), "service never got going")
+    proc.kill()
+    finish(proc)
+    st = wait_until(lambda: (s := dev.ask("status"))["watchdog_expired"] and s, "no trip")
+    assert st["motor_v"] == [0.0, 0.0]
+    # 6 the latch is reported, not cleared: nothing is armed
+    code, out, _ = run()
+    assert code == 1 and "watchdog is latched" in out and "--clear-watchdog" in out
+    assert "cycles" not in out
+    st = dev.ask("status")
+    assert st["watchdog_expired"] and not st["enabled"] and st["session"] == 0
+    # 7 cleared on request, said so, and flown
+    code, out, _ = run("--clear-watchdog")
+    assert code == 0 and ": SAFE" in out and "cleared the device's latched watchdog" in out
+    # 8 an injected fault: every frame lost for 0.8 s from 1 s into the run
+    gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.0, "for_s": 0.8}
+    proc = hil(dev.bus, *RUN, "--duration", "60")
+    wait_until(lambda: flying(dev), "service never got going")
+    assert dev.ask("fault", fault=gap)["ok"]
+    code, out, _ = finish(proc)
+    assert code == 1 and ": FAULT" in out
+    assert_device_safe(dev)
+    # 9, 10 after it: the latch (its watchdog saw the gap too) cleared, then a plain run
+    code, out, _ = run("--clear-watchdog")
+    assert code == 0 and ": SAFE" in out
+    code, out, _ = run()
+    assert code == 0 and ": SAFE" in out
+    assert_device_safe(dev)
+    assert set(children_of(os.getpid())) == before  # only the device is left
+    assert len(seen) == 6
+
+
+@pytest.mark.device_args("--config", TOLERANT)
+def test_arming_sends_at_most_one_command_per_period(device):
+    """udp_multicast echoes every frame back to its sender: the old arm loop answered
+    each echo with another 0 V command (thousands per second)."""
+    dev, client = device
+    proc = hil(dev.bus, *RUN, "--duration", "1")
+    stamps, ctrl = [], 0
+    while proc.poll() is None:  # the device's own frames keep coming: stop with the run
+        msg = client.bus.recv(timeout=0.2)
+        if msg is None or msg.is_error_frame:
+            continue
+        if msg.arbitration_id == P.CMD:
+            stamps.append(msg.timestamp)
+        elif msg.arbitration_id == P.CTRL:
+            ctrl += 1
+    code, out, err = finish(proc)
+    assert code == 0, out + err
+    t = np.array(stamps)
+    assert len(t) > 150  # it flew: 1 s at 5 ms, plus arming
+    window = 0.05  # 10 periods: never more than 10 commands (+1 for where it starts)
+    counts = np.searchsorted(t, t + window) - np.arange(len(t))
+    assert counts.max() <= 11, counts.max()
+    assert ctrl <= 20  # OPEN, ENABLE, DISABLE, CLOSE and their few retries
+
+
+def test_two_devices_on_one_bus_are_a_fault(device, tmp_path):
+    dev, _ = device
+    (tmp_path / "second").mkdir()
+    other = DeviceProcess(dev.bus, tmp_path / "second")
+    try:
+        code, out, _ = finish(hil(dev.bus, *RUN, "--duration", "2"))
+    finally:
+        other.stop()
+    assert code == 1 and "two devices answer" in out
+    assert not dev.ask("status")["enabled"]
+
+
+@pytest.mark.device_args("--lockstep")
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ("--lockstep", "--period", "0.002"),
+            "steps 5 ms per command but this run's period is 2 ms",
+        ),
+        ((), "runs in lockstep: add --lockstep"),
+    ],
+)
+def test_mismatched_timing_is_refused_in_one_line(device, args, message):
+    dev, _ = device
+    code, out, err = finish(hil(dev.bus, *RUN, "--duration", "1", *args))
+    assert code == 2 and out == ""
+    assert message in err and len(err.strip().splitlines()) == 1
+    st = dev.ask("status")
+    assert st["session"] == 0 and st["rx_count"] == 0  # nothing was sent to it
+
+
+@pytest.mark.device_args("--lockstep")
+def test_lockstep_watchdog_runs_on_the_host_clock(device):
+    """In lockstep device time stands still without commands: a killed service must
+    still be caught, by a watchdog on the host clock (device.lockstep_watchdog_s)."""
+    dev, _ = device
+    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--lockstep", "--duration", "600")
+    wait_until(lambda: flying(dev), "service never got going")
+    proc.kill()
+    finish(proc)
+    st = wait_until(lambda: (s := dev.ask("status"))["watchdog_expired"] and s, "no trip")
+    assert st["motor_v"] == [0.0, 0.0]
+    assert 1.0 <= st["trip_latency_s"] < 1.5  # host seconds; 0.5 s margin for scheduling
+
+
+def test_killed_demo_takes_its_device_with_it(netns):
+    """heli-demo's heli-devsim dies with its parent (PR_SET_PDEATHSIG), even on SIGKILL."""
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "tools.demo", "--duration", "60", "--no-telemetry"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert "starting heli-devsim" in demo.stdout.readline()
+    kids = wait_until(lambda: children_of(demo.pid), "the demo started no device")
+    demo.kill()
+    demo.communicate(timeout=30)
+    wait_until(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), "orphaned device")
