@@ -140,21 +140,38 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
     sched_fifo_priority: 70     # below the service's 80; 0 to not ask
     cpu: null
     mlockall: false
+    hold_cpu_latency: true      # /dev/cpu_dma_latency held at 0 while running (docs/service.md)
     spin_s: 0.0
 
 service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   rig: sim               # name in telemetry keys heli/<rig>/...
   heartbeat_timeout_s: 2.0      # refuse to start without the device's heartbeat
   device_silence_s: 0.5         # fault when the device's status or heartbeat stops this long
-  stale_periods: 3       # fault when the newest sample is older than this many periods
-  counter_stall_periods: 3      # ... or its sample counter has not moved for this many
+  stale_limit_s: 0.04    # hold the last sample while younger (from when the device took it); fault past it
   slew_rate_v_per_s: null       # optional limit on dV/dt per channel
   overrun_policy: skip   # skip: drop missed cycles, stay on the grid; fault: stop safely
   realtime:
     sched_fifo_priority: 80     # used when permitted; 0 to not ask
     cpu: null                   # pin the loop to this CPU, when permitted
     mlockall: true
+    hold_cpu_latency: true      # /dev/cpu_dma_latency held at 0 while flying, when permitted
     spin_s: 0.0002              # busy-wait the last part of each sleep (lateness vs CPU)
+
+supervision:             # health checks below every controller (docs/faults.md); each fault ends in FAULT, 0 V, disarmed
+  pitch_range: true
+  pitch_margin_deg: 3.0  # pitch outside the stops by more than this: a sensor fault
+  jump: true
+  max_rate_deg_s: [400.0, 400.0]   # fastest the arm can move (pitch, yaw), far above any flight (~60 deg/s)
+  jump_margin_deg: 2.0   # plus this per sample (noise, quantisation): healthy flights jump < 0.9 deg
+  frozen: true
+  frozen_s: [0.2, 0.3]   # a channel exactly constant this long (pitch, yaw) ...
+  frozen_volts: [3.0, 12.0]   # ... while its own volts swing this much (off the rest stop); healthy: < 1 V / 9.7 V
+  actuator: true
+  actuator_tolerance_v: 0.25       # reported applied volts vs commanded: this ...
+  actuator_tolerance_rel: 0.02     # ... plus 2 % of the command (the wire resolves 10 mV)
+  saturated_still: true
+  saturated_s: 0.5       # at the clamp this long (healthy flights: 35 ms at most) ...
+  still_deg: 0.5         # ... having moved less than this the way it is pushed
 
 telemetry:               # Zenoh (docs/telemetry.md)
   enabled: true

@@ -215,8 +215,9 @@ class Runner:
         heapq.heappush(self._tx, (at + (d.delay_s if d else 0.0), next(self._n), msg))
 
     def _receive(self, msg: can.Message, now: float) -> bool:
-        """Apply rx bus faults, then hand the frame to the device; True for a command."""
-        if (d := self.dev.faults.bus("delay", now)) is not None:
+        """Apply rx bus faults, then hand the frame to the device; True for a command.
+        A delay needs a clock that runs: in lockstep (stepped time) it does nothing."""
+        if not self.dev.lockstep and (d := self.dev.faults.bus("delay", now)) is not None:
             heapq.heappush(self._rx, (now + d.delay_s, next(self._n), msg))
             return False
         stepped = False

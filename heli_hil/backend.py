@@ -21,7 +21,8 @@ class BackendRefused(BackendError):
 
 @dataclass(frozen=True, slots=True)
 class Sample:
-    """The newest encoder sample: angles in rad, its counter, and its age in s."""
+    """The newest encoder sample: angles in rad, its counter, and its age in s (from
+    when the rig took it, on the host clock)."""
 
     angles: tuple[float, float]
     counter: int
@@ -30,8 +31,12 @@ class Sample:
 
 @dataclass
 class BackendStatus:
-    """What the rig reports about itself."""
+    """What the rig reports about itself. `serial` grows with every new report;
+    `commanded_volts` are the motor volts of the command that report reflects (None
+    when the rig cannot say), to hold `motor_volts` against."""
 
+    serial: int = 0
+    commanded_volts: tuple[float, float] | None = None
     enabled: bool = False
     watchdog_expired: bool = False
     saturated: tuple[bool, bool] = (False, False)

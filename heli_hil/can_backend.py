@@ -34,7 +34,38 @@ OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show 
 WATCHDOG_PERIODS = 3  # the device's watchdog must outlast this many control periods
 SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
 
+CLOCK_SLACK_PPM = 200.0  # device clock drift the mapping follows either way
+U32 = 1 << 32
+
 Status = dict[str, Any]
+
+
+class DeviceClockMap:
+    """The device's sample clock (`device_time_us`, wrapping at 2^32 us) mapped onto the
+    host's monotonic clock: offset = the smallest (arrival - device time) seen, its
+    floor rising by CLOCK_SLACK_PPM so that drift either way is followed. A sample's
+    host time is then when the device took it (plus the fastest transit seen), so its
+    age includes bus delay and the service's own stalls."""
+
+    def __init__(self) -> None:
+        self._offset: float | None = None
+        self._last_arrival = 0.0
+        self._last_us: int | None = None
+        self._wraps = 0
+
+    def host_time(self, device_us: int, arrival: float) -> float:
+        if self._last_us is not None and device_us < self._last_us - U32 // 2:
+            self._wraps += 1
+        self._last_us = device_us
+        dev_t = (self._wraps * U32 + device_us) * 1e-6
+        candidate = arrival - dev_t
+        if self._offset is None:
+            self._offset = candidate
+        else:
+            rise = (arrival - self._last_arrival) * CLOCK_SLACK_PPM * 1e-6
+            self._offset = min(self._offset + rise, candidate)
+        self._last_arrival = arrival
+        return dev_t + self._offset
 
 
 class CanBackend(Backend):
@@ -57,10 +88,13 @@ class CanBackend(Backend):
         self._seq = 0
         self._sent: deque[bytes] = deque(maxlen=SENT_KEPT)
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
-        self._enc_t = 0.0
+        self._enc_t = 0.0  # host time the newest sample was taken (lockstep: arrived)
+        self._clock = DeviceClockMap()
         self._consumed = -1
         self._status: Status = {}
         self._status_t = -float("inf")
+        self._status_serial = 0
+        self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * SENT_KEPT
         self._heartbeat_t = -float("inf")
         self._heartbeats = 0
         self._device_id: int | None = None
@@ -96,12 +130,17 @@ class CanBackend(Backend):
             self.rejected_frames += 1
             return
         if msg.arbitration_id == P.ENC:
-            self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), int(v["sample_counter"]))
-            self._enc_t = now
+            counter = int(v["sample_counter"])
+            taken = self._clock.host_time(int(v["device_time_us"]), now)
+            if self._enc is not None and not 0 < (counter - self._enc[2]) % U32 < U32 // 2:
+                return  # a duplicate or a sample older than the newest: not newer news
+            self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), counter)
+            self._enc_t = now if self.lockstep else taken
             return
         self._check_device(int(v["device_id"]))
         if msg.arbitration_id == P.STATUS:
             self._status, self._status_t = v, now
+            self._status_serial += 1
             if self._armed:
                 self._check_session(v)
         else:
@@ -318,11 +357,13 @@ class CanBackend(Backend):
             raise BackendError(f"no encoder sample yet on bus '{self.spec}'")
         pc, yc, counter = self._enc
         self._consumed = counter
-        return Sample(self.rig.angles(pc, yc), counter, time.monotonic() - self._enc_t)
+        age = max(0.0, time.monotonic() - self._enc_t)
+        return Sample(self.rig.angles(pc, yc), counter, age)
 
     def write(self, motor_volts: tuple[float, float]) -> None:
         bp, by = self.rig.board_volts(motor_volts)
-        self._send(P.CMD, {"pitch_board_v": round(bp, 3), "yaw_board_v": round(by, 3)})
+        seq = self._send(P.CMD, {"pitch_board_v": round(bp, 3), "yaw_board_v": round(by, 3)})
+        self._commanded[seq % SENT_KEPT] = (seq, motor_volts)
 
     def disarm(self) -> None:
         if self.bus is None or not self._held:
@@ -352,7 +393,11 @@ class CanBackend(Backend):
 
     def status(self) -> BackendStatus:
         s = self._status
+        last = int(s.get("last_seq", -1))
+        sent = self._commanded[last % SENT_KEPT]
         return BackendStatus(
+            serial=self._status_serial,
+            commanded_volts=sent[1] if sent is not None and sent[0] == last else None,
             enabled=bool(s.get("enabled")),
             watchdog_expired=bool(s.get("watchdog_expired")),
             saturated=(bool(s.get("pitch_saturated")), bool(s.get("yaw_saturated"))),

@@ -274,6 +274,7 @@ class RealtimeConfig(_Strict):
     sched_fifo_priority: Annotated[int, Field(ge=0, le=99)]
     cpu: Annotated[int, Field(ge=0)] | None
     mlockall: bool
+    hold_cpu_latency: bool
     spin_s: NonNeg
 
 
@@ -313,11 +314,29 @@ class ServiceConfig(_Strict):
     rig: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")]
     heartbeat_timeout_s: Pos
     device_silence_s: Pos
-    stale_periods: Annotated[int, Field(ge=1)]
-    counter_stall_periods: Annotated[int, Field(ge=1)]
+    stale_limit_s: Annotated[float, Field(ge=1e-3, le=1.0)]
     slew_rate_v_per_s: Pos | None
     overrun_policy: Literal["skip", "fault"]
     realtime: RealtimeConfig
+
+
+class SupervisionConfig(_Strict):
+    """The health checks of heli_hil.supervision (docs/faults.md)."""
+
+    pitch_range: bool
+    pitch_margin_deg: NonNeg
+    jump: bool
+    max_rate_deg_s: PosPair
+    jump_margin_deg: NonNeg
+    frozen: bool
+    frozen_s: PosPair
+    frozen_volts: PosPair
+    actuator: bool
+    actuator_tolerance_v: NonNeg
+    actuator_tolerance_rel: NonNeg
+    saturated_still: bool
+    saturated_s: Pos
+    still_deg: Pos
 
 
 class TelemetryConfig(_Strict):
@@ -342,6 +361,7 @@ class Config(_Strict):
     mfdc: MfdcConfig
     device: DeviceConfig
     service: ServiceConfig
+    supervision: SupervisionConfig
     telemetry: TelemetryConfig
     source_dir: Path = CONFIG_DIR
 

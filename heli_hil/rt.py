@@ -7,6 +7,7 @@ import contextlib
 import ctypes
 import gc
 import os
+import struct
 import time
 from dataclasses import dataclass
 
@@ -15,12 +16,49 @@ import numpy as np
 from heli_hil.config import RealtimeConfig
 
 MCL_CURRENT = 1  # not MCL_FUTURE: it makes every later mapping fault in at once (docs)
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+
+
+class _LatencyHold:
+    """Holds the PM QoS CPU latency request at 0 us while open (as cyclictest does): no
+    vCPU enters a deep idle state, so a sleeping loop's timer is not woken late (on this
+    VM's haltpoll idle driver an idle vCPU woke timers 15+ ms late). Released on close
+    or when the process ends."""
+
+    def __init__(self) -> None:
+        self._fd: int | None = None
+
+    def hold(self) -> str | None:
+        """Start holding; the reason in one line when not permitted."""
+        if self._fd is not None:
+            return None
+        try:
+            fd = os.open(CPU_DMA_LATENCY, os.O_WRONLY)
+        except OSError as exc:
+            return f"{CPU_DMA_LATENCY} not held at 0 ({exc.strerror}); idle CPUs may wake late"
+        try:
+            os.write(fd, struct.pack("i", 0))
+        except OSError as exc:
+            os.close(fd)
+            return f"{CPU_DMA_LATENCY} not held at 0 ({exc.strerror}); idle CPUs may wake late"
+        self._fd = fd
+        return None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+LATENCY = _LatencyHold()
 
 
 def make_realtime(cfg: RealtimeConfig) -> list[str]:
-    """Ask for SCHED_FIFO, CPU affinity and mlockall as configured; returns one line for
-    each that was refused (the caller says so once)."""
+    """Ask for SCHED_FIFO, CPU affinity, mlockall and a zero CPU wake-up latency as
+    configured; returns one line for each that was refused (the caller says so once)."""
     refused = []
+    if cfg.hold_cpu_latency and (why := LATENCY.hold()) is not None:
+        refused.append(why)
     if cfg.sched_fifo_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))
@@ -41,7 +79,8 @@ def make_realtime(cfg: RealtimeConfig) -> list[str]:
 
 
 def undo_realtime() -> None:
-    """Back to normal scheduling (for the slow work after the loop)."""
+    """Back to normal scheduling and idle states (for the slow work after the loop)."""
+    LATENCY.release()
     with contextlib.suppress(PermissionError, OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 

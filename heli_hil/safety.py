@@ -85,35 +85,37 @@ class Supervisor:
 
 class Guard:
     """Everything between a controller and the actuators, in one place: the clamp, the
-    optional slew-rate limit, and the freshness checks on the sample fed back."""
+    optional slew-rate limit, and the freshness check on the sample fed back."""
 
     def __init__(
         self,
         clamp: VoltageClamp,
         period: float,
-        stale_periods: int,
-        counter_stall_periods: int,
+        stale_limit_s: float,
         slew_rate: float | None,
     ):
         self.clamp = clamp
-        self._max_age = stale_periods * period
-        self._stall = counter_stall_periods
+        self._max_age = stale_limit_s
         self._max_step = None if slew_rate is None else slew_rate * period
         self._last_counter: int | None = None
-        self._same = 0
+        self.holds = 0  # cycles flown on a held (not new) sample
+        self.max_age_s = 0.0  # the oldest sample flown on
         self.last = (0.0, 0.0)
 
     def check_sample(self, counter: int, age_s: float) -> None:
-        """SafetyFault when the sample is stale or its counter has stopped."""
+        """Ride through a sample that is not new (hold the last value, counted) while
+        its age, measured from when the device took it, is within the limit; past the
+        limit SafetyFault. The limit is in seconds: the same at 200 Hz and 1 kHz."""
         if age_s > self._max_age:
-            raise SafetyFault(f"stale encoder sample: {age_s * 1e3:.1f} ms old")
+            raise SafetyFault(
+                f"stale encoder sample: {age_s * 1e3:.1f} ms old (limit "
+                f"{self._max_age * 1e3:.0f} ms)"
+            )
         if counter == self._last_counter:
-            self._same += 1
-            if self._same >= self._stall:
-                raise SafetyFault(f"encoder sample counter stopped at {counter}")
-        else:
-            self._same = 0
+            self.holds += 1
         self._last_counter = counter
+        if age_s > self.max_age_s:
+            self.max_age_s = age_s
 
     def command(self, u: tuple[float, float]) -> tuple[float, float]:
         """The voltages to apply for controller output `u`."""

@@ -30,6 +30,7 @@ from heli_hil.rt import (
     undo_realtime,
 )
 from heli_hil.safety import Guard, SafetyFault, State, Supervisor, VoltageClamp
+from heli_hil.supervision import HealthFault, HealthMonitor
 from heli_hil.telemetry import NoTelemetry, Telemetry
 
 LOG_COLUMNS = (
@@ -59,6 +60,10 @@ class RunResult:
     notes: list[str] = field(default_factory=list)
     refused: bool = False  # the rig did not match the run: nothing was armed
     internal: bool = False  # a bug ended the run (after the rig was made safe)
+    holds: int = 0  # cycles flown on a held sample (no new one in time)
+    max_age_s: float = 0.0  # the oldest sample flown on
+    detection: HealthFault | None = None  # the health check that tripped, if one did
+    safe_after_s: float | None = None  # from the trip to 0 V and disabled, confirmed
 
     @property
     def exit_code(self) -> int:
@@ -97,8 +102,10 @@ class Service:
         s = cfg.service
         self.guard = Guard(
             VoltageClamp(*cfg.safety.max_motor_volts), self.period,
-            s.stale_periods, s.counter_stall_periods, s.slew_rate_v_per_s,
+            s.stale_limit_s, s.slew_rate_v_per_s,
         )  # fmt: skip
+        self.health = HealthMonitor.from_config(cfg)
+        self.detection: HealthFault | None = None
         self.sup = Supervisor()
         self.stop = threading.Event()
         self._last_status: tuple[Any, ...] | None = None
@@ -114,6 +121,9 @@ class Service:
                 {
                     "state": self.sup.state.value,
                     "fault": self.sup.fault,
+                    "detection": None
+                    if self.detection is None
+                    else {"check": self.detection.check, "figures": self.detection.figures},
                     "controller": self.ctrl.name,
                     "device": {
                         "enabled": st.enabled,
@@ -149,21 +159,29 @@ class Service:
             refused = True
             self.sup.trip(str(exc))
         except (SafetyFault, BackendError) as exc:
+            if isinstance(exc, HealthFault):
+                self.detection = exc
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
             internal = True
             self.sup.trip(f"internal error: {type(exc).__name__}: {exc}")
             traceback.print_exc(file=sys.stderr)
         finally:
+            tripped = time.monotonic()
             notes += self._make_safe()
+            safe_after = time.monotonic() - tripped
         data = {c: log[: self.cycles, i] for i, c in enumerate(LOG_COLUMNS)}
+        g = self.guard
         return RunResult(
-            self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal
-        )
+            self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal,
+            g.holds, g.max_age_s, self.detection,
+            safe_after if self.sup.state is State.FAULT and self.cycles else None,
+        )  # fmt: skip
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
         period, spin = self.period, self.cfg.service.realtime.spin_s
         backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
+        health = self.health
         n_max = len(log)
         status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
         timing_every = max(1, round(1.0 / (self.cfg.telemetry.timing_rate_hz * period)))
@@ -183,6 +201,14 @@ class Service:
                 if not self.lockstep:
                     guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
+                dev = backend.status()
+                if dev.watchdog_expired or not dev.enabled:
+                    raise SafetyFault(
+                        "device watchdog expired"
+                        if dev.watchdog_expired
+                        else "device amplifiers disabled under the loop"
+                    )
+                health.check(t, sample.angles, u, dev)
                 r = ref.sample(t)
                 u_cmd = ctrl.step(t, sample.angles, r, u)
                 u = guard.command(u_cmd)
@@ -202,13 +228,6 @@ class Service:
                         "internals": ctrl.internals(),
                     },
                 )  # fmt: skip
-                dev = backend.status()
-                if dev.watchdog_expired or not dev.enabled:
-                    raise SafetyFault(
-                        "device watchdog expired"
-                        if dev.watchdog_expired
-                        else "device amplifiers disabled under the loop"
-                    )
                 if k % status_every == 0:
                     self._status(force=True)
                 if k % timing_every == timing_every - 1:

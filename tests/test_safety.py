@@ -10,7 +10,7 @@ P = 0.005
 
 
 def guard(slew=None):
-    return Guard(VoltageClamp(24.0, 15.0), P, 3, 3, slew)
+    return Guard(VoltageClamp(24.0, 15.0), P, 0.04, slew)
 
 
 def test_clamp_and_nan():
@@ -26,17 +26,15 @@ def test_slew_rate_limits_each_step():
     assert g.command((10.0, -10.0)) == (1.0, -1.0)
 
 
-def test_stale_sample_and_stopped_counter():
-    g = guard()
+def test_a_late_sample_is_held_and_counted_then_faults_past_the_limit():
+    g = guard()  # 40 ms, whatever the period
     g.check_sample(1, 0.001)
-    with pytest.raises(SafetyFault, match="stale"):
-        g.check_sample(2, 3 * P + 1e-4)
-    g = guard()
-    g.check_sample(7, 0.0)
-    g.check_sample(7, 0.0)
-    g.check_sample(7, 0.0)
-    with pytest.raises(SafetyFault, match="counter stopped at 7"):
-        g.check_sample(7, 0.0)
+    g.check_sample(1, 0.006)  # no new sample this cycle: hold the last one
+    g.check_sample(1, 0.039)
+    g.check_sample(2, 0.002)
+    assert g.holds == 2 and g.max_age_s == 0.039
+    with pytest.raises(SafetyFault, match=r"stale encoder sample: 41\.0 ms old \(limit 40 ms\)"):
+        g.check_sample(2, 0.041)
 
 
 def test_fault_latches_until_reset():

@@ -219,27 +219,39 @@ GAP = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5}  # fram
 def test_stale_samples_fault(device):
     dev, _ = device
     assert dev.ask("fault", fault=GAP)["ok"]
-    res = in_process(dev, make_controller("lqr", load_config()),
-                     {"service": {"counter_stall_periods": 1000}})  # fmt: skip
+    res = in_process(dev, make_controller("lqr", load_config()))
     assert res.state is State.FAULT and "stale encoder sample" in res.fault
     assert 0.5 < res.log["t"][-1] < 2.0  # it flew until the frames stopped
     assert_device_safe_after_clear(dev)
 
 
-@pytest.mark.device_args("--config", TOLERANT)
-def test_stopped_counter_faults(device):
+def test_a_25_ms_device_gap_is_ridden_through_and_counted(device):
+    """At the default limits: nothing from the device for 25 ms (every frame lost, on
+    the device's clock) is held through, counted, and the run ends SAFE."""
     dev, _ = device
-    assert dev.ask("fault", fault=GAP)["ok"]
-    res = in_process(dev, make_controller("lqr", load_config()),
-                     {"service": {"stale_periods": 1000}})  # fmt: skip
-    assert res.state is State.FAULT and "counter stopped" in res.fault
-    assert_device_safe_after_clear(dev)
+    gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.025}
+    assert dev.ask("fault", fault=gap)["ok"]
+    res = in_process(dev, make_controller("lqr", load_config()), seconds=3.0)
+    assert res.state is State.SAFE, res.fault
+    assert res.holds >= 3 and 0.015 <= res.max_age_s < 0.04  # the gap, seen at 5 ms steps
+
+
+def test_a_60_ms_device_gap_faults(device):
+    dev, _ = device
+    gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.06}
+    assert dev.ask("fault", fault=gap)["ok"]
+    res = in_process(dev, make_controller("lqr", load_config()), seconds=3.0)
+    assert res.state is State.FAULT and "stale encoder sample" in res.fault
+    assert 1.0 < res.log["t"][-1] < 2.0  # it flew until the frames stopped
+    assert_device_safe(dev)
 
 
 def test_clamps_bound_every_applied_voltage(device):
     dev, _ = device
-    res = in_process(dev, make_controller("lqr", load_config()),
-                     {"safety": {"max_motor_volts": [8.0, 3.0]}}, seconds=3.0)  # fmt: skip
+    # 8 V cannot lift the arm: pinned at its clamp, which supervision rightly calls a
+    # fault (saturated_still); this test is about the clamp alone
+    over = {"safety": {"max_motor_volts": [8.0, 3.0]}, "supervision": {"saturated_still": False}}
+    res = in_process(dev, make_controller("lqr", load_config()), over, seconds=3.0)
     assert res.state is State.SAFE
     assert np.abs(res.log["u_cmd_theta"]).max() > 8.0  # it asked for more ...
     assert np.abs(res.log["u_theta"]).max() <= 8.0  # ... and never got it

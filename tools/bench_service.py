@@ -28,7 +28,7 @@ def free_port() -> int:
 
 KHZ_CONFIG = """
 device: {encoder_rate_hz: 2000.0, realtime: {cpu: 0}}
-service: {stale_periods: 10, counter_stall_periods: 10, realtime: {cpu: 1}}
+service: {realtime: {cpu: 1}}
 """  # at 1 kHz: the device samples faster than the loop, freshness limits of 10 ms, and
 # the device and the loop each on a CPU of their own
 

@@ -43,7 +43,7 @@ class DeviceProcess:
 
     def __init__(self, bus: str, tmp: Path, *extra: str, config: Path | None = None):
         self.bus = bus
-        self.control = tmp / f"devsim-{abs(hash(bus))}.sock"
+        self.control = tmp / f"dev{abs(hash(bus)) % 10**6}.sock"  # AF_UNIX paths are short
         cmd = [sys.executable, "-m", "device_sim", "--bus", bus, "--control", str(self.control)]
         if config is not None:
             cmd += ["--config", str(config)]

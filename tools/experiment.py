@@ -232,7 +232,40 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, help="folder for CSV time series and figures")
     pp = sub.add_parser("paper", help="the paper's whole comparison, with a markdown report")
     pp.add_argument("--out", type=Path, required=True, help="folder for the report")
+    f = sub.add_parser(
+        "faults", help="inject every device fault during a HIL flight and tabulate detection"
+    )
+    f.add_argument("--controller", default="ipd_mfdc", help=", ".join(CONTROLLER_NAMES))
+    f.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
+    f.add_argument("--scenario", default="uncertain", help="the simulated plant's scenario")
+    f.add_argument("--at", type=float, default=5.0, help="fault onset, s into the flight")
+    f.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
+    f.add_argument("--only", action="append", help="faults whose label starts with this")
+    f.add_argument("--out", type=Path, help="write the table here (markdown)")
     return p
+
+
+def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
+    from tools.fault_campaign import header, run_campaign, summary
+
+    duration = args.duration or args.at + 7.0
+    if not 0 < args.at < duration:
+        raise ConfigError("--at must lie inside the flight (0 < at < --duration)")
+    mode = "real time" if args.realtime else "lockstep"
+    print(
+        f"{args.controller} on the {args.reference}, {args.scenario} plant, {mode}, fault at "
+        f"{args.at:g} s of {duration:g} s\n{header(not args.realtime)}",
+        flush=True,
+    )
+    rows = run_campaign(
+        cfg, controller=args.controller, reference=args.reference, scenario=args.scenario,
+        at=args.at, duration=duration, lockstep=not args.realtime, only=args.only,
+    )  # fmt: skip
+    print(summary(rows))
+    if args.out is not None:
+        table = "\n".join(o.row() for o in rows)
+        args.out.write_text(f"{header(not args.realtime)}\n{table}\n")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -243,7 +276,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
         cfg = load_config(args.config)
-        return cmd_run(args, cfg) if args.command == "run" else cmd_paper(args, cfg)
+        cmd = {"run": cmd_run, "paper": cmd_paper, "faults": cmd_faults}[args.command]
+        return cmd(args, cfg)
     except ConfigError as exc:
         return fail("heli-experiment", exc)
 

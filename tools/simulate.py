@@ -13,11 +13,13 @@ from controllers.base import Controller
 from controllers.registry import canonical_name, make_controller
 from device_sim.plant import Plant
 from device_sim.scenario import RandomStreams, Uncertainty
+from heli_hil.backend import BackendStatus
 from heli_hil.config import Config
 from heli_hil.csvio import write_columns
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, make_reference
 from heli_hil.safety import VoltageClamp
+from heli_hil.supervision import HealthMonitor
 
 BASE_COLUMNS = (
     "t", "theta", "psi", "theta_meas", "psi_meas", "theta_ref", "psi_ref",
@@ -63,9 +65,12 @@ def simulate(
     duration: float | None = None,
     weights: Path | None = None,
     progress: Callable[[float], None] | None = None,
+    supervise: bool = False,
 ) -> SimResult:
     """Run `controller` on `reference` in `scenario` from rest and return the series;
-    both may be given by name or as ready objects."""
+    both may be given by name or as ready objects. With `supervise` the service's
+    health checks (heli_hil.supervision) watch every cycle, with a healthy rig's report
+    at the device's 10 Hz, and a trip raises HealthFault."""
     ctrl = (
         make_controller(canonical_name(controller), cfg, weights)
         if isinstance(controller, str)
@@ -85,12 +90,19 @@ def simulate(
     extra: list[tuple[float, ...]] = []
     u = (0.0, 0.0)
     report_every = max(1, n // 100)
+    health = HealthMonitor.from_config(cfg) if supervise else None
+    status_every = max(1, round(0.1 / dt))
+    report = BackendStatus()
     for k in range(n + 1):
         t = k * dt
         df1, df2, n1, n2 = streams.next()
         th, ps = plant.state[0], plant.state[1]
         # sensor noise acts before the counter: the encoder resolves the noisy angle
         y = rig.angles(*rig.counts(th + n1, ps + n2))
+        if health is not None:
+            if k % status_every == 0:
+                report = BackendStatus(k, u, enabled=True, motor_volts=plant.saturate(u))
+            health.check(t, y, u, report)
         r = ref.sample(t)
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)

@@ -4,5 +4,4 @@
 device:
   watchdog_timeout_s: 0.5
 service:
-  stale_periods: 40
-  counter_stall_periods: 40
+  stale_limit_s: 0.2

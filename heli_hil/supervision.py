@@ -1,0 +1,155 @@
+"""Health checks on the rig, below every controller and the same for every backend
+(docs/faults.md, *What the service detects*). Each cycle the service hands over the
+sample it flies on, the volts it applied, and the rig's self-report; a check that
+trips raises `HealthFault` naming itself and its figures, and the service makes the
+rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
+
+- `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
+- `jump`: a sample that moved more than the rig can move since the last one.
+- `frozen`: a channel that reads exactly constant for `frozen_s` while its own volts
+  swing by `frozen_volts` (per axis; off the rest stop, where a resting arm is constant).
+- `actuator`: the volts the rig reports applying against what was commanded by the
+  command that report reflects, on every report.
+- `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
+  `still_deg` in the direction it is pushed (stalled, or moving against full voltage).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from heli_hil.backend import BackendStatus
+from heli_hil.config import Config, SupervisionConfig
+from heli_hil.safety import SafetyFault
+
+AXES = ("pitch", "yaw")
+
+
+class HealthFault(SafetyFault):
+    """A health check tripped: its name and the figures that tripped it."""
+
+    def __init__(self, check: str, message: str, figures: dict[str, float]):
+        super().__init__(f"{check}: {message}")
+        self.check, self.figures = check, figures
+
+
+@dataclass
+class _Axis:
+    last_y: float | None = None
+    last_t: float = 0.0
+    same_since: float = 0.0  # time the reading became constant
+    volts: tuple[float, float] = (math.inf, -math.inf)  # range of own volts since then
+    sat_since: float | None = None
+    sat_sign: float = 0.0  # the direction pushed
+    sat_from: float = 0.0  # the reading when saturation began
+    sat_best: float = 0.0  # the furthest it got in the direction pushed
+
+
+class HealthMonitor:
+    """The checks of docs/faults.md, each on or off and with its thresholds from
+    `supervision` in the config."""
+
+    def __init__(
+        self,
+        cfg: SupervisionConfig,
+        clamps: tuple[float, float],
+        pitch_stops: tuple[float, float],
+        rest_pitch: float,
+    ):
+        self.cfg, self.clamps = cfg, clamps
+        m = math.radians(cfg.pitch_margin_deg)
+        self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
+        self._rest = rest_pitch
+        self._rates = tuple(math.radians(r) for r in cfg.max_rate_deg_s)
+        self._jump_margin = math.radians(cfg.jump_margin_deg)
+        self._still = math.radians(cfg.still_deg)
+        self._axes = (_Axis(), _Axis())
+        self._report_serial = -1
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> HealthMonitor:
+        lo, hi = cfg.rig.pitch_stops_deg
+        return cls(
+            cfg.supervision, cfg.safety.max_motor_volts, (math.radians(lo), math.radians(hi)),
+            math.radians(cfg.rig.rest_pose_deg[0]),
+        )  # fmt: skip
+
+    def check(
+        self,
+        t: float,
+        y: tuple[float, float],
+        u: tuple[float, float],
+        report: BackendStatus,
+    ) -> None:
+        """One cycle at time t (s): measured y (rad), the volts u in force while it was
+        taken, and the rig's newest self-report."""
+        c = self.cfg
+        if c.pitch_range and not self._range[0] <= y[0] <= self._range[1]:
+            deg = math.degrees(y[0])
+            raise HealthFault(
+                "pitch_range", f"pitch {deg:.1f} deg is outside the stops", {"pitch_deg": deg}
+            )
+        for i, ax in enumerate(self._axes):
+            self._sensor(i, ax, t, y[i], u[i])
+        if c.actuator and report.serial != self._report_serial:
+            self._report_serial = report.serial
+            if report.commanded_volts is not None:
+                self._actuator(report.commanded_volts, report.motor_volts)
+
+    def _sensor(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
+        c, name = self.cfg, AXES[i]
+        if ax.last_y is not None and y != ax.last_y:
+            step, dt = abs(y - ax.last_y), t - ax.last_t
+            if c.jump and step > self._rates[i] * dt + self._jump_margin:
+                deg = math.degrees(step)
+                raise HealthFault(
+                    "jump", f"{name} moved {deg:.2f} deg in {dt * 1e3:.0f} ms",
+                    {f"{name}_step_deg": deg, "dt_s": dt},
+                )  # fmt: skip
+        if ax.last_y is None or y != ax.last_y:
+            ax.same_since, ax.last_t = t, t
+            ax.volts = (math.inf, -math.inf)
+        ax.last_y = y
+        at_rest = i == 0 and abs(y - self._rest) < math.radians(1.0)
+        if c.frozen and not at_rest:
+            lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
+            ax.volts = (lo, hi)
+            span = t - ax.same_since
+            if span >= c.frozen_s[i] and hi - lo >= c.frozen_volts[i]:
+                raise HealthFault(
+                    "frozen", f"{name} reads constant for {span:.2f} s while its volts swing "
+                    f"{hi - lo:.1f} V", {f"{name}_constant_s": span, "volts_swing": hi - lo},
+                )  # fmt: skip
+        if c.saturated_still:
+            self._saturation(i, ax, t, y, u)
+
+    def _saturation(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
+        sign = math.copysign(1.0, u)
+        if abs(u) < self.clamps[i] * 0.98 or (ax.sat_since is not None and sign != ax.sat_sign):
+            ax.sat_since = None
+            if abs(u) < self.clamps[i] * 0.98:
+                return
+        if ax.sat_since is None:
+            ax.sat_since, ax.sat_sign, ax.sat_from, ax.sat_best = t, sign, y, 0.0
+        ax.sat_best = max(ax.sat_best, sign * (y - ax.sat_from))
+        moved = ax.sat_best
+        held = t - ax.sat_since
+        if held >= self.cfg.saturated_s and moved < self._still:
+            name = AXES[i]
+            raise HealthFault(
+                "saturated_still",
+                f"{name} at its {self.clamps[i]:g} V clamp for {held:.2f} s without moving "
+                "the way it is pushed",
+                {f"{name}_saturated_s": held, f"{name}_moved_deg": math.degrees(moved)},
+            )
+
+    def _actuator(self, commanded: tuple[float, float], applied: tuple[float, float]) -> None:
+        c = self.cfg
+        for i, name in enumerate(AXES):
+            want, got = commanded[i], applied[i]
+            if abs(got - want) > c.actuator_tolerance_v + c.actuator_tolerance_rel * abs(want):
+                raise HealthFault(
+                    "actuator", f"{name} amplifier applies {got:.2f} V for {want:.2f} V commanded",
+                    {f"{name}_commanded_v": want, f"{name}_applied_v": got},
+                )  # fmt: skip

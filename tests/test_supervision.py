@@ -1,0 +1,111 @@
+"""The health checks (heli_hil.supervision): each trips on what it is for and not on a
+healthy flight; and through the service over a real bus, in lockstep."""
+
+import itertools
+import json
+import math
+
+import pytest
+
+from heli_hil.backend import BackendStatus
+from heli_hil.config import load_config
+from heli_hil.supervision import HealthFault, HealthMonitor
+from tests.harness import hil
+from tools.simulate import simulate
+
+DT = 0.005
+REST = math.radians(-40.5)
+
+
+def monitor():
+    return HealthMonitor.from_config(load_config())
+
+
+def fly(m, ys, us, report=None):
+    """Feed samples (deg) and volts, one per period; the cycle it tripped, or None."""
+    report = report or BackendStatus()
+    for k, (y, u) in enumerate(zip(ys, us, strict=True)):
+        m.check(k * DT, (math.radians(y[0]), math.radians(y[1])), u, report)
+
+
+def test_pitch_outside_the_stops_is_a_sensor_fault():
+    with pytest.raises(HealthFault, match=r"pitch_range: pitch 50\.0 deg") as exc:
+        fly(monitor(), [(0.0, 0.0), (50.0, 0.0)], [(0.0, 0.0)] * 2)
+    assert exc.value.check == "pitch_range" and exc.value.figures["pitch_deg"] == 50.0
+
+
+def test_a_jump_the_rig_cannot_make_trips_and_noise_does_not():
+    fly(monitor(), [(0.0, 0.0), (0.8, -0.8), (0.0, 0.0)], [(0.0, 0.0)] * 3)  # noise: fine
+    with pytest.raises(HealthFault, match=r"jump: yaw moved 10\.00 deg in 5 ms"):
+        fly(monitor(), [(0.0, 0.0), (0.0, 10.0)], [(0.0, 0.0)] * 2)
+
+
+def test_a_frozen_channel_trips_only_off_the_rest_stop_and_with_effort():
+    n = round(0.25 / DT)
+    ramp = [(12.0 + 4.0 * k / n, 0.0) for k in range(n)]  # 4 V of swing on pitch
+    with pytest.raises(HealthFault, match="frozen: pitch reads constant"):
+        fly(monitor(), [(-10.0, 0.0)] * n, ramp)
+    fly(monitor(), [(-40.5, 0.0)] * n, ramp)  # resting on its stop: constant is right
+    fly(monitor(), [(-10.0, 0.0)] * n, [(12.0, 0.0)] * n)  # a steady hover: fine
+
+
+def test_the_applied_volts_must_match_the_command_they_reflect():
+    m = monitor()
+    ok = BackendStatus(1, (15.0, -6.0), enabled=True, motor_volts=(15.0, -6.01))
+    m.check(0.0, (0.0, 0.0), (15.0, -6.0), ok)
+    dead = BackendStatus(2, (15.0, -6.0), enabled=True, motor_volts=(0.0, -6.0))
+    with pytest.raises(HealthFault, match=r"actuator: pitch amplifier applies 0\.00 V for 15\.00"):
+        m.check(DT, (0.0, 0.0), (15.0, -6.0), dead)
+    unknown = BackendStatus(3, None, enabled=True, motor_volts=(0.0, 0.0))
+    monitor().check(0.0, (0.0, 0.0), (15.0, -6.0), unknown)  # nothing to hold it against
+
+
+def test_full_voltage_without_effect_trips():
+    n = round(0.6 / DT)
+    with pytest.raises(HealthFault, match="saturated_still: pitch at its 24 V clamp"):
+        fly(monitor(), [(-10.0 - 0.02 * k, 0.0) for k in range(n)], [(24.0, 0.0)] * n)
+    fly(monitor(), [(-10.0 + 0.02 * k, 0.0) for k in range(n)], [(24.0, 0.0)] * n)  # it rises
+
+
+@pytest.mark.parametrize(
+    ("controller", "reference", "scenario"),
+    list(
+        itertools.product(
+            ["lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc"],
+            ["circle", "square", "harmonic"],
+            ["nominal", "uncertain"],
+        )
+    ),
+)
+def test_no_false_alarm_in_a_healthy_80_s_flight(controller, reference, scenario):
+    """Issue 9's bar, through the same checks the service runs, offline (a trip raises)."""
+    run = simulate(load_config(), controller, reference, scenario, supervise=True)
+    assert len(run.t) == 16001
+
+
+@pytest.mark.xdist_group("realtime")
+@pytest.mark.parametrize(
+    ("fault", "check"),
+    [
+        ({"target": "encoder.pitch", "kind": "off"}, "jump"),
+        ({"target": "encoder.pitch", "kind": "stuck"}, "frozen"),
+        ({"target": "amplifier.yaw", "kind": "dead"}, "actuator"),
+    ],
+    ids=["pitch-off", "pitch-stuck", "yaw-amplifier-dead"],
+)
+def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fault, check):
+    from tests.harness import DeviceProcess, fresh_bus_spec
+
+    bus = fresh_bus_spec()
+    spec = json.dumps({**fault, "at_s": 3.0})
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "uncertain", "--fault", spec)
+    try:
+        proc = hil(bus, "--controller", "ipd_mfdc", "--lockstep", "--duration", "6",
+                   "--no-telemetry")  # fmt: skip
+        out, err = proc.communicate(timeout=120)
+        st = dev.ask("status")
+    finally:
+        dev.stop()
+    assert proc.returncode == 1, out + err
+    assert f"FAULT ({check}:" in out
+    assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
