@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from heli_hil.backend import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.safety import SafetyFault
+from heli_hil.units import deg2rad, rad2deg
 
 AXES = ("pitch", "yaw")
 
@@ -58,12 +59,12 @@ class HealthMonitor:
         rest_pitch: float,
     ):
         self.cfg, self.clamps = cfg, clamps
-        m = math.radians(cfg.pitch_margin_deg)
+        m = deg2rad(cfg.pitch_margin_deg)
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
         self._rest = rest_pitch
-        self._rates = tuple(math.radians(r) for r in cfg.max_rate_deg_s)
-        self._jump_margin = math.radians(cfg.jump_margin_deg)
-        self._still = math.radians(cfg.still_deg)
+        self._rates = tuple(deg2rad(r) for r in cfg.max_rate_deg_s)
+        self._jump_margin = deg2rad(cfg.jump_margin_deg)
+        self._still = deg2rad(cfg.still_deg)
         self._axes = (_Axis(), _Axis())
         self._report_serial = -1
 
@@ -71,8 +72,8 @@ class HealthMonitor:
     def from_config(cls, cfg: Config) -> HealthMonitor:
         lo, hi = cfg.rig.pitch_stops_deg
         return cls(
-            cfg.supervision, cfg.safety.max_motor_volts, (math.radians(lo), math.radians(hi)),
-            math.radians(cfg.rig.rest_pose_deg[0]),
+            cfg.supervision, cfg.safety.max_motor_volts, (deg2rad(lo), deg2rad(hi)),
+            deg2rad(cfg.rig.rest_pose_deg[0]),
         )  # fmt: skip
 
     def check(
@@ -86,7 +87,7 @@ class HealthMonitor:
         taken, and the rig's newest self-report."""
         c = self.cfg
         if c.pitch_range and not self._range[0] <= y[0] <= self._range[1]:
-            deg = math.degrees(y[0])
+            deg = rad2deg(y[0])
             raise HealthFault(
                 "pitch_range", f"pitch {deg:.1f} deg is outside the stops", {"pitch_deg": deg}
             )
@@ -102,7 +103,7 @@ class HealthMonitor:
         if ax.last_y is not None and y != ax.last_y:
             step, dt = abs(y - ax.last_y), t - ax.last_t
             if c.jump and step > self._rates[i] * dt + self._jump_margin:
-                deg = math.degrees(step)
+                deg = rad2deg(step)
                 raise HealthFault(
                     "jump", f"{name} moved {deg:.2f} deg in {dt * 1e3:.0f} ms",
                     {f"{name}_step_deg": deg, "dt_s": dt},
@@ -111,7 +112,7 @@ class HealthMonitor:
             ax.same_since, ax.last_t = t, t
             ax.volts = (math.inf, -math.inf)
         ax.last_y = y
-        at_rest = i == 0 and abs(y - self._rest) < math.radians(1.0)
+        at_rest = i == 0 and abs(y - self._rest) < deg2rad(1.0)
         if c.frozen and not at_rest:
             lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
             ax.volts = (lo, hi)
@@ -141,7 +142,7 @@ class HealthMonitor:
                 "saturated_still",
                 f"{name} at its {self.clamps[i]:g} V clamp for {held:.2f} s without moving "
                 "the way it is pushed",
-                {f"{name}_saturated_s": held, f"{name}_moved_deg": math.degrees(moved)},
+                {f"{name}_saturated_s": held, f"{name}_moved_deg": rad2deg(moved)},
             )
 
     def _actuator(self, commanded: tuple[float, float], applied: tuple[float, float]) -> None:

@@ -14,7 +14,6 @@ from tests.harness import hil
 from tools.simulate import simulate
 
 DT = 0.005
-REST = math.radians(-40.5)
 
 
 def monitor():
@@ -109,3 +108,50 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
     assert proc.returncode == 1, out + err
     assert f"FAULT ({check}:" in out
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+
+
+@pytest.mark.xdist_group("realtime")
+def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
+    """A plain Zenoh subscriber sees the FAULT with the check's name and figures."""
+    import socket
+
+    from heli_hil.telemetry import key, open_session
+    from tests.harness import DeviceProcess, fresh_bus_spec, wait_until
+
+    def free_port():
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    port = free_port()
+    tel = load_config(overrides={"telemetry": {"listen": [f"tcp/127.0.0.1:{port}"]}}).telemetry
+    session = open_session(tel)
+    statuses = []
+    subs = [
+        session.declare_subscriber(
+            key("sim", "status"), lambda s: statuses.append(json.loads(s.payload.to_bytes()))
+        ),
+        session.declare_subscriber(key("sim", "state"), lambda s: None),
+    ]
+    bus = fresh_bus_spec()
+    spec = json.dumps({"target": "amplifier.pitch", "kind": "dead", "at_s": 2.0})
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--fault", spec)
+    try:
+        proc = hil(
+            bus, "--controller", "ipd", "--lockstep", "--duration", "5",
+            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+            "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--wait-for-subscriber", "20",
+        )  # fmt: skip
+        out, err = proc.communicate(timeout=120)
+        final = wait_until(
+            lambda: next((s for s in statuses if s["state"] == "FAULT"), None), "no FAULT status"
+        )
+    finally:
+        dev.stop()
+        for s in subs:
+            s.undeclare()
+        session.close()
+    assert proc.returncode == 1, out + err
+    assert final["detection"]["check"] == "actuator"
+    assert final["detection"]["figures"]["pitch_applied_v"] == 0.0
+    assert final["detection"]["figures"]["pitch_commanded_v"] > 5.0

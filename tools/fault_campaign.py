@@ -15,7 +15,6 @@ tracking error the service measured instead.
 from __future__ import annotations
 
 import json
-import math
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -34,6 +33,7 @@ from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry
+from heli_hil.units import rad2deg
 from tools.devclient import DeviceProcess, fresh_bus_spec
 from tools.netns import network_namespace
 
@@ -112,7 +112,7 @@ def true_peak_error(
         dev.motor = (float(d["u_theta"][k]), float(d["u_psi"][k]))
         dev.advance(t + dt)
         dev.sample(t + dt)
-    return math.degrees(peak)
+    return rad2deg(peak)
 
 
 def fly_one(
@@ -161,7 +161,7 @@ def fly_one(
         d = res.log
         w = (d["t"] >= at) & (d["t"] <= t_trip)
         e = np.maximum(np.abs(d["theta"] - d["theta_ref"]), np.abs(d["psi"] - d["psi_ref"]))
-        peak = math.degrees(float(e[w].max())) if w.any() else 0.0
+        peak = rad2deg(float(e[w].max())) if w.any() else 0.0
     end = res.state.value if res.fault is None else f"{res.state.value}: {res.fault}"
     return Outcome(
         label(spec), detected, check if detected else "-",

@@ -1,0 +1,72 @@
+"""Benchmark: the README's main command (`heli-demo`: heli-devsim and heli-hil, 80 s of
+iPD-MFDDC on the circle, real time) run N times in a row, in a network namespace of its
+own. Prints one row per run: how it ended, J_IAE, stale-sample holds, the oldest sample
+flown on, missed cycles; and how many ended SAFE (docs/benchmarks.md).
+
+    python -m tools.bench_demo [--runs 10] [--duration 80]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import subprocess
+import sys
+from collections.abc import Sequence
+
+from tools.netns import network_namespace
+
+FIELDS = {
+    "end": r"heli-hil: \S+ on \S+: (\w+)",
+    "j_iae_deg": r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg",
+    "holds": r"stale-sample holds (\d+)",
+    "oldest_ms": r"oldest sample flown on: ([\d.]+) ms",
+    "missed": r"missed cycles (\d+)",
+    "lateness_p99_us": r"wake-up lateness p50/p99/max \d+/(\d+)/",
+}
+
+
+def one_run(duration: float) -> dict[str, str]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.demo", "--duration", str(duration)],
+        capture_output=True, text=True, timeout=duration + 120,
+    )  # fmt: skip
+    row = {
+        k: (m.group(1) if (m := re.search(rx, proc.stdout)) else "-") for k, rx in FIELDS.items()
+    }
+    fault = re.search(r": FAULT \((.*)\)", proc.stdout)
+    row["fault"] = fault.group(1) if fault else ""
+    return row
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m tools.bench_demo", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--duration", type=float, default=80.0)
+    args = p.parse_args(argv)
+    with network_namespace() as ns:
+        if ns is None:
+            print("bench_demo needs root and iproute2 (it makes its own network namespace)")
+            return 2
+        print(
+            "| run | end | J_IAE, deg | stale-sample holds | oldest sample, ms | missed "
+            "cycles | lateness p99, us | fault |\n|---|---|---|---|---|---|---|---|",
+            flush=True,
+        )
+        safe = 0
+        for i in range(1, args.runs + 1):
+            r = one_run(args.duration)
+            safe += r["end"] == "SAFE"
+            print(
+                f"| {i} | {r['end']} | {r['j_iae_deg']} | {r['holds']} | {r['oldest_ms']} | "
+                f"{r['missed']} | {r['lateness_p99_us']} | {r['fault']} |",
+                flush=True,
+            )
+    print(f"{safe} of {args.runs} runs ended SAFE")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
