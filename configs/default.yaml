@@ -164,8 +164,9 @@ supervision:             # health checks below every controller (docs/faults.md)
   max_rate_deg_s: [400.0, 400.0]   # fastest the arm can move (pitch, yaw), far above any flight (~60 deg/s)
   jump_margin_deg: 2.0   # plus this per sample (noise, quantisation): healthy flights jump < 0.9 deg
   frozen: true
-  frozen_s: [0.2, 0.3]   # a channel exactly constant this long (pitch, yaw) ...
-  frozen_volts: [3.0, 12.0]   # ... while its own volts swing this much (off the rest stop); healthy: < 1 V / 9.7 V
+  frozen_s: [0.2, 0.2]   # a channel exactly constant this long (pitch, yaw) ...
+  frozen_volts: [3.0, 3.0]    # ... while its own volts swing this much; healthy flights: < 1.9 V
+  rest_margin_deg: 5.0   # ... with the pitch this far off its rest stop (resting or lifting: constant is right)
   actuator: true
   actuator_tolerance_v: 0.25       # reported applied volts vs commanded: this ...
   actuator_tolerance_rel: 0.02     # ... plus 2 % of the command (the wire resolves 10 mV)

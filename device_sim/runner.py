@@ -307,12 +307,14 @@ class Runner:
     def run_lockstep(self, duration: float | None = None) -> None:
         """Advance exactly one control period per valid command and answer with the
         sample for the new time; the first sample goes out when the service enables.
-        The watchdog runs on the host clock (`device.lockstep_watchdog_s`)."""
+        Status goes out at its rate on the device clock (deterministic, as in real time)
+        and at the heartbeat's on the host clock (so an idle device is still heard). The
+        watchdog runs on the host clock (`device.lockstep_watchdog_s`)."""
         dev = self.dev
         dev.lockstep = True
         period = dev.period
-        hb_dt = 1 / self.cfg.heartbeat_rate_hz
-        next_hb = time.monotonic()
+        hb_dt, st_dt = 1 / self.cfg.heartbeat_rate_hz, 1 / self.cfg.status_rate_hz
+        next_hb, next_status = time.monotonic(), 0.0
         while not self.stop.is_set():
             if duration is not None and dev.t >= duration - 1e-9:
                 break
@@ -325,6 +327,9 @@ class Runner:
                 if stepped:
                     dev.advance(dev.t + period)
                     self._send(dev.sample(dev.t), dev.t)
+                    if dev.t >= next_status - 1e-9:  # the status rate on the device clock
+                        self._status_if_changed(dev.t, force=True)
+                        next_status = dev.t + st_dt
             dev.check_watchdog(dev.t, time.monotonic())
             self._status_if_changed(dev.t)
             if time.monotonic() >= next_hb:

@@ -331,6 +331,7 @@ class SupervisionConfig(_Strict):
     frozen: bool
     frozen_s: PosPair
     frozen_volts: PosPair
+    rest_margin_deg: NonNeg
     actuator: bool
     actuator_tolerance_v: NonNeg
     actuator_tolerance_rel: NonNeg

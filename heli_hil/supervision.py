@@ -7,7 +7,8 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 - `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
 - `jump`: a sample that moved more than the rig can move since the last one.
 - `frozen`: a channel that reads exactly constant for `frozen_s` while its own volts
-  swing by `frozen_volts` (per axis; off the rest stop, where a resting arm is constant).
+  swing by `frozen_volts` (per axis), with the pitch more than `rest_margin_deg` off its
+  rest stop (a resting or lifting arm is rightly constant).
 - `actuator`: the volts the rig reports applying against what was commanded by the
   command that report reflects, on every report.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
@@ -65,6 +66,8 @@ class HealthMonitor:
         self._rates = tuple(deg2rad(r) for r in cfg.max_rate_deg_s)
         self._jump_margin = deg2rad(cfg.jump_margin_deg)
         self._still = deg2rad(cfg.still_deg)
+        self._rest_margin = deg2rad(cfg.rest_margin_deg)
+        self._pitch = rest_pitch  # the newest pitch reading
         self._axes = (_Axis(), _Axis())
         self._report_serial = -1
 
@@ -91,6 +94,7 @@ class HealthMonitor:
             raise HealthFault(
                 "pitch_range", f"pitch {deg:.1f} deg is outside the stops", {"pitch_deg": deg}
             )
+        self._pitch = y[0]
         for i, ax in enumerate(self._axes):
             self._sensor(i, ax, t, y[i], u[i])
         if c.actuator and report.serial != self._report_serial:
@@ -112,8 +116,7 @@ class HealthMonitor:
             ax.same_since, ax.last_t = t, t
             ax.volts = (math.inf, -math.inf)
         ax.last_y = y
-        at_rest = i == 0 and abs(y - self._rest) < deg2rad(1.0)
-        if c.frozen and not at_rest:
+        if c.frozen and abs(self._pitch - self._rest) >= self._rest_margin:
             lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
             ax.volts = (lo, hi)
             span = t - ax.same_since

@@ -44,7 +44,7 @@ def test_a_frozen_channel_trips_only_off_the_rest_stop_and_with_effort():
     ramp = [(12.0 + 4.0 * k / n, 0.0) for k in range(n)]  # 4 V of swing on pitch
     with pytest.raises(HealthFault, match="frozen: pitch reads constant"):
         fly(monitor(), [(-10.0, 0.0)] * n, ramp)
-    fly(monitor(), [(-40.5, 0.0)] * n, ramp)  # resting on its stop: constant is right
+    fly(monitor(), [(-38.0, 0.0)] * n, ramp)  # near its rest stop: constant is right
     fly(monitor(), [(-10.0, 0.0)] * n, [(12.0, 0.0)] * n)  # a steady hover: fine
 
 
