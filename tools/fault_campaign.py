@@ -15,6 +15,7 @@ tracking error the service measured instead.
 from __future__ import annotations
 
 import json
+import re
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -148,13 +149,7 @@ def fly_one(
     # the cycle that tripped logged no row: it ran one period after the last one
     t_trip = (float(res.log["t"][-1]) if len(res.log["t"]) else 0.0) + cfg.run.period_s
     detected = res.state is State.FAULT and t_trip >= at
-    check = (
-        res.detection.check
-        if res.detection is not None
-        else (res.fault or "").split(":")[0].split(" (")[0]
-        if res.fault
-        else "-"
-    )
+    check = res.detection.check if res.detection is not None else what_tripped(res.fault)
     if lockstep:
         peak = true_peak_error(cfg, scenario, res, spec, at, t_trip)
     else:
@@ -168,6 +163,12 @@ def fly_one(
         t_trip - at if detected else None, res.safe_after_s if detected else None, peak,
         end.replace("|", "/"),
     )  # fmt: skip
+
+
+def what_tripped(fault: str | None) -> str:
+    """A short name for a fault that no health check raised ('stale encoder sample',
+    'device watchdog expired', 'no lockstep sample', ...)."""
+    return re.split(r":| on bus| \(| within", fault)[0].strip() if fault else "-"
 
 
 def _inject_at(svc: Service, dev: DeviceProcess, spec: dict[str, Any], at: float) -> None:
