@@ -201,14 +201,7 @@ class Service:
                 if not self.lockstep:
                     guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
-                dev = backend.status()
-                if dev.watchdog_expired or not dev.enabled:
-                    raise SafetyFault(
-                        "device watchdog expired"
-                        if dev.watchdog_expired
-                        else "device amplifiers disabled under the loop"
-                    )
-                health.check(t, sample.angles, u, dev)
+                health.check(t, sample.angles, u, backend.status())
                 r = ref.sample(t)
                 u_cmd = ctrl.step(t, sample.angles, r, u)
                 u = guard.command(u_cmd)

@@ -4,6 +4,7 @@ sample it flies on, the volts it applied, and the rig's self-report; a check tha
 trips raises `HealthFault` naming itself and its figures, and the service makes the
 rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 
+- `device` (always on): the rig reports its watchdog expired or its amplifiers disabled.
 - `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
 - `jump`: a sample that moved more than the rig can move since the last one.
 - `frozen`: a channel that reads exactly constant for `frozen_s` while its own volts
@@ -88,6 +89,9 @@ class HealthMonitor:
     ) -> None:
         """One cycle at time t (s): measured y (rad), the volts u in force while it was
         taken, and the rig's newest self-report."""
+        if report.watchdog_expired or not report.enabled:
+            what = "watchdog expired" if report.watchdog_expired else "amplifiers disabled"
+            raise HealthFault("device", f"{what} under the loop", {})
         c = self.cfg
         if c.pitch_range and not self._range[0] <= y[0] <= self._range[1]:
             deg = rad2deg(y[0])

@@ -22,7 +22,7 @@ def monitor():
 
 def fly(m, ys, us, report=None):
     """Feed samples (deg) and volts, one per period; the cycle it tripped, or None."""
-    report = report or BackendStatus()
+    report = report or BackendStatus(enabled=True)
     for k, (y, u) in enumerate(zip(ys, us, strict=True)):
         m.check(k * DT, (math.radians(y[0]), math.radians(y[1])), u, report)
 
@@ -155,3 +155,12 @@ def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
     assert final["detection"]["check"] == "actuator"
     assert final["detection"]["figures"]["pitch_applied_v"] == 0.0
     assert final["detection"]["figures"]["pitch_commanded_v"] > 5.0
+
+
+def test_a_device_that_reports_expired_or_disabled_trips_at_once():
+    m = monitor()
+    m.check(0.0, (0.0, 0.0), (0.0, 0.0), BackendStatus(1, enabled=True))
+    with pytest.raises(HealthFault, match="device: watchdog expired under the loop"):
+        m.check(DT, (0.0, 0.0), (0.0, 0.0), BackendStatus(2, enabled=True, watchdog_expired=True))
+    with pytest.raises(HealthFault, match="device: amplifiers disabled under the loop"):
+        monitor().check(0.0, (0.0, 0.0), (0.0, 0.0), BackendStatus(1, enabled=False))
