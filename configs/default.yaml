@@ -172,7 +172,7 @@ supervision:             # health checks below every controller (docs/faults.md)
   actuator_tolerance_rel: 0.02     # ... plus 2 % of the command (the wire resolves 10 mV)
   saturated_still: true
   saturated_s: 0.5       # at the clamp this long (healthy flights: 35 ms at most) ...
-  still_deg: 0.5         # ... having moved less than this the way it is pushed
+  still_deg: 2.0         # ... having moved less than this the way it is pushed (noise at a stop: 0.6 deg)
 
 telemetry:               # Zenoh (docs/telemetry.md)
   enabled: true

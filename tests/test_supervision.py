@@ -63,7 +63,7 @@ def test_full_voltage_without_effect_trips():
     n = round(0.6 / DT)
     with pytest.raises(HealthFault, match="saturated_still: pitch at its 24 V clamp"):
         fly(monitor(), [(-10.0 - 0.02 * k, 0.0) for k in range(n)], [(24.0, 0.0)] * n)
-    fly(monitor(), [(-10.0 + 0.02 * k, 0.0) for k in range(n)], [(24.0, 0.0)] * n)  # it rises
+    fly(monitor(), [(-10.0 + 0.1 * k, 0.0) for k in range(n)], [(24.0, 0.0)] * n)  # it rises
 
 
 @pytest.mark.parametrize(
