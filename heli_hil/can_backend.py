@@ -253,8 +253,8 @@ class CanBackend(Backend):
     def open(self) -> None:
         try:
             self.bus = open_bus(self.spec)
-        except BusError as exc:
-            raise BackendError(str(exc)) from None
+        except BusError as exc:  # a --bus that names no usable bus: the user's to fix
+            raise BackendRefused(str(exc)) from None
         self._wait_for(
             lambda: self._heartbeats >= OPEN_HEARTBEATS and bool(self._status),
             self.heartbeat_timeout_s,

@@ -266,6 +266,7 @@ def test_clamps_bound_every_applied_voltage(device):
         (["--controller", "ipd", "--duration", "-1"], "--duration must be positive"),
         (["--controller", "ipd", "--rig", "a/b"], "service.rig"),
         (["--controller", "ipd", "--period", "0.1"], "run.period_s"),
+        (["--controller", "ipd", "--bus", "nosuch:1"], "unknown interface 'nosuch'"),
         (["--controller", "ipd", "--log", "/nonexistent/run.csv"], "--log /nonexistent/run.csv"),
     ],
 )
