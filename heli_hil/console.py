@@ -1,6 +1,13 @@
-"""What every console script shares: reporting a user mistake in one line."""
+"""What every console script shares: reporting a user mistake in one line, and claiming
+an output folder before any work is done."""
 
 import sys
+import tempfile
+from pathlib import Path
+
+
+class OutputError(ValueError):
+    """An output path that cannot be written, named with the flag that gave it."""
 
 
 def fail(prog: str, error: Exception) -> int:
@@ -8,3 +15,15 @@ def fail(prog: str, error: Exception) -> int:
     message = " ".join(str(error).split())
     print(f"{prog}: error: {message}", file=sys.stderr)
     return 2
+
+
+def output_dir(path: Path, flag: str = "--out") -> Path:
+    """`path` as a folder that exists and can be written (made if needed), checked
+    before the work whose results go there; OutputError otherwise."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise OutputError(f"{flag} {path}: cannot write ({exc.strerror or exc})") from None
+    return path

@@ -122,3 +122,20 @@ def test_config_holes_against_physics_are_closed(tmp_path, over, message):
     with pytest.raises(ConfigError, match="config") as exc:
         load_config(path)
     assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--duration", "1", "run", "--controller", "ipd", "--out", "/proc/nope"],
+        ["paper", "--out", "/proc/nope"],
+    ],
+)
+def test_an_output_folder_that_cannot_be_written_is_refused_before_any_run(argv, capsys):
+    from tools import experiment
+
+    assert experiment.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert (
+        err == "heli-experiment: error: --out /proc/nope: cannot write (No such file or directory)"
+    )

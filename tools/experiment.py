@@ -20,7 +20,7 @@ from rich.table import Table
 
 from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
-from heli_hil.console import fail
+from heli_hil.console import OutputError, fail, output_dir
 from heli_hil.references import REFERENCE_NAMES
 from tools import figures, report
 from tools.simulate import SimResult, simulate
@@ -104,7 +104,6 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     for s in scens:
         print_table(f"{s} scenario", report.jiae_table([r for r in runs if r.scenario == s]))
     if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
         for r in runs:
             r.save_csv(args.out / f"{r.scenario}_{r.reference}_{r.controller}.csv")
         for s in scens:
@@ -119,7 +118,6 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
 
 def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     ctrls = list(CONTROLLER_NAMES)
     specs = [RunSpec(c, "step", s) for s in ("nominal", "uncertain") for c in ctrls]
     specs += [
@@ -276,9 +274,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
         cfg = load_config(args.config)
+        out = getattr(args, "out", None)
+        if out is not None:  # before any run: a folder that cannot be written loses nothing
+            output_dir(out if args.command != "faults" else out.parent)
         cmd = {"run": cmd_run, "paper": cmd_paper, "faults": cmd_faults}[args.command]
         return cmd(args, cfg)
-    except ConfigError as exc:
+    except (ConfigError, OutputError) as exc:
         return fail("heli-experiment", exc)
 
 

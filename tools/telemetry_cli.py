@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil.config import ConfigError, load_config
-from heli_hil.console import fail
+from heli_hil.console import OutputError, fail, output_dir
 from heli_hil.telemetry import STREAMS, TelemetryError, key, open_session
 from heli_hil.units import rad2deg
 from tools.recording import Recorder, RecordingError
@@ -171,7 +171,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     cols = state_columns(args.recording)
     controller = args.label or args.recording.stem
     run = SimResult(controller, "recording", "hil", 0, cols)
-    args.out.mkdir(parents=True, exist_ok=True)
+    output_dir(args.out)
     tracking_figure([run], args.out / "tracking.png")
     voltage_figure([run], args.out / "voltages.png")
     j = jiae_deg(run)
@@ -218,7 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, "every", 1) < 1:
             raise ConfigError("--every must be at least 1")
         return {"echo": cmd_echo, "record": cmd_record, "plot": cmd_plot}[args.command](args)
-    except (ConfigError, TelemetryError, RecordingError) as exc:
+    except (ConfigError, TelemetryError, RecordingError, OutputError) as exc:
         return fail(PROG, exc)
 
 
