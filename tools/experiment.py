@@ -22,6 +22,7 @@ from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import OutputError, fail, output_dir
 from heli_hil.references import REFERENCE_NAMES
+from heli_hil.safety import State
 from tools import figures, report
 from tools.simulate import SimResult, simulate
 
@@ -239,12 +240,29 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--at", type=float, default=5.0, help="fault onset, s into the flight")
     f.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     f.add_argument("--only", action="append", help="faults whose label starts with this")
+    f.add_argument(
+        "--healthy", action="store_true",
+        help="no fault: fly every controller on circle, square, harmonic in both scenarios "
+        "(80 s each) and report any check that trips",
+    )  # fmt: skip
     f.add_argument("--out", type=Path, help="write the table here (markdown)")
     return p
 
 
 def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
-    from tools.fault_campaign import header, run_campaign, summary
+    from tools.fault_campaign import header, run_campaign, run_healthy, summary
+
+    if args.healthy:
+        print("| controller | reference | scenario | end | J_IAE, deg | fault |\n"
+              "|---|---|---|---|---|---|", flush=True)  # fmt: skip
+        runs = run_healthy(
+            cfg, controllers=CONTROLLER_NAMES, references=("circle", "square", "harmonic"),
+            scenarios=("nominal", "uncertain"), duration=args.duration or cfg.run.duration_s,
+            lockstep=not args.realtime,
+        )  # fmt: skip
+        tripped = [r for *_, r in runs if r.state is not State.SAFE]
+        print(f"{len(runs) - len(tripped)} of {len(runs)} healthy flights ended SAFE")
+        return 1 if tripped else 0
 
     duration = args.duration or args.at + 7.0
     if not 0 < args.at < duration:

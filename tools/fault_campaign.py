@@ -116,14 +116,18 @@ def true_peak_error(
     return rad2deg(peak)
 
 
-def fly_one(
-    cfg: Config, spec: dict[str, Any], *, controller: str, reference: str, scenario: str,
-    at: float, duration: float, lockstep: bool, tmp: Path,
-) -> Outcome:  # fmt: skip
+def fly(
+    cfg: Config, spec: dict[str, Any] | None, *, controller: str, reference: str,
+    scenario: str, at: float, duration: float, lockstep: bool, tmp: Path,
+) -> RunResult:  # fmt: skip
+    """One flight of the service against its own heli-devsim, with `spec` injected at
+    `at` s (none when None)."""
     bus = fresh_bus_spec()
     args = ["--scenario", scenario, "--seed", str(cfg.run.seed)]
     if lockstep:
-        args += ["--lockstep", "--fault", json.dumps({**spec, "at_s": at})]
+        args.append("--lockstep")
+        if spec is not None:
+            args += ["--fault", json.dumps({**spec, "at_s": at})]
     dev = DeviceProcess(bus, tmp, *args)
     try:
         svc_cfg = cfg.model_validate(merge(cfg.model_dump(), IN_PROCESS))
@@ -134,11 +138,11 @@ def fly_one(
             duration=duration, lockstep=lockstep,
         )  # fmt: skip
         injector = None
-        if not lockstep:
+        if spec is not None and not lockstep:
             injector = threading.Thread(target=_inject_at, args=(svc, dev, spec, at), daemon=True)
             injector.start()
         try:
-            res = svc.run()
+            return svc.run()
         finally:
             backend.close()
             if injector is not None:
@@ -146,6 +150,14 @@ def fly_one(
                 injector.join(timeout=5)
     finally:
         dev.stop()
+
+
+def fly_one(
+    cfg: Config, spec: dict[str, Any], *, controller: str, reference: str, scenario: str,
+    at: float, duration: float, lockstep: bool, tmp: Path,
+) -> Outcome:  # fmt: skip
+    res = fly(cfg, spec, controller=controller, reference=reference, scenario=scenario,
+              at=at, duration=duration, lockstep=lockstep, tmp=tmp)  # fmt: skip
     # the cycle that tripped logged no row: it ran one period after the last one
     t_trip = (float(res.log["t"][-1]) if len(res.log["t"]) else 0.0) + cfg.run.period_s
     detected = res.state is State.FAULT and t_trip >= at
@@ -203,3 +215,24 @@ def summary(outcomes: Sequence[Outcome]) -> str:
     times = np.array([o.detect_s for o in det if o.detect_s is not None])
     worst = f", slowest {times.max() * 1e3:.0f} ms" if len(times) else ""
     return f"{len(det)} of {len(outcomes)} faults detected{worst}"
+
+
+def run_healthy(
+    cfg: Config, *, controllers: Sequence[str], references: Sequence[str],
+    scenarios: Sequence[str], duration: float, lockstep: bool,
+) -> list[tuple[str, str, str, RunResult]]:  # fmt: skip
+    """Fault-free flights of every combination: what the checks trip when nothing is wrong
+    (nothing, by their defaults; docs/faults.md)."""
+    out = []
+    with network_namespace(), tempfile.TemporaryDirectory() as tmp:
+        for s in scenarios:
+            for r in references:
+                for c in controllers:
+                    res = fly(cfg, None, controller=c, reference=r, scenario=s, at=0.0,
+                              duration=duration, lockstep=lockstep, tmp=Path(tmp))  # fmt: skip
+                    j = res.j_iae()
+                    jd = "-" if j is None else f"{rad2deg(j):.3f}"
+                    print(f"| {c} | {r} | {s} | {res.state.value} | {jd} | {res.fault or ''} |",
+                          flush=True)  # fmt: skip
+                    out.append((c, r, s, res))
+    return out
