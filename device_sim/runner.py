@@ -307,14 +307,16 @@ class Runner:
     def run_lockstep(self, duration: float | None = None) -> None:
         """Advance exactly one control period per valid command and answer with the
         sample for the new time; the first sample goes out when the service enables.
-        Status goes out at its rate on the device clock (deterministic, as in real time)
-        and at the heartbeat's on the host clock (so an idle device is still heard). The
+        Status goes out at its rate on the device clock (deterministic, as in real time),
+        and at the heartbeat's on the host clock while it is not stepping (so an idle
+        device is still heard). The
         watchdog runs on the host clock (`device.lockstep_watchdog_s`)."""
         dev = self.dev
         dev.lockstep = True
         period = dev.period
         hb_dt, st_dt = 1 / self.cfg.heartbeat_rate_hz, 1 / self.cfg.status_rate_hz
         next_hb, next_status = time.monotonic(), 0.0
+        idle_t = dev.t  # device time at the last heartbeat
         while not self.stop.is_set():
             if duration is not None and dev.t >= duration - 1e-9:
                 break
@@ -334,7 +336,9 @@ class Runner:
             self._status_if_changed(dev.t)
             if time.monotonic() >= next_hb:
                 self._send(dev.heartbeat(dev.t, self._hb), dev.t)
-                self._status_if_changed(dev.t, force=True)
+                if dev.t == idle_t:  # not stepping: status on the host clock
+                    self._status_if_changed(dev.t, force=True)
+                idle_t = dev.t
                 self._hb += 1
                 next_hb += hb_dt
             self._serve_control(dev.t)

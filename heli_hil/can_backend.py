@@ -182,7 +182,10 @@ class CanBackend(Backend):
         if self._problem is not None:
             raise BackendError(self._problem)
         now = time.monotonic()
-        silent = now - min(self._heartbeat_t, self._status_t)
+        # the heartbeat runs on the host clock; status too, but in lockstep it follows
+        # device time, which a slow run stretches
+        heard = self._heartbeat_t if self.lockstep else min(self._heartbeat_t, self._status_t)
+        silent = now - heard
         if silent > self.silence_s:
             raise BackendError(
                 f"the device stopped answering on bus '{self.spec}' (no heartbeat or status "
