@@ -54,8 +54,24 @@ def fault_from_words(words: Sequence[str]) -> dict[str, Any]:
     return spec
 
 
+def _fault_json(text: str) -> dict[str, Any]:
+    """A --fault argument as a mapping, or FaultError naming --fault."""
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise FaultError(f"--fault {text!r} is not JSON ({exc.msg})") from None
+    if not isinstance(spec, dict):
+        raise FaultError(f"--fault {text!r} must be a JSON object")
+    return spec
+
+
 def run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog=PROG,
+        description=__doc__.splitlines()[0],
+        epilog="control a running device: heli-devsim {fault,status,clear-faults,stop} "
+        "--bus BUS ... (heli-devsim fault --help)",
+    )
     p.add_argument("--bus", required=True, help="vcan0, udp_multicast[:GROUP], virtual, ...")
     p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
@@ -113,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(
             args.config, {"run": {"period_s": args.period}} if args.period is not None else None
         )
-        faults = list(cfg.device.faults) + [json.loads(f) for f in args.fault]
+        faults = list(cfg.device.faults) + [_fault_json(f) for f in args.fault]
         for spec in faults:
             parse_fault(spec)
         cfg = cfg.model_copy(update={"device": cfg.device.model_copy(update={"faults": faults})})

@@ -14,6 +14,7 @@ import json
 import os
 import queue
 import socket
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -347,5 +348,5 @@ class Runner:
 def default_control_path(bus_spec: str) -> Path:
     """Where a device on `bus_spec` listens for control requests by default."""
     safe = "".join(ch if ch.isalnum() else "_" for ch in bus_spec)
-    base = Path(os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
+    base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())  # TMPDIR too
     return base / f"heli-devsim-{safe}.sock"

@@ -278,3 +278,32 @@ def test_config_rad_per_count_is_quanser(cfg):
     rig = cfg.rig.io()
     assert rig.pitch_encoder.rad_per_count == pytest.approx(2 * math.pi / 4096)
     assert rig.angles(-1, 1)[0] - rig.angles(0, 0)[0] == pytest.approx(2 * math.pi / 4096)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--fault", "{bad"], "--fault '{bad' is not JSON"),
+        (["--fault", "[1]"], "--fault '[1]' must be a JSON object"),
+        (["--fault", '{"target": "encoder.pitch", "kind": "melt"}'], "kind"),
+    ],
+)
+def test_bad_device_cli_input_is_one_line(args, message):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "device_sim", "--bus", "virtual", *args],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
+    import tempfile
+
+    from device_sim.runner import default_control_path
+
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)  # let tempfile read TMPDIR again
+    assert default_control_path("vcan0") == tmp_path / "heli-devsim-vcan0.sock"
