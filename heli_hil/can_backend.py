@@ -94,6 +94,7 @@ class CanBackend(Backend):
         self._status: Status = {}
         self._status_t = -float("inf")
         self._status_serial = 0
+        self._report = BackendStatus()
         self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * SENT_KEPT
         self._heartbeat_t = -float("inf")
         self._heartbeats = 0
@@ -141,6 +142,7 @@ class CanBackend(Backend):
         if msg.arbitration_id == P.STATUS:
             self._status, self._status_t = v, now
             self._status_serial += 1
+            self._report = self._report_of(v)
             if self._armed:
                 self._check_session(v)
         else:
@@ -394,21 +396,25 @@ class CanBackend(Backend):
             )  # fmt: skip
         self._held = False
 
-    def status(self) -> BackendStatus:
-        s = self._status
-        last = int(s.get("last_seq", -1))
+    def _report_of(self, s: Status) -> BackendStatus:
+        """The rig's report for a status frame, built once when it arrives (not per cycle),
+        with the command whose `seq` it has seen."""
+        last = int(s["last_seq"])
         sent = self._commanded[last % SENT_KEPT]
         return BackendStatus(
             serial=self._status_serial,
             commanded_volts=sent[1] if sent is not None and sent[0] == last else None,
-            enabled=bool(s.get("enabled")),
-            watchdog_expired=bool(s.get("watchdog_expired")),
-            saturated=(bool(s.get("pitch_saturated")), bool(s.get("yaw_saturated"))),
-            motor_volts=(float(s.get("pitch_motor_v", 0.0)), float(s.get("yaw_motor_v", 0.0))),
-            rejected=int(s.get("rejected_count", 0)),
-            dropped=int(s.get("dropped_count", 0)),
-            heartbeat_age_s=time.monotonic() - self._heartbeat_t,
+            enabled=bool(s["enabled"]),
+            watchdog_expired=bool(s["watchdog_expired"]),
+            saturated=(bool(s["pitch_saturated"]), bool(s["yaw_saturated"])),
+            motor_volts=(float(s["pitch_motor_v"]), float(s["yaw_motor_v"])),
+            rejected=int(s["rejected_count"]),
+            dropped=int(s["dropped_count"]),
         )
+
+    def status(self) -> BackendStatus:
+        self._report.heartbeat_age_s = time.monotonic() - self._heartbeat_t
+        return self._report
 
     def close(self) -> None:
         if self.bus is not None:
