@@ -22,7 +22,7 @@ import can
 from heli_hil import protocol as P
 from heli_hil.backend import Backend, BackendError, BackendRefused, BackendStatus, Sample
 from heli_hil.bus import BusError, open_bus
-from heli_hil.config import Config
+from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
 
 OPEN_TIMEOUT_S = 3.0  # rides out the lease of a session whose service died (1.5 s)
@@ -31,11 +31,9 @@ RETRY_S = 0.1  # an unanswered request is sent again this often
 LOCKSTEP_TIMEOUT_S = 2.0
 FOREIGN_LIVE_S = 0.3  # another service's frame this recent: that service is running
 OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show meanwhile
-WATCHDOG_PERIODS = 3  # the device's watchdog must outlast this many control periods
 SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
 
 CLOCK_SLACK_PPM = 200.0  # device clock drift the mapping follows either way
-U32 = 1 << 32
 
 Status = dict[str, Any]
 
@@ -54,10 +52,11 @@ class DeviceClockMap:
         self._wraps = 0
 
     def host_time(self, device_us: int, arrival: float) -> float:
-        if self._last_us is not None and device_us < self._last_us - U32 // 2:
+        wrap = P.COUNTER_MODULO
+        if self._last_us is not None and device_us < self._last_us - wrap // 2:
             self._wraps += 1
         self._last_us = device_us
-        dev_t = (self._wraps * U32 + device_us) * 1e-6
+        dev_t = (self._wraps * wrap + device_us) * 1e-6
         candidate = arrival - dev_t
         if self._offset is None:
             self._offset = candidate
@@ -133,7 +132,10 @@ class CanBackend(Backend):
         if msg.arbitration_id == P.ENC:
             counter = int(v["sample_counter"])
             taken = self._clock.host_time(int(v["device_time_us"]), now)
-            if self._enc is not None and not 0 < (counter - self._enc[2]) % U32 < U32 // 2:
+            if self._enc is not None and (
+                counter == self._enc[2]
+                or not P.seq_reached(counter, self._enc[2], P.COUNTER_MODULO)
+            ):
                 return  # a duplicate or a sample older than the newest: not newer news
             self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), counter)
             self._enc_t = now if self.lockstep else taken
@@ -325,8 +327,10 @@ class CanBackend(Backend):
     def _open_session(self) -> None:
         """OPEN until the device takes this run's session; BackendError when another
         live service holds it."""
-        held = {int(self._status.get("session", 0)), int(self._status.get("open_request", 0))}
-        sid = next(s for s in iter(lambda: secrets.randbelow(65535) + 1, 0) if s not in held)
+        shown = {int(self._status.get("session", 0)), int(self._status.get("open_request", 0))}
+        sid = secrets.randbelow(65535) + 1
+        while sid in shown:  # never the id a status already shows
+            sid = secrets.randbelow(65535) + 1
         self.session = sid
 
         def answered(st: Status, _seq: int) -> bool:

@@ -108,6 +108,7 @@ class Service:
         self.detection: HealthFault | None = None
         self.sup = Supervisor()
         self.stop = threading.Event()
+        self.cycles = 0  # cycles run (and logged) so far
         self._last_status: tuple[Any, ...] | None = None
 
     # -- telemetry helpers (after the command is written) ------------------------------

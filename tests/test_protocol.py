@@ -63,6 +63,8 @@ def test_sequence_tracker_moves_forward_across_the_wrap():
 def test_sequence_reached_and_lag_across_the_wrap():
     assert P.seq_reached(3, 65534) and P.seq_reached(5, 5) and not P.seq_reached(65534, 3)
     assert P.seq_lag(3, 65534) == 5 and P.seq_lag(65534, 3) == 0
+    big = P.COUNTER_MODULO  # the encoder's 32-bit sample counter wraps the same way
+    assert P.seq_reached(2, big - 3, big) and not P.seq_reached(big - 3, 2, big)
 
 
 @given(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=64))

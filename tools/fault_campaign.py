@@ -187,7 +187,7 @@ def _inject_at(svc: Service, dev: DeviceProcess, spec: dict[str, Any], at: float
     """Inject `spec` when the real-time flight reaches `at` seconds."""
     period = svc.period
     while not svc.stop.is_set():
-        if getattr(svc, "cycles", 0) * period >= at:
+        if svc.cycles * period >= at:
             dev.ask("fault", fault=spec)
             return
         svc.stop.wait(0.005)

@@ -3,6 +3,7 @@ encoded and decoded by cantools. See docs/protocol.md."""
 
 from heli_hil.protocol.codec import (
     CMD,
+    COUNTER_MODULO,
     CTRL,
     DEVICE_TX,
     ENC,
@@ -21,6 +22,7 @@ from heli_hil.protocol.codec import (
 
 __all__ = [
     "CMD",
+    "COUNTER_MODULO",
     "CTRL",
     "DEVICE_TX",
     "ENC",

@@ -25,6 +25,7 @@ HEARTBEAT = DB.get_message_by_name("HELI_HEARTBEAT").frame_id
 SERVICE_TX = frozenset({CMD, CTRL})
 DEVICE_TX = frozenset({ENC, STATUS, HEARTBEAT})
 SEQ_MODULO = 1 << 16
+COUNTER_MODULO = 1 << 32  # HELI_ENC.sample_counter and device_time_us
 
 
 class Request(IntEnum):
@@ -74,9 +75,10 @@ def decode(msg: can.Message, accept: frozenset[int]) -> dict[str, Any]:
     return values
 
 
-def seq_reached(seq: int, target: int) -> bool:
-    """True when the rolling counter `seq` is at or past `target` (modulo 2^16)."""
-    return (seq - target) % SEQ_MODULO < SEQ_MODULO // 2
+def seq_reached(seq: int, target: int, modulo: int = SEQ_MODULO) -> bool:
+    """True when the rolling counter `seq` is at or past `target` (modulo 2^16, or
+    `modulo`: COUNTER_MODULO for the encoder's 32-bit sample counter)."""
+    return (seq - target) % modulo < modulo // 2
 
 
 def seq_lag(ahead: int, behind: int) -> int:
