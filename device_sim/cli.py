@@ -4,6 +4,7 @@ heli-devsim --bus udp_multicast [--lockstep] [--scenario uncertain] [--fault JSO
 heli-devsim fault  --bus udp_multicast encoder.pitch stuck [for_s=2]
 heli-devsim status --bus udp_multicast
 heli-devsim clear-faults --bus udp_multicast
+heli-devsim quanser [--board q2_usb:0] [--scenario uncertain]   (a FAKE Quanser board)
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def run_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description=__doc__.splitlines()[0],
         epilog="control a running device: heli-devsim {fault,status,clear-faults,stop} "
-        "--bus BUS ... (heli-devsim fault --help)",
+        "--bus BUS ... (heli-devsim fault --help); a fake Quanser board: heli-devsim quanser",
     )
     p.add_argument("--bus", required=True, help="vcan0, udp_multicast[:GROUP], virtual, ...")
     p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
@@ -120,10 +121,56 @@ def control_main(op: str, argv: Sequence[str]) -> int:
     return 0
 
 
+def quanser_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=f"{PROG} quanser",
+        description="A FAKE Quanser HIL board with the simulated helicopter on it, for "
+        "heli-hil --backend quanser with device_sim/fake_quanser on PYTHONPATH "
+        "(docs/hardware.md). Not the vendor's software.",
+    )
+    p.add_argument("--board", default="q2_usb:0", help="TYPE:ID (q2_usb, q8_usb)")
+    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
+    p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument(
+        "--no-expiration-state", action="store_true",
+        help="act as a board that cannot set a watchdog expiration state",
+    )  # fmt: skip
+    return p
+
+
+def quanser_main(argv: Sequence[str]) -> int:
+    from device_sim.fake_quanser.server import FakeBoardServer
+
+    args = quanser_parser().parse_args(argv)
+    kind, _, ident = args.board.partition(":")
+    try:
+        cfg = load_config(args.config)
+        server = FakeBoardServer(
+            cfg, kind, ident or "0", scenario=args.scenario, seed=args.seed,
+            expiration_state=False if args.no_expiration_state else None,
+        )  # fmt: skip
+    except (ConfigError, ValueError) as exc:
+        return fail(f"{PROG} quanser", exc)
+    except OSError as exc:
+        return fail(f"{PROG} quanser", OSError(f"cannot listen: {exc.strerror or exc}"))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: setattr(server, "stopping", True))
+    for note in make_realtime(cfg.device.realtime):
+        print(f"{PROG} quanser: {note}", file=sys.stderr, flush=True)
+    print(f"{PROG} quanser: FAKE board {server.name} ready on {server.path}", flush=True)
+    server.run(args.duration)
+    print(f"{PROG} quanser: stopped", flush=True)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in CONTROL_OPS:
         return control_main(argv[0], argv[1:])
+    if argv and argv[0] == "quanser":
+        return quanser_main(argv[1:])
     args = run_parser().parse_args(argv)
     try:
         cfg = load_config(

@@ -14,7 +14,6 @@ forward. A latched watchdog survives sessions: only CLEAR, inside a session, rel
 
 from __future__ import annotations
 
-import bisect
 import math
 import secrets
 from collections import deque
@@ -22,14 +21,11 @@ from typing import Any
 
 import can
 
-from device_sim.faults import FaultSet
-from device_sim.plant import Plant
-from device_sim.scenario import RandomStreams, Uncertainty
+from device_sim.hardware import Hardware
 from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo
 from heli_hil.config import Config
 
-HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
 U32 = 1 << 32
 COMMAND_LOG = 4096  # (seq, device time) of the latest accepted commands, for latency reports
 
@@ -39,24 +35,18 @@ class Device:
 
     def __init__(self, cfg: Config, *, scenario: str | None = None, seed: int | None = None):
         d = cfg.device
-        scen = cfg.scenario(scenario or d.scenario)
-        seed = cfg.run.seed if seed is None else seed
-        self.plant = Plant.from_config(cfg, scen)
-        self.streams = RandomStreams(Uncertainty.from_config(scen), seed)
-        self.rig = cfg.rig.io()
+        self.hw = Hardware(cfg, scenario=scenario, seed=seed)
+        self.plant, self.faults, self.rig = self.hw.plant, self.hw.faults, self.hw.rig
         self.period = cfg.run.period_s
         self.encoder_rate_hz = d.encoder_rate_hz
-        self.max_substep = d.max_substep_s
         self._timeouts = (d.watchdog_timeout_s, d.lockstep_watchdog_s)
         self.lease = d.session_lease_s
         self.device_id = d.device_id or secrets.randbelow(65535) + 1
-        self.faults = FaultSet(seed)
         self.lockstep = False  # set by the lockstep runner, reported in status
         self.session = 0  # the session served (0: none)
         self.open_request = 0  # id of the last OPEN processed, accepted or not
         self.status_due = False  # a session request waits for its status answer
         self._session_seen = -math.inf  # host time of the session's last valid frame
-        self.t = 0.0  # device time the physics has reached
         self.enabled = False
         self.expired = False
         self.board = (0.0, 0.0)  # last accepted board command
@@ -67,28 +57,24 @@ class Device:
         self.last_command_t: float | None = None
         self.trip_latency_s: float | None = None
         self.sample_counter = 0
-        self.zero = (0, 0)
-        self._dist = (0.0, 0.0)
-        self._next_dist_t = 0.0
-        self._history: deque[tuple[float, int, int]] = deque()
         self.command_log: deque[tuple[int, float]] = deque(maxlen=COMMAND_LOG)  # (seq, time)
 
     # -- physics -------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Device time the physics has reached."""
+        return self.hw.t
+
+    def _driven(self) -> tuple[float, float]:
+        return self.motor if self.enabled and not self.expired else (0.0, 0.0)
+
     def applied(self, now: float) -> tuple[float, float]:
         """Motor volts reaching the motors: 0 V unless enabled and not expired."""
-        if not self.enabled or self.expired:
-            return (0.0, 0.0)
-        f = self.faults
-        return (f.amplifier("pitch", self.motor[0], now), f.amplifier("yaw", self.motor[1], now))
+        return self.hw.applied(self._driven(), now)
 
     def advance(self, now: float) -> None:
         """Integrate the plant from the last instant to `now` with the held output."""
-        span = now - self.t
-        if span <= 0.0:
-            return
-        steps = max(1, math.ceil(span / self.max_substep - 1e-9))
-        self.plant.advance(self.applied(self.t), span, steps, self._dist)
-        self.t = now
+        self.hw.advance(now, self._driven())
 
     # -- frames in -------------------------------------------------------------------
     @property
@@ -145,7 +131,7 @@ class Device:
             return False
         self.rx_count += 1
         self.board = (float(v["pitch_board_v"]), float(v["yaw_board_v"]))
-        self.motor = self.rig.motor_volts(self.board)
+        self.motor = self.hw.motor_volts(self.board)
         amps = (self.rig.pitch_amp, self.rig.yaw_amp)
         self.saturated = tuple(  # type: ignore[assignment]
             abs(b * a.gain) > a.max_motor_volts for b, a in zip(self.board, amps, strict=True)
@@ -179,9 +165,7 @@ class Device:
             self.enabled = False
             self.board = self.motor = (0.0, 0.0)
         elif req == P.Request.ZERO_ENCODERS:
-            th, ps = self.plant.state[0], self.plant.state[1]
-            pc, yc = self.rig.counts(th, ps)
-            self.zero = (pc, yc)
+            self.hw.zero_encoders()
 
     # -- watchdog ----------------------------------------------------------------------
     def watchdog_deadline(self) -> float | None:
@@ -208,17 +192,7 @@ class Device:
     def sample(self, now: float) -> can.Message:
         """Advance to `now` and return the encoder frame for that instant."""
         self.advance(now)
-        df1, df2, n1, n2 = self.streams.next()
-        if now >= self._next_dist_t - 1e-12:  # Delta f is held for one control period
-            self._dist = (df1, df2)
-            self._next_dist_t += self.period
-        th, ps = self.plant.state[0], self.plant.state[1]
-        pc, yc = self.rig.counts(th + n1, ps + n2)
-        pc, yc = pc - self.zero[0], yc - self.zero[1]
-        self._remember(now, pc, yc)
-        f = self.faults
-        pc = f.encoder("pitch", pc, now, lambda t: self._recall(t)[0])
-        yc = f.encoder("yaw", yc, now, lambda t: self._recall(t)[1])
+        pc, yc = self.hw.counts(now)
         self.sample_counter = (self.sample_counter + 1) % U32
         return P.encode(
             P.ENC,
@@ -229,18 +203,6 @@ class Device:
                 "device_time_us": round(now * 1e6) % U32,
             },
         )
-
-    def _remember(self, now: float, pc: int, yc: int) -> None:
-        h = self._history
-        h.append((now, pc, yc))
-        while h and h[0][0] < now - HISTORY_S:
-            h.popleft()
-
-    def _recall(self, t: float) -> tuple[int, int]:
-        h = self._history
-        i = bisect.bisect_right([e[0] for e in h], t + 1e-9) - 1  # t lands on a sample
-        e = h[max(i, 0)]
-        return e[1], e[2]
 
     def status(self, now: float) -> can.Message:
         """The status frame."""

@@ -1,6 +1,8 @@
 """`heli-hil`: fly the helicopter with one controller through a backend, safely.
 
     heli-hil --bus vcan0 --controller ipd_mfdc [--reference circle] [--duration 80]
+    heli-hil --backend quanser --board q2_usb:0 --controller ipd_mfdc
+    heli-hil --backend sim --controller ipd      (the simulated rig in this process)
 
 Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
 mistake (command line, config, output path, or a rig that does not match the run;
@@ -17,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controllers.registry import CONTROLLER_NAMES, make_controller
-from heli_hil.can_backend import CanBackend
+from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import fail
 from heli_hil.csvio import OutputFile
@@ -35,7 +37,11 @@ def parser() -> argparse.ArgumentParser:
         description="\n".join(__doc__.splitlines()[2:]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--bus", required=True, help="vcan0, can0, udp_multicast[:GROUP], ...")
+    p.add_argument(
+        "--backend", help=f"{', '.join(backend_names())} (default: can, which needs --bus)"
+    )
+    p.add_argument("--bus", help="the can backend's bus: vcan0, can0, udp_multicast[:GROUP], ...")
+    p.add_argument("--board", help="the quanser backend's board, TYPE:ID (default: quanser.board)")
     p.add_argument("--controller", required=True, help=", ".join(CONTROLLER_NAMES))
     p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
     p.add_argument(
@@ -113,9 +119,25 @@ def open_log(path: Path) -> OutputFile:
         raise ConfigError(f"--log {path}: cannot write ({exc.strerror or exc})") from None
 
 
+def backend_choice(args: argparse.Namespace) -> tuple[str, str | None]:
+    """(backend name, what it is pointed at) from --backend, --bus and --board."""
+    name = args.backend or "can"
+    if args.bus is not None and name != "can":
+        raise ConfigError(f"--bus is for the can backend, not '{name}'")
+    if args.board is not None and name != "quanser":
+        raise ConfigError(f"--board is for the quanser backend, not '{name}'")
+    if name == "can" and args.bus is None:
+        raise ConfigError(
+            "give --bus (the can backend: vcan0, udp_multicast, ...) or --backend "
+            f"({', '.join(backend_names())})"
+        )
+    return name, args.bus if name == "can" else args.board
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        backend_name, channel = backend_choice(args)
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
         cfg = load_config(args.config, overrides(args))
@@ -136,8 +158,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         except TelemetryError as exc:
             return fail(PROG, exc)
         stack.callback(telemetry.close)
-        backend = CanBackend.from_config(args.bus, cfg, lockstep=args.lockstep)
-        stack.callback(backend.close)
+        try:
+            backend = stack.enter_context(
+                make_backend(backend_name, cfg, channel, lockstep=args.lockstep)
+            )
+        except BackendRefused as exc:
+            return fail(PROG, exc)
         service = Service(
             cfg, backend, controller, reference, telemetry,
             duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,

@@ -22,6 +22,7 @@ DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
+NonNegInt = Annotated[int, Field(ge=0)]
 Pair = tuple[float, float]
 PosPair = tuple[Pos, Pos]
 Row6 = tuple[float, float, float, float, float, float]
@@ -320,6 +321,19 @@ class ServiceConfig(_Strict):
     realtime: RealtimeConfig
 
 
+class QuanserConfig(_Strict):
+    """`--backend quanser`: the board and its wiring (docs/hardware.md)."""
+
+    board: Annotated[str, Field(pattern=r"^[a-z0-9_]+:[A-Za-z0-9_.-]+$")]
+    encoder_channels: tuple[NonNegInt, NonNegInt]  # pitch, yaw
+    analog_channels: tuple[NonNegInt, NonNegInt]  # pitch amplifier, yaw amplifier
+    dac_range_v: Pos
+    watchdog_s: Annotated[float, Field(ge=1e-3, le=1.0)]
+    buffer_s: Pos
+    rest_check_s: NonNeg
+    rest_tolerance_deg: Pos
+
+
 class SupervisionConfig(_Strict):
     """The health checks of heli_hil.supervision (docs/faults.md)."""
 
@@ -363,6 +377,7 @@ class Config(_Strict):
     device: DeviceConfig
     service: ServiceConfig
     supervision: SupervisionConfig
+    quanser: QuanserConfig
     telemetry: TelemetryConfig
     source_dir: Path = CONFIG_DIR
 
@@ -379,14 +394,29 @@ class Config(_Strict):
         return self
 
     @model_validator(mode="after")
+    def _clamps_within_dac(self) -> Config:
+        amp = (self.rig.amplifier.pitch, self.rig.amplifier.yaw)
+        dac = self.quanser.dac_range_v
+        for name, limit, a in zip(("pitch", "yaw"), self.safety.max_motor_volts, amp, strict=True):
+            if limit / a.gain > dac + 1e-9:
+                raise ValueError(
+                    f"safety.max_motor_volts {name} {limit} V needs {limit / a.gain:g} V from "
+                    f"the board at gain {a.gain}, beyond its +-{dac:g} V outputs"
+                )
+        return self
+
+    @model_validator(mode="after")
     def _watchdog_outlasts_periods(self) -> Config:
-        wd, period = self.device.watchdog_timeout_s, self.run.period_s
-        if wd < WATCHDOG_PERIODS * period:
-            raise ValueError(
-                f"run.period_s {period:g} s is too long for the amplifier watchdog "
-                f"(device.watchdog_timeout_s {wd:g} s): the watchdog must outlast "
-                f"{WATCHDOG_PERIODS} periods"
-            )
+        period = self.run.period_s
+        for key, wd in (
+            ("device.watchdog_timeout_s", self.device.watchdog_timeout_s),
+            ("quanser.watchdog_s", self.quanser.watchdog_s),
+        ):
+            if wd < WATCHDOG_PERIODS * period:
+                raise ValueError(
+                    f"run.period_s {period:g} s is too long for the watchdog ({key} "
+                    f"{wd:g} s): the watchdog must outlast {WATCHDOG_PERIODS} periods"
+                )
         return self
 
     def scenario(self, name: str) -> ScenarioConfig:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from controllers.base import Controller
-from heli_hil.backend import Backend, BackendError, BackendRefused
+from heli_hil.backends.base import Backend, BackendError, BackendRefused
 from heli_hil.config import Config
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
@@ -195,10 +195,25 @@ class Service:
             self.sup.go(State.RUNNING)
             t0 = time.monotonic()
             k = 0
+            paced = backend.owns_clock and not self.lockstep  # the rig's clock, not ours
+            k0: int | None = None
             while k < n_max and not self.stop.is_set():
-                deadline = t0 + k * period
-                wake = time.monotonic() if self.lockstep else sleep_until(deadline, spin)
-                sample = backend.read_sample()
+                if self.lockstep:
+                    deadline = wake = time.monotonic()
+                    sample = backend.read_sample()
+                elif paced:
+                    sample = backend.read_sample()  # blocks until the rig's next tick
+                    wake = time.monotonic()
+                    deadline = wake - sample.age_s  # when the rig took it
+                    if k0 is None:
+                        k0 = sample.counter
+                    k = sample.counter - k0  # the rig's tick count: missed ticks show
+                    if k >= n_max:
+                        break
+                else:
+                    deadline = t0 + k * period
+                    wake = sleep_until(deadline, spin)
+                    sample = backend.read_sample()
                 if not self.lockstep:
                     guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
@@ -208,7 +223,7 @@ class Service:
                 u = guard.command(u_cmd)
                 backend.write(u)
                 done = time.monotonic()
-                stats.add(0.0 if self.lockstep else wake - deadline, done - wake)
+                stats.add(wake - deadline, done - wake)
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
                 log[row] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
@@ -229,14 +244,28 @@ class Service:
                     gc_hold.safe_point()
                 k += 1
                 if not self.lockstep:
-                    behind = time.monotonic() - (t0 + k * period)
-                    if behind > 0:
-                        stats.overruns += 1
-                        missed = int(behind // period)
-                        if missed and policy_fault:
-                            raise SafetyFault(f"overrun: {missed} cycle(s) missed at k={k}")
-                        stats.missed += missed
-                        k += missed  # stay on the grid: the reference follows the clock
+                    k += self._overrun(stats, deadline + period, k, paced, policy_fault)
+
+    def _overrun(
+        self, stats: TimingStats, next_due: float, k: int, paced: bool, policy_fault: bool
+    ) -> int:
+        """After a cycle: an overrun when the next cycle's time has passed. The cycles
+        missed are a fault (overrun_policy: fault) or skipped to stay on the grid (the
+        reference follows the clock); a rig that paces the loop has buffered their
+        samples, which are read and dropped. Returns the cycles skipped."""
+        behind = time.monotonic() - next_due
+        if behind <= 0:
+            return 0
+        stats.overruns += 1
+        missed = int(behind // self.period)
+        if missed and policy_fault:
+            raise SafetyFault(f"overrun: {missed} cycle(s) missed at k={k}")
+        stats.missed += missed
+        if paced:
+            for _ in range(missed):
+                self.backend.read_sample()
+            return 0  # the next sample's counter says where the loop is
+        return missed
 
     def _make_safe(self) -> list[str]:
         """0 V, disarm, and the state that says how it ended: SAFE only when the rig

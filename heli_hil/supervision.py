@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from heli_hil.backend import BackendStatus
+from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.safety import SafetyFault
 from heli_hil.units import deg2rad, rad2deg

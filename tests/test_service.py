@@ -14,7 +14,7 @@ import pytest
 
 from controllers.base import Controller
 from controllers.registry import make_controller
-from heli_hil.can_backend import CanBackend
+from heli_hil.backends.can import CanBackend
 from heli_hil.config import load_config, merge
 from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference
@@ -178,7 +178,7 @@ class NaNAfter(Controller):
 
 def in_process(dev, controller, overrides=None, seconds=5.0):
     cfg = load_config(overrides=merge(IN_PROCESS, overrides or {}))
-    backend = CanBackend.from_config(dev.bus, cfg, lockstep=False)
+    backend = CanBackend.from_config(cfg, dev.bus, lockstep=False)
     svc = Service(cfg, backend, controller, make_reference("circle", cfg.references),
                   NoTelemetry(), duration=seconds, lockstep=False)  # fmt: skip
     try:

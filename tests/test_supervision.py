@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from heli_hil.backend import BackendStatus
+from heli_hil.backends.base import BackendStatus
 from heli_hil.config import load_config
 from heli_hil.supervision import HealthFault, HealthMonitor
 from tests.harness import hil

@@ -28,7 +28,7 @@ import numpy as np
 from controllers.registry import make_controller
 from device_sim.device import Device
 from device_sim.faults import parse_fault
-from heli_hil.can_backend import CanBackend
+from heli_hil.backends.can import CanBackend
 from heli_hil.config import Config, merge
 from heli_hil.references import make_reference
 from heli_hil.safety import State
@@ -131,7 +131,7 @@ def fly(
     dev = DeviceProcess(bus, tmp, *args)
     try:
         svc_cfg = cfg.model_validate(merge(cfg.model_dump(), IN_PROCESS))
-        backend = CanBackend.from_config(bus, svc_cfg, lockstep=lockstep)
+        backend = CanBackend.from_config(svc_cfg, bus, lockstep=lockstep)
         svc = Service(
             svc_cfg, backend, make_controller(controller, svc_cfg),
             make_reference(reference, svc_cfg.references), NoTelemetry(),

@@ -13,7 +13,7 @@ from controllers.base import Controller
 from controllers.registry import canonical_name, make_controller
 from device_sim.plant import Plant
 from device_sim.scenario import RandomStreams, Uncertainty
-from heli_hil.backend import BackendStatus
+from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config
 from heli_hil.csvio import write_columns
 from heli_hil.metrics import j_iae

@@ -20,7 +20,8 @@ from typing import Any
 import can
 
 from heli_hil import protocol as P
-from heli_hil.backend import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
@@ -33,38 +34,7 @@ FOREIGN_LIVE_S = 0.3  # another service's frame this recent: that service is run
 OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show meanwhile
 SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
 
-CLOCK_SLACK_PPM = 200.0  # device clock drift the mapping follows either way
-
 Status = dict[str, Any]
-
-
-class DeviceClockMap:
-    """The device's sample clock (`device_time_us`, wrapping at 2^32 us) mapped onto the
-    host's monotonic clock: offset = the smallest (arrival - device time) seen, its
-    floor rising by CLOCK_SLACK_PPM so that drift either way is followed. A sample's
-    host time is then when the device took it (plus the fastest transit seen), so its
-    age includes bus delay and the service's own stalls."""
-
-    def __init__(self) -> None:
-        self._offset: float | None = None
-        self._last_arrival = 0.0
-        self._last_us: int | None = None
-        self._wraps = 0
-
-    def host_time(self, device_us: int, arrival: float) -> float:
-        wrap = P.COUNTER_MODULO
-        if self._last_us is not None and device_us < self._last_us - wrap // 2:
-            self._wraps += 1
-        self._last_us = device_us
-        dev_t = (self._wraps * wrap + device_us) * 1e-6
-        candidate = arrival - dev_t
-        if self._offset is None:
-            self._offset = candidate
-        else:
-            rise = (arrival - self._last_arrival) * CLOCK_SLACK_PPM * 1e-6
-            self._offset = min(self._offset + rise, candidate)
-        self._last_arrival = arrival
-        return dev_t + self._offset
 
 
 class CanBackend(Backend):
@@ -88,7 +58,8 @@ class CanBackend(Backend):
         self._sent: deque[bytes] = deque(maxlen=SENT_KEPT)
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
         self._enc_t = 0.0  # host time the newest sample was taken (lockstep: arrived)
-        self._clock = DeviceClockMap()
+        self._clock = ClockMap()
+        self._device_us = Unwrap(P.COUNTER_MODULO)
         self._consumed = -1
         self._status: Status = {}
         self._status_t = -float("inf")
@@ -104,10 +75,13 @@ class CanBackend(Backend):
         self.rejected_frames = 0
 
     @classmethod
-    def from_config(cls, bus_spec: str, cfg: Config, *, lockstep: bool) -> CanBackend:
-        """The backend for a run of `cfg` (its period, rig and service limits)."""
+    def from_config(cls, cfg: Config, channel: str | None, *, lockstep: bool) -> CanBackend:
+        """The backend for a run of `cfg` (its period, rig and service limits) on the
+        bus `channel` (--bus)."""
+        if not channel:
+            raise BackendRefused("the can backend needs a bus: --bus vcan0, udp_multicast, ...")
         return cls(
-            bus_spec, cfg.rig.io(), period=cfg.run.period_s, lockstep=lockstep,
+            channel, cfg.rig.io(), period=cfg.run.period_s, lockstep=lockstep,
             heartbeat_timeout_s=cfg.service.heartbeat_timeout_s,
             silence_s=cfg.service.device_silence_s,
         )  # fmt: skip
@@ -131,7 +105,7 @@ class CanBackend(Backend):
             return
         if msg.arbitration_id == P.ENC:
             counter = int(v["sample_counter"])
-            taken = self._clock.host_time(int(v["device_time_us"]), now)
+            taken = self._clock.host_time(self._device_us(int(v["device_time_us"])) * 1e-6, now)
             if self._enc is not None and (
                 counter == self._enc[2]
                 or not P.seq_reached(counter, self._enc[2], P.COUNTER_MODULO)

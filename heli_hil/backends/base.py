@@ -1,6 +1,7 @@
-"""The one interface the service flies the rig through. The CAN backend implements it on
-the device protocol; a hardware backend for Q2-style boards implements the same class.
-Nothing transport-specific lives above it."""
+"""The one interface the service flies the rig through (as ros2_control's hardware
+interface): `can` on the device protocol, `quanser` on a Quanser HIL board, `sim` on the
+device simulator in-process (heli_hil.backends picks them by name). Nothing
+transport-specific lives above it."""
 
 from __future__ import annotations
 
@@ -48,7 +49,21 @@ class BackendStatus:
 
 
 class Backend(ABC):
-    """Open/arm, read the latest sample, write motor volts, disarm to the safe state."""
+    """Open/arm, read the latest sample, write motor volts, disarm to the safe state.
+
+    A context manager: `with backend:` closes it however the block ends (whoever opens
+    it closes it); close is safe to call twice. A backend whose `owns_clock` is true
+    paces the loop itself: its `read_sample` blocks until the rig's next sample (a
+    board's hardware clock), and the service sleeps to no deadline of its own."""
+
+    owns_clock: bool = False
+    lockstep: bool = False
+
+    def __enter__(self) -> Backend:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     @abstractmethod
     def open(self) -> None:
@@ -65,7 +80,9 @@ class Backend(ABC):
 
     @abstractmethod
     def read_sample(self) -> Sample:
-        """The newest sample (in lockstep: the one answering the last command)."""
+        """The newest sample (in lockstep: the one answering the last command; with
+        `owns_clock`: the next sample of the rig's clock, blocking until it is taken,
+        its `counter` counting the clock's ticks)."""
 
     @abstractmethod
     def write(self, motor_volts: tuple[float, float]) -> None:
@@ -82,4 +99,4 @@ class Backend(ABC):
 
     @abstractmethod
     def close(self) -> None:
-        """Release the transport (after disarm)."""
+        """Release the transport (after disarm); a second call does nothing."""

@@ -1,0 +1,91 @@
+"""The helicopter as any board sees it: amplifiers (gain, saturation, injected faults)
+driving the plant of eqs. (1)-(2), and quadrature encoders (counts, sign, zero, sensor
+noise, injected faults). Below every board: the CAN device (device_sim.device), the
+fake Quanser board (device_sim.fake_quanser) and the in-process `sim` backend all wrap
+one of these. No clock of its own: every call names the instant it happens at."""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+from device_sim.faults import FaultSet
+from device_sim.plant import Plant
+from device_sim.scenario import RandomStreams, Uncertainty
+from heli_hil.config import Config
+
+HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
+
+
+class Hardware:
+    """Board volts in (the amplifiers' inputs), encoder counts out."""
+
+    def __init__(self, cfg: Config, *, scenario: str | None = None, seed: int | None = None):
+        scen = cfg.scenario(scenario or cfg.device.scenario)
+        seed = cfg.run.seed if seed is None else seed
+        self.plant = Plant.from_config(cfg, scen)
+        self.streams = RandomStreams(Uncertainty.from_config(scen), seed)
+        self.rig = cfg.rig.io()
+        self.period = cfg.run.period_s
+        self.max_substep = cfg.device.max_substep_s
+        self.faults = FaultSet(seed)
+        self.t = 0.0  # the instant the physics has reached
+        self.zero = (0, 0)  # raw counts where the counters read zero
+        self._dist = (0.0, 0.0)
+        self._next_dist_t = 0.0
+        self._history: deque[tuple[float, int, int]] = deque()
+
+    def motor_volts(self, board: tuple[float, float]) -> tuple[float, float]:
+        """What the amplifiers drive for board volts (gain, saturation)."""
+        return self.rig.motor_volts(board)
+
+    def applied(self, motor: tuple[float, float], now: float) -> tuple[float, float]:
+        """Motor volts reaching the motors at `now` (after amplifier faults)."""
+        f = self.faults
+        return (f.amplifier("pitch", motor[0], now), f.amplifier("yaw", motor[1], now))
+
+    def advance(self, now: float, motor: tuple[float, float]) -> None:
+        """Integrate from the last instant to `now` with the amplifiers driving `motor`."""
+        span = now - self.t
+        if span <= 0.0:
+            return
+        steps = max(1, math.ceil(span / self.max_substep - 1e-9))
+        self.plant.advance(self.applied(motor, self.t), span, steps, self._dist)
+        self.t = now
+
+    def _raw(self, n1: float, n2: float) -> tuple[int, int]:
+        th, ps = self.plant.state[0], self.plant.state[1]
+        return self.rig.counts(th + n1, ps + n2)
+
+    def zero_encoders(self) -> None:
+        """The counters read zero from here (the board's set_encoder_counts / ZERO)."""
+        self.zero = self._raw(0.0, 0.0)
+
+    def counts(self, now: float) -> tuple[int, int]:
+        """What the counters read at `now` (the physics advanced to `now` first): the
+        true counts plus sensor noise, with Delta f drawn for the next control period
+        and encoder faults applied."""
+        df1, df2, n1, n2 = self.streams.next()
+        if now >= self._next_dist_t - 1e-12:  # Delta f is held for one control period
+            self._dist = (df1, df2)
+            self._next_dist_t += self.period
+        pc, yc = self._raw(n1, n2)
+        pc, yc = pc - self.zero[0], yc - self.zero[1]
+        self._remember(now, pc, yc)
+        f = self.faults
+        pc = f.encoder("pitch", pc, now, lambda t: self._recall(t)[0])
+        yc = f.encoder("yaw", yc, now, lambda t: self._recall(t)[1])
+        return pc, yc
+
+    def _remember(self, now: float, pc: int, yc: int) -> None:
+        h = self._history
+        h.append((now, pc, yc))
+        while h and h[0][0] < now - HISTORY_S:
+            h.popleft()
+
+    def _recall(self, t: float) -> tuple[int, int]:
+        h = self._history
+        i = bisect.bisect_right([e[0] for e in h], t + 1e-9) - 1  # t lands on a sample
+        e = h[max(i, 0)]
+        return e[1], e[2]
