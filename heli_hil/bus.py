@@ -14,6 +14,7 @@ Everything else reaches the endpoint, so unknown ids and error frames can be cou
 from __future__ import annotations
 
 import re
+import socket
 
 import can
 
@@ -55,11 +56,27 @@ def is_own_echo(msg: can.Message, own_tx: frozenset[int]) -> bool:
     return not msg.is_error_frame and msg.arbitration_id in own_tx
 
 
+IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux <linux/in.h>
+
+
+def _own_group_only(bus: can.BusABC) -> None:
+    """python-can binds every udp_multicast bus to ('', port): by Linux's default
+    (IP_MULTICAST_ALL) it then receives every group any socket on the host joined on
+    that port, so two buses on different groups would hear each other. Off: a bus hears
+    its own group only."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    if isinstance(sock, socket.socket) and sock.family == socket.AF_INET:
+        sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
+
+
 def open_bus(spec: str) -> can.BusABC:
     """Open the bus `spec` for CAN FD; a BusError says what to do when it fails."""
     kwargs = parse_spec(spec)
     try:
-        return can.Bus(fd=True, **kwargs)
+        bus = can.Bus(fd=True, **kwargs)
+        if kwargs.get("interface") == "udp_multicast":
+            _own_group_only(bus)
+        return bus
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
         channel = kwargs.get("channel", spec)
         hint = ""

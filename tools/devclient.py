@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import itertools
+import os
 import secrets
 import select
 import signal
@@ -38,18 +39,16 @@ def fresh_bus_spec() -> str:
     return f"udp_multicast:239.74.{n // 250}.{n % 250 + 1}"
 
 
-class DeviceProcess:
-    """`heli-devsim` as a child process; started when its ready line appears."""
+class _Child:
+    """A simulator child process, started when its ready line appears; it dies with its
+    parent."""
 
-    def __init__(self, bus: str, tmp: Path, *extra: str, config: Path | None = None):
-        self.bus = bus
-        self.control = tmp / f"dev{abs(hash(bus)) % 10**6}.sock"  # AF_UNIX paths are short
-        cmd = [sys.executable, "-m", "device_sim", "--bus", bus, "--control", str(self.control)]
-        if config is not None:
-            cmd += ["--config", str(config)]
+    what = "heli-devsim"
+
+    def _start(self, cmd: list[str], env: dict[str, str] | None = None) -> None:
         self.proc = subprocess.Popen(
-            [*cmd, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=die_with_parent,
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            preexec_fn=die_with_parent, env=env,
         )  # fmt: skip
         self._wait_ready()
 
@@ -66,10 +65,7 @@ class DeviceProcess:
                     break
         err = self.proc.stderr.read() if self.proc.poll() is not None else ""
         self.stop()
-        raise RuntimeError(f"heli-devsim did not become ready: {err}")
-
-    def ask(self, op: str, **kw: Any) -> dict[str, Any]:
-        return control_request(self.control, {"op": op, **kw})
+        raise RuntimeError(f"{self.what} did not become ready: {err}")
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -86,6 +82,45 @@ class DeviceProcess:
             if s:
                 s.close()
         return self.proc.returncode
+
+
+class DeviceProcess(_Child):
+    """`heli-devsim` on a bus as a child process."""
+
+    def __init__(self, bus: str, tmp: Path, *extra: str, config: Path | None = None):
+        self.bus = bus
+        self.control = tmp / f"dev{abs(hash(bus)) % 10**6}.sock"  # AF_UNIX paths are short
+        cmd = [sys.executable, "-m", "device_sim", "--bus", bus, "--control", str(self.control)]
+        if config is not None:
+            cmd += ["--config", str(config)]
+        self._start([*cmd, *extra])
+
+    def ask(self, op: str, **kw: Any) -> dict[str, Any]:
+        return control_request(self.control, {"op": op, **kw})
+
+
+class FakeBoardProcess(_Child):
+    """A FAKE Quanser board (`heli-devsim quanser`) as a child process, with the
+    environment under which `quanser.hardware` is the fake (for heli-hil children)."""
+
+    what = "heli-devsim quanser"
+
+    def __init__(self, board: str, *extra: str, config: Path | None = None):
+        from device_sim.fake_quanser import FAKE_SDK_PATH
+
+        self.board = board
+        self.env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [str(FAKE_SDK_PATH), *filter(None, [os.environ.get("PYTHONPATH")])]
+        )}  # fmt: skip
+        cmd = [sys.executable, "-m", "device_sim", "quanser", "--board", board]
+        if config is not None:
+            cmd += ["--config", str(config)]
+        self._start([*cmd, *extra])
+
+    def ask(self, op: str, **kw: Any) -> dict[str, Any]:
+        from device_sim.fake_quanser.server import request
+
+        return request(self.board, {"op": op, **kw})
 
 
 class Client:

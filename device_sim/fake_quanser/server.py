@@ -81,6 +81,7 @@ class FakeBoardServer:
         self._next_task = 1
         self._pending: tuple[socket.socket, int] | None = None  # a blocked task read
         self.opens = 0
+        self.served = 0  # task samples handed to readers
         self.stopping = False
 
     def now(self) -> float:
@@ -288,6 +289,7 @@ class FakeBoardServer:
             return
         assert task is not None
         self._pending = None
+        self.served += 1
         counts = self._by_channel(got[1:], self.n_enc)
         self._send(sock, {"ok": True, "counts": [counts[c] for c in task.channels]})
 
@@ -313,6 +315,7 @@ class FakeBoardServer:
             "time_s": now,
             "card_open": self._holder is not None,
             "opens": self.opens,
+            "samples_served": self.served,
             "tasks": len(self._tasks),
             "task_running": b.next_tick() is not None,
             "outputs_v": list(b.outputs),

@@ -58,6 +58,7 @@ class QuanserBackend(Backend):
         self.task: Any = None
         self._watchdog_running = False
         self._armed = False
+        self._touched = False  # this run wrote to the outputs (so disarm has work to do)
         self._expiration_state = False
         self._k = -1
         self._clock = ClockMap()
@@ -108,6 +109,7 @@ class QuanserBackend(Backend):
                     )
                 card.watchdog_clear()
                 notes.append("cleared the board's latched watchdog (--clear-watchdog)")
+            self._touched = True
             self._write_board((0.0, 0.0))
             self._check_rest()
             card.set_encoder_counts(self._enc, 2, array.array("i", [0, 0]))
@@ -190,8 +192,8 @@ class QuanserBackend(Backend):
     def disarm(self) -> None:
         """0 V, then the task stopped and deleted and the watchdog stopped, each tried
         whatever failed before it; BackendError if 0 V could not be confirmed."""
-        if self.card is None:
-            return
+        if self.card is None or not self._touched:
+            return  # this run never drove the outputs: nothing of it to make safe
         card, HILError = self.card, self.hw.HILError
         problems: list[str] = []
         zero = False
@@ -220,7 +222,7 @@ class QuanserBackend(Backend):
             except HILError as exc:
                 problems.append(f"watchdog_stop: {exc.get_error_message()}")
             self._watchdog_running = False
-        self._armed = False
+        self._armed = self._touched = False
         if not zero:
             raise BackendError(f"{self.name}: " + "; ".join(problems))
 

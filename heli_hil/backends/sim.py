@@ -31,12 +31,16 @@ class SimBackend(Backend):
         scenario: str | None = None,
         seed: int | None = None,
         expiration_state: bool = True,
+        board: SimBoard | None = None,
     ):
+        """A new simulated rig, or `board`: one that earlier backends flew (its time,
+        state and latched watchdog carry over, as a real rig's do)."""
         self.cfg, self.lockstep, self.owns_clock = cfg, lockstep, not lockstep
         self.period = cfg.run.period_s
         self.rig = cfg.rig.io()
-        self.board = SimBoard(cfg, scenario=scenario, seed=seed,
-                              expiration_state_supported=expiration_state)  # fmt: skip
+        self.board = board or SimBoard(
+            cfg, scenario=scenario, seed=seed, expiration_state_supported=expiration_state
+        )
         self.watchdog_s = cfg.device.watchdog_timeout_s
         self.spin_s = cfg.service.realtime.spin_s
         self._origin = 0.0
@@ -62,6 +66,7 @@ class SimBackend(Backend):
     def open(self) -> None:
         if self._open:
             raise BackendError("sim board: already open")
+        self._t = self.board.hw.t
         self._origin = time.monotonic() - self._t
         self._open = True
 
