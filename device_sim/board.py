@@ -98,7 +98,8 @@ class SimBoard:
         for v in volts:
             if not abs(v) <= self.dac_range_v:
                 raise BoardError(
-                    "QERR_OUT_OF_RANGE", f"analog output {v} V is outside +-{self.dac_range_v} V"
+                    "QERR_INVALID_ANALOG_OUTPUT_RANGE",
+                    f"analog output {v} V is outside +-{self.dac_range_v} V",
                 )
         self.outputs = (float(volts[0]), float(volts[1]))
 
@@ -144,7 +145,7 @@ class SimBoard:
     def watchdog_set_expiration_state(self, volts: tuple[float, float]) -> None:
         if not self.expiration_state_supported:
             raise BoardError(
-                "QERR_EXPIRATION_STATE_NOT_SUPPORTED",
+                "QERR_FUNCTION_NOT_SUPPORTED",
                 "this board cannot set an analog expiration state",
             )
         self.expiration_state = (float(volts[0]), float(volts[1]))

@@ -42,3 +42,8 @@ def socket_path(board_type: str, identifier: str) -> Path:
     """Where the fake board `board_type` number `identifier` listens."""
     base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())
     return base / f"heli-fake-{board_type}-{identifier}.sock"
+
+
+def code_of(name: str) -> int:
+    """The error number of a QERR_ name (the fake's generic one for a name it lacks)."""
+    return int(globals().get(name, QERR_INVALID_ARGUMENT))

@@ -133,7 +133,7 @@ class FakeBoardServer:
             except Refused as exc:
                 reply = {"ok": False, "code": exc.code, "message": str(exc)}
             except BoardError as exc:
-                reply = {"ok": False, "code": getattr(fq, exc.code), "message": str(exc)}
+                reply = {"ok": False, "code": fq.code_of(exc.code), "message": str(exc)}
             except (ValueError, KeyError, TypeError) as exc:
                 reply = {"ok": False, "code": fq.QERR_INVALID_ARGUMENT, "message": str(exc)}
             if reply is not None:
@@ -283,7 +283,7 @@ class FakeBoardServer:
             got = self.board.task_take(now) if task is not None and task.started else None
         except BoardError as exc:
             self._pending = None
-            self._send(sock, {"ok": False, "code": getattr(fq, exc.code), "message": str(exc)})
+            self._send(sock, {"ok": False, "code": fq.code_of(exc.code), "message": str(exc)})
             return
         if got is None:
             return
