@@ -157,7 +157,10 @@ def quanser_main(argv: Sequence[str]) -> int:
         return fail(f"{PROG} quanser", OSError(f"cannot listen: {exc.strerror or exc}"))
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: setattr(server, "stopping", True))
-    for note in make_realtime(cfg.device.realtime):
+    # the CPU latency hold, but not SCHED_FIFO: a FIFO board process answered worse here
+    # (30 s flights: lateness p99 4.3 ms with it, 1.0 ms without; docs/hardware.md)
+    rt = cfg.device.realtime.model_copy(update={"sched_fifo_priority": 0})
+    for note in make_realtime(rt):
         print(f"{PROG} quanser: {note}", file=sys.stderr, flush=True)
     print(f"{PROG} quanser: FAKE board {server.name} ready on {server.path}", flush=True)
     server.run(args.duration)

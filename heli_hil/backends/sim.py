@@ -123,8 +123,8 @@ class SimBackend(Backend):
         except BoardError as exc:
             raise self._board(str(exc)) from None
         self._commanded = motor_volts
-        if self.lockstep:
-            self._t += self.period
+        if self.lockstep:  # on to the board's next tick, exactly
+            self._t = self.board.next_tick() or self._t + self.period
 
     def disarm(self) -> None:
         if not self._armed:

@@ -1,0 +1,65 @@
+"""The `sim` backend: the simulated rig in the service's own process (no bus, no root,
+no network namespace), in lockstep and in real time, through the service's whole loop."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from controllers.registry import make_controller
+from device_sim.faults import parse_fault
+from heli_hil.backends.sim import SimBackend
+from heli_hil.config import load_config
+from heli_hil.metrics import j_iae
+from heli_hil.references import make_reference
+from heli_hil.safety import State
+from heli_hil.service import Service
+from heli_hil.telemetry import NoTelemetry
+from tools.simulate import simulate
+
+
+def fly(cfg, backend, controller, seconds, lockstep):
+    svc = Service(cfg, backend, make_controller(controller, cfg),
+                  make_reference("circle", cfg.references), NoTelemetry(),
+                  duration=seconds, lockstep=lockstep)  # fmt: skip
+    return svc.run()
+
+
+def test_lockstep_through_the_service_is_the_offline_simulation():
+    """The service's loop, clamp, guard and health checks over the sim backend give the
+    offline closed loop's J_IAE: the same plant, noise and disturbance draws."""
+    cfg = load_config()
+    res = fly(cfg, SimBackend(cfg, lockstep=True, scenario="uncertain"), "ipd", 20.0, True)
+    assert res.state is State.SAFE, res.fault
+    run = simulate(cfg, "ipd", "circle", "uncertain", duration=20.0)
+    d = run.data
+    j_off = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    assert res.j_iae() == pytest.approx(j_off, rel=1e-6)
+
+
+def test_an_amplifier_fault_is_detected_in_process():
+    """Fault injection without a bus: a dead pitch amplifier under the loop is caught by
+    the supervision's actuator check and ends at 0 V."""
+    cfg = load_config()
+    b = SimBackend(cfg, lockstep=True)
+    b.board.hw.faults.add(
+        parse_fault({"target": "amplifier.pitch", "kind": "dead", "at_s": 3.0}), 0.0
+    )
+    res = fly(cfg, b, "ipd", 10.0, True)
+    assert res.state is State.FAULT and res.detection is not None
+    assert res.detection.check == "actuator", res.fault
+    assert 2.99 <= res.log["t"][-1] < 3.2  # caught within a few cycles of 3.0 s
+    assert b.board.outputs == (0.0, 0.0)
+
+
+@pytest.mark.xdist_group("realtime")
+def test_heli_hil_backend_sim_flies_in_real_time_on_the_boards_clock():
+    proc = subprocess.run(
+        [sys.executable, "-m", "heli_hil", "--backend", "sim", "--controller", "ipd",
+         "--duration", "3", "--no-telemetry"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "SAFE" in proc.stdout and "cycles" in proc.stdout
