@@ -122,6 +122,7 @@ class QuanserBackend(Backend):
                     "dies, its last volts stay on the amplifiers; keep the E-stop at hand "
                     "(every normal way out still writes 0 V)"
                 )
+            self._k, self._clock = -1, ClockMap()  # the task's ticks count from 0
             buffer = max(2, math.ceil(self.q.buffer_s / self.period))
             self.task = card.task_create_encoder_reader(buffer, self._enc, 2)
             card.watchdog_start(self.q.watchdog_s)
