@@ -149,6 +149,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     with contextlib.ExitStack() as stack:
         if log is not None:
             stack.enter_context(log)
+        try:  # a backend refused here opens no Zenoh session
+            backend = stack.enter_context(
+                make_backend(backend_name, cfg, channel, lockstep=args.lockstep)
+            )
+        except BackendRefused as exc:
+            return fail(PROG, exc)
         try:
             telemetry = (
                 Telemetry(cfg.telemetry, cfg.service.rig)
@@ -158,12 +164,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         except TelemetryError as exc:
             return fail(PROG, exc)
         stack.callback(telemetry.close)
-        try:
-            backend = stack.enter_context(
-                make_backend(backend_name, cfg, channel, lockstep=args.lockstep)
-            )
-        except BackendRefused as exc:
-            return fail(PROG, exc)
         service = Service(
             cfg, backend, controller, reference, telemetry,
             duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,

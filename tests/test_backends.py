@@ -88,16 +88,14 @@ def test_arm_read_write_disarm_close_twice(rig):
         assert abs(math.degrees(s.angles[0]) - REST_PITCH_DEG) < 1.0  # zeroed at rest
         assert b.status().enabled
         cycles(b, (2.0, 1.0), 5, period)
-        out = wait_until(
+        wait_until(
             lambda: (
                 (cycles(b, (2.0, 1.0), 2, period), o := rig.outputs())
                 and abs(o[0] - 2.0) < 0.02
                 and abs(o[1] - 1.0) < 0.02
-                and o
             ),
             "the rig never drove the commanded volts",
         )
-        assert out
         b.disarm()
         assert not b.status().enabled
         assert rig.outputs() == [0.0, 0.0]

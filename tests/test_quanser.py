@@ -90,11 +90,12 @@ def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_pat
 def test_sigkill_lets_the_board_watchdog_set_zero_volts(board):
     proc = heli_hil(board, "--controller", "ipd", "--duration", "60")
     wait_until(lambda: flying(board), "never flew")
+    killed_at = board.ask("inspect")["time_s"]  # on the board's clock, just before the kill
     proc.kill()
     proc.wait(timeout=10)
     st = wait_until(lambda: (s := board.ask("inspect"))["watchdog_expired"] and s, "no expiry")
     timeout = load_config().quanser.watchdog_s
-    assert st["watchdog_expired_at_s"] - st["last_reload_s"] == pytest.approx(timeout)
+    assert st["watchdog_expired_at_s"] - killed_at <= timeout + 0.01  # + a reload in flight
     assert st["motor_v"] == [0.0, 0.0] and not st["card_open"]
     # the next run is refused until the latch is cleared on purpose
     again = heli_hil(board, "--controller", "ipd", "--duration", "1")

@@ -57,7 +57,6 @@ class Backend(ABC):
     board's hardware clock), and the service sleeps to no deadline of its own."""
 
     owns_clock: bool = False
-    lockstep: bool = False
 
     def __enter__(self) -> Backend:
         return self
