@@ -242,7 +242,9 @@ def test_a_60_ms_device_gap_faults(device):
     assert dev.ask("fault", fault=gap)["ok"]
     res = in_process(dev, make_controller("lqr", load_config()), seconds=3.0)
     assert res.state is State.FAULT and "stale encoder sample" in res.fault
-    assert 1.0 < res.log["t"][-1] < 2.0  # it flew until the frames stopped
+    # the gap starts 1.5 s after the injection, on the device's clock; the service arms
+    # some time after that (up to 1 s on a loaded VM), so the fault falls in (0.5, 2.0)
+    assert 0.5 < res.log["t"][-1] < 2.0  # it flew until the frames stopped
     assert_device_safe(dev)
 
 
