@@ -118,6 +118,13 @@ mfdc:                    # Section IV / V-B: data collection and off-policy IRL 
     tolerance: 1.0e-8    # on ||W_{k+1} - W_k||
     max_iterations: 100
     max_condition: 1.0e+12
+    checks:              # before weights are written; a failed check writes nothing (docs/mfdc.md)
+      min_exploration: 0.1        # share of u' (rms) that the policy basis must NOT explain: closed-loop-only data has 0
+      contact_margin_deg: 1.0     # pitch this close to a stop, or a volt at 98 % of its clamp, in the window: refused
+      min_damping: 0.3            # of the error dynamics the weights give on the ultra-local model (eq. 12 with the compensator)
+      holdout_s: [4.0, 8.0]       # held-out data (not in window_s) for the prediction check
+      holdout_block_s: 0.1        # interval of the integral Bellman equation (35) in that check
+      max_holdout_residual: 0.2   # relative residual of eq. (35) on held-out data; good data: 0.05-0.06
 
 device:                  # heli-devsim: the rig on the bus (docs/protocol.md, docs/faults.md)
   scenario: nominal      # plant scenario the device simulates
@@ -173,6 +180,8 @@ supervision:             # health checks below every controller (docs/faults.md)
   saturated_still: true
   saturated_s: 0.5       # at the clamp this long (healthy flights: 35 ms at most) ...
   still_deg: 2.0         # ... having moved less than this the way it is pushed (noise at a stop: 0.6 deg)
+  envelope: false        # after lift-off, end the run near a stop or at a clamp (heli-hil --probe turns it on)
+  envelope_margin_deg: 5.0    # "near": the pitch this close to a stop
 
 quanser:                 # heli-hil --backend quanser: a Quanser HIL board (docs/hardware.md)
   board: q2_usb:0        # TYPE:ID as hil_open takes them (--board); q8_usb:0 for a Q8-USB

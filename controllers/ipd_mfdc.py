@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from controllers.base import Controller, Pair, gain_times
@@ -9,6 +10,18 @@ from controllers.ipd import IPD
 from controllers.weights import Weights
 from heli_hil.config import FilterConfig, IpdConfig
 from heli_hil.references import RefSample
+
+
+def probe_eq54(scale: float) -> Callable[[float], Pair]:
+    """The probing signal of eq. (54), times `scale` (V)."""
+
+    def probe(t: float) -> Pair:
+        return (
+            -0.5 * scale * (math.sin(0.4 * t) + 2.0 * math.sin(1.6 * t)),
+            -0.5 * scale * (math.sin(0.5 * t) + math.sin(1.9 * t) + math.sin(9.1 * t)),
+        )
+
+    return probe
 
 
 class IPDMFDC(Controller):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from controllers.base import Controller
 from controllers.ipd import IPD
-from controllers.ipd_mfdc import IPDMFDC
+from controllers.ipd_mfdc import IPDMFDC, probe_eq54
 from controllers.ipd_mfsmc import IPDMFSMC
 from controllers.lqr import LQR
 from controllers.oflc import OFLC
@@ -43,3 +43,12 @@ def make_controller(name: str, cfg: Config, weights: Path | None = None) -> Cont
         return IPDMFSMC(c.ipd, c.ipd_mfsmc, filt, dt)
     path = weights if weights is not None else cfg.resolve(c.ipd_mfdc.weights)
     return IPDMFDC(c.ipd, load_weights(path), filt, dt)
+
+
+def make_probing_controller(cfg: Config, scale: float) -> Controller:
+    """The MFDDC data collection's controller (Section V-B): the iPD loop with the
+    initial policy mfdc.train.initial_policy plus `scale` x the eq. (54) probe as the
+    behaviour compensator."""
+    c = cfg.controllers
+    w0 = cfg.mfdc.train.initial_policy
+    return IPDMFDC(c.ipd, w0, cfg.derivative_filter, cfg.run.period_s, probe_eq54(scale))

@@ -3,6 +3,7 @@
     heli-hil --bus vcan0 --controller ipd_mfdc [--reference circle] [--duration 80]
     heli-hil --backend quanser --board q2_usb:0 --controller ipd_mfdc
     heli-hil --backend sim --controller ipd      (the simulated rig in this process)
+    heli-hil --bus vcan0 --probe --log data.csv  (MFDDC training data, docs/mfdc.md)
 
 Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
 mistake (command line, config, output path, or a rig that does not match the run;
@@ -18,12 +19,13 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from controllers.registry import CONTROLLER_NAMES, make_controller
+from controllers.base import Controller
+from controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import fail
 from heli_hil.csvio import OutputFile
-from heli_hil.references import REFERENCE_NAMES, make_reference
+from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
 from heli_hil.units import rad2deg
@@ -42,10 +44,16 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--bus", help="the can backend's bus: vcan0, can0, udp_multicast[:GROUP], ...")
     p.add_argument("--board", help="the quanser backend's board, TYPE:ID (default: quanser.board)")
-    p.add_argument("--controller", required=True, help=", ".join(CONTROLLER_NAMES))
+    p.add_argument("--controller", help=", ".join(CONTROLLER_NAMES))
+    p.add_argument(
+        "--probe", nargs="?", const="config", metavar="SCALE",
+        help="collect MFDDC training data instead: iPD holding mfdc.collect.hover_deg with "
+        "SCALE x the eq. (54) probe (default: mfdc.collect.probe_scale), ending at a stop "
+        "or clamp; needs --log",
+    )  # fmt: skip
     p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
     p.add_argument(
-        "--reference", default="circle", help=f"{', '.join(REFERENCE_NAMES)} or a .csv file"
+        "--reference", help=f"{', '.join(REFERENCE_NAMES)} or a .csv file (default: circle)"
     )
     p.add_argument("--duration", type=float, help="seconds (default: run.duration_s)")
     p.add_argument("--rig", help="rig name in telemetry keys (default: service.rig)")
@@ -55,7 +63,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
-    p.add_argument("--log", type=Path, help="write the run's time series here (.csv)")
+    p.add_argument(
+        "--log", type=Path,
+        help="write every cycle of the run here (.csv: angles, volts, the controller's "
+        "internals), also after a fault",
+    )  # fmt: skip
     p.add_argument(
         "--clear-watchdog", action="store_true",
         help="clear a watchdog latched in an earlier run (look at why it expired first)",
@@ -69,6 +81,8 @@ def parser() -> argparse.ArgumentParser:
 
 def overrides(args: argparse.Namespace) -> dict:
     over: dict = {}
+    if args.probe is not None:
+        over["supervision"] = {"envelope": True}
     if args.period is not None:
         over["run"] = {"period_s": args.period}
     if args.rig is not None:
@@ -134,6 +148,37 @@ def backend_choice(args: argparse.Namespace) -> tuple[str, str | None]:
     return name, args.bus if name == "can" else args.board
 
 
+def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference, float]:
+    """The controller, reference and duration to fly: the ones asked for, or with
+    --probe the MFDDC data collection of Section V-B."""
+    if args.probe is None:
+        if args.controller is None:
+            raise ConfigError(f"give --controller ({', '.join(CONTROLLER_NAMES)}) or --probe")
+        controller = make_controller(args.controller, cfg, args.weights)
+        reference = make_reference(args.reference or "circle", cfg.references)
+        return controller, reference, args.duration or cfg.run.duration_s
+    clash = [f for f, v in (("--controller", args.controller), ("--reference", args.reference),
+                            ("--weights", args.weights)) if v is not None]  # fmt: skip
+    if clash:
+        raise ConfigError(f"--probe flies its own controller and reference; drop {clash[0]}")
+    if args.log is None:
+        raise ConfigError("--probe collects training data: give --log FILE.csv to keep it")
+    c = cfg.mfdc.collect
+    scale = c.probe_scale if args.probe == "config" else _scale(args.probe)
+    reference = hover_reference(cfg.rig.rest_pose_deg, c.hover_deg)
+    return make_probing_controller(cfg, scale), reference, args.duration or c.duration_s
+
+
+def _scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value < 10.0 or value != value:
+        raise ConfigError(f"--probe {text}: the scale of eq. (54) must be a number in (0, 10)")
+    return value
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
@@ -141,8 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
         cfg = load_config(args.config, overrides(args))
-        controller = make_controller(args.controller, cfg, args.weights)
-        reference = make_reference(args.reference, cfg.references)
+        controller, reference, duration = flight(args, cfg)
         log = open_log(args.log) if args.log is not None else None
     except ConfigError as exc:
         return fail(PROG, exc)
@@ -166,7 +210,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stack.callback(telemetry.close)
         service = Service(
             cfg, backend, controller, reference, telemetry,
-            duration=args.duration or cfg.run.duration_s, lockstep=args.lockstep,
+            duration=duration, lockstep=args.lockstep,
             clear_watchdog=args.clear_watchdog,
         )  # fmt: skip
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -242,6 +242,23 @@ class MfdcCollectConfig(_Strict):
     seed: int
 
 
+class MfdcChecksConfig(_Strict):
+    """What heli-train-mfdc checks before it writes weights (docs/mfdc.md)."""
+
+    min_exploration: Annotated[float, Field(ge=0, le=1)]
+    contact_margin_deg: NonNeg
+    min_damping: Annotated[float, Field(ge=0, le=1)]
+    holdout_s: Pair
+    holdout_block_s: Pos
+    max_holdout_residual: Pos
+
+    @model_validator(mode="after")
+    def _holdout(self) -> MfdcChecksConfig:
+        if not self.holdout_s[0] < self.holdout_s[1]:
+            raise ValueError("holdout_s must be [start, end] with start < end")
+        return self
+
+
 class MfdcTrainConfig(_Strict):
     window_s: Pair
     value_states: list[StateName]
@@ -254,11 +271,15 @@ class MfdcTrainConfig(_Strict):
     tolerance: Pos
     max_iterations: Annotated[int, Field(ge=1)]
     max_condition: Pos
+    checks: MfdcChecksConfig
 
     @model_validator(mode="after")
     def _window_and_bases(self) -> MfdcTrainConfig:
         if not self.window_s[0] < self.window_s[1]:
             raise ValueError("window_s must be [start, end] with start < end")
+        h = self.checks.holdout_s
+        if h[0] < self.window_s[1] and h[1] > self.window_s[0]:
+            raise ValueError("checks.holdout_s must not overlap window_s (held-out data)")
         for name in ("value_states", "policy_states"):
             states = getattr(self, name)
             if not states or len(set(states)) != len(states):
@@ -352,6 +373,8 @@ class SupervisionConfig(_Strict):
     saturated_still: bool
     saturated_s: Pos
     still_deg: Pos
+    envelope: bool
+    envelope_margin_deg: NonNeg
 
 
 class TelemetryConfig(_Strict):

@@ -177,6 +177,14 @@ def _rad2(pair: tuple[float, float]) -> tuple[float, float]:
 REFERENCE_NAMES = ("step", "circle", "square", "harmonic")
 
 
+def hover_reference(rest_deg: tuple[float, float], hover_deg: tuple[float, float]) -> Reference:
+    """The MFDDC data collection's reference (Section V-B): from the rest pose to the
+    hover point at t = 0, then held there."""
+    ref = Step(_rad2(rest_deg), _rad2(hover_deg), 0.0)
+    ref.name = "hover"
+    return ref
+
+
 def make_reference(name: str, cfg: ReferencesConfig) -> Reference:
     """The reference called `name`, built from its config section."""
     if name == "step":

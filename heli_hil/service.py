@@ -33,8 +33,9 @@ from heli_hil.safety import Guard, SafetyFault, State, Supervisor, VoltageClamp
 from heli_hil.supervision import HealthFault, HealthMonitor
 from heli_hil.telemetry import NoTelemetry, Telemetry
 
-LOG_COLUMNS = (
+LOG_COLUMNS = (  # then the controller's internals, by name
     "t",
+    "k",
     "theta",
     "psi",
     "theta_ref",
@@ -143,7 +144,8 @@ class Service:
     # -- the loop --------------------------------------------------------------------------
     def run(self) -> RunResult:
         n_max = round(self.duration / self.period) + 1
-        log = np.zeros((n_max, len(LOG_COLUMNS)))
+        columns = (*LOG_COLUMNS, *self.ctrl.internals())
+        log = np.zeros((n_max, len(columns)))
         stats = TimingStats(n_max)
         notes: list[str] = []
         self.cycles = 0
@@ -171,7 +173,7 @@ class Service:
             tripped = time.monotonic()
             notes += self._make_safe()
             safe_after = time.monotonic() - tripped
-        data = {c: log[: self.cycles, i] for i, c in enumerate(LOG_COLUMNS)}
+        data = {c: log[: self.cycles, i] for i, c in enumerate(columns)}
         g = self.guard
         return RunResult(
             self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal,
@@ -183,7 +185,7 @@ class Service:
         period, spin = self.period, self.cfg.service.realtime.spin_s
         backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
         health = self.health
-        n_max = len(log)
+        n_max, n_base = len(log), len(LOG_COLUMNS)
         status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
         timing_every = max(1, round(1.0 / (self.cfg.telemetry.timing_rate_hz * period)))
         policy_fault = self.cfg.service.overrun_policy == "fault"
@@ -226,7 +228,11 @@ class Service:
                 stats.add(wake - deadline, done - wake)
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
-                log[row] = (t, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])
+                internals = ctrl.internals()
+                log[row, :n_base] = (
+                    t, k, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1]
+                )  # fmt: skip
+                log[row, n_base:] = tuple(internals.values())
                 self.cycles = row + 1
                 tel.publish(
                     "state",
@@ -234,7 +240,7 @@ class Service:
                         "t": t, "k": k, "y": y, "y_ref": r.pos,
                         "e": (y[0] - r.pos[0], y[1] - r.pos[1]), "u_cmd": u_cmd, "u": u,
                         "age_s": sample.age_s, "counter": sample.counter,
-                        "internals": ctrl.internals(),
+                        "internals": internals,
                     },
                 )  # fmt: skip
                 if k % status_every == 0:

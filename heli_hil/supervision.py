@@ -14,6 +14,11 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   command that report reflects, on every report.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
   `still_deg` in the direction it is pushed (stalled, or moving against full voltage).
+- `envelope` (off unless asked for; on while collecting MFDDC data, `heli-hil --probe`):
+  once the arm has lifted off its rest stop (its pitch twice `envelope_margin_deg` from
+  both stops), the pitch within `envelope_margin_deg` of a stop, or a channel at its
+  clamp, ends the run: data with stop or clamp contact cannot train a compensator
+  (docs/mfdc.md).
 """
 
 from __future__ import annotations
@@ -69,6 +74,9 @@ class HealthMonitor:
         self._still = deg2rad(cfg.still_deg)
         self._rest_margin = deg2rad(cfg.rest_margin_deg)
         self._pitch = rest_pitch  # the newest pitch reading
+        e = deg2rad(cfg.envelope_margin_deg)
+        self._envelope = (pitch_stops[0] + e, pitch_stops[1] - e)
+        self._lifted = False
         self._axes = (_Axis(), _Axis())
         self._report_serial = -1
 
@@ -99,12 +107,33 @@ class HealthMonitor:
                 "pitch_range", f"pitch {deg:.1f} deg is outside the stops", {"pitch_deg": deg}
             )
         self._pitch = y[0]
+        if c.envelope:
+            self._in_envelope(y[0], u)
         for i, ax in enumerate(self._axes):
             self._sensor(i, ax, t, y[i], u[i])
         if c.actuator and report.serial != self._report_serial:
             self._report_serial = report.serial
             if report.commanded_volts is not None:
                 self._actuator(report.commanded_volts, report.motor_volts)
+
+    def _in_envelope(self, pitch: float, u: tuple[float, float]) -> None:
+        lo, hi = self._envelope
+        if not self._lifted:  # off the rest stop: the margin inside the envelope
+            m = deg2rad(self.cfg.envelope_margin_deg)
+            self._lifted = lo + m <= pitch <= hi - m
+            return
+        if not lo <= pitch <= hi:
+            deg, which = rad2deg(pitch), "lower" if pitch < lo else "upper"
+            raise HealthFault(
+                "envelope", f"pitch {deg:.1f} deg came within {self.cfg.envelope_margin_deg:g} "
+                f"deg of its {which} stop", {"pitch_deg": deg},
+            )  # fmt: skip
+        for i, name in enumerate(AXES):
+            if abs(u[i]) >= self.clamps[i] * 0.98:
+                raise HealthFault(
+                    "envelope", f"{name} reached its {self.clamps[i]:g} V clamp",
+                    {f"{name}_volts": u[i]},
+                )  # fmt: skip
 
     def _sensor(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
         c, name = self.cfg, AXES[i]

@@ -23,11 +23,7 @@ from tools.simulate import simulate
 
 @pytest.fixture(scope="module")
 def recorded(cfg):
-    c = cfg.mfdc.collect
-    return collect_simulated(
-        cfg, c.scenario, c.duration_s, c.hover_deg, c.probe_scale, cfg.mfdc.train.initial_policy,
-        c.seed,
-    )  # fmt: skip
+    return collect_simulated(cfg)
 
 
 @pytest.fixture(scope="module")

@@ -18,8 +18,8 @@ from device_sim.plant import Plant
 from heli_hil.config import load_config
 from heli_hil.references import make_reference
 from tools.mfdc_data import TrainingData, collect_simulated
+from tools.mfdc_learn import train
 from tools.simulate import simulate
-from tools.train_mfdc import train
 
 
 def best_of(repeat: int, fn: Callable[[], object]) -> float:
@@ -80,16 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print()
     print(f"plant: {plant_us:.1f} us per {dt * 1e3:g} ms period ({args.substeps} RK4 substeps)")
-    c = cfg.mfdc.collect
-    cols = collect_simulated(
-        cfg,
-        c.scenario,
-        c.duration_s,
-        c.hover_deg,
-        c.probe_scale,
-        cfg.mfdc.train.initial_policy,
-        c.seed,
-    )
+    cols = collect_simulated(cfg)
     data = TrainingData.from_columns(cols, {})
     paper = cfg.mfdc.train.model_copy(update={"window_s": (12.0, 15.5)})
     for label, tcfg in (("configured", cfg.mfdc.train), ("paper's", paper)):

@@ -46,10 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config, {"mfdc": {"collect": over}} if over else None)
         c = cfg.mfdc.collect
         cfg.scenario(c.scenario)
-        cols = collect_simulated(
-            cfg, c.scenario, c.duration_s, c.hover_deg, c.probe_scale,
-            cfg.mfdc.train.initial_policy, c.seed,
-        )  # fmt: skip
+        cols = collect_simulated(cfg)
         meta = {
             "source": "simulation",
             "scenario": c.scenario,

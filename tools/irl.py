@@ -66,6 +66,57 @@ def _interval_integral(y: np.ndarray, step: int, dt: float) -> np.ndarray:
     return trap[:n].reshape(len(trap) // step, step, *y.shape[1:]).sum(axis=1)
 
 
+class _Equations:
+    """Eqs. (36)-(39) over the data: for an actor w, the rows of P (rho) and the
+    right-hand side pi of the least-squares problem (40), one per interval of
+    `interval` samples."""
+
+    def __init__(
+        self, x: np.ndarray, u_behaviour: np.ndarray, dt: float, basis: Basis,
+        q: np.ndarray, r: np.ndarray, interval: int,
+    ):  # fmt: skip
+        self.u_b, self.dt, self.r, self.interval = u_behaviour, dt, r, interval
+        phi_v = basis.phi_v(x)
+        self.phi_u = basis.phi_u(x)
+        self.k_v, self.k_u = phi_v.shape[1], self.phi_u.shape[1]
+        self.m = u_behaviour.shape[1]
+        self.unknowns = self.k_v + self.m * self.k_u
+        self.d_phi_v = phi_v[:-interval:interval] - phi_v[interval::interval]
+        self.n_int = len(self.d_phi_v)
+        self.xqx = np.einsum("ni,ij,nj->n", x, q, x)
+
+    def rows(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u_k = self.phi_u @ w  # (N, m) target policy on the data
+        r_delta = (self.u_b - u_k) @ self.r  # R (u' - u^k), R symmetric
+        n = len(u_k)
+        kron = (r_delta[:, :, None] * self.phi_u[:, None, :]).reshape(n, self.m * self.k_u)
+        integ = _interval_integral(kron, self.interval, self.dt)[: self.n_int]
+        rho = np.hstack([self.d_phi_v, -integ])
+        cost = 0.5 * (self.xqx + np.einsum("ni,ij,nj->n", u_k, self.r, u_k))
+        return rho, _interval_integral(cost, self.interval, self.dt)[: self.n_int]
+
+
+def bellman_residual(
+    x: np.ndarray,
+    u_behaviour: np.ndarray,
+    dt: float,
+    basis: Basis,
+    q: np.ndarray,
+    r: np.ndarray,
+    result: TrainingResult,
+    interval: int,
+) -> float:
+    """How well a trained critic and actor predict the data's integral Bellman equation
+    (35) over intervals of `interval` samples: ||P theta - pi|| / ||pi|| (0 is exact).
+    On data the training did not see, this is the prediction check of docs/mfdc.md."""
+    eq = _Equations(x, u_behaviour, dt, basis, q, r, interval)
+    if eq.n_int < 1:
+        raise TrainingError(f"{len(x)} samples hold no interval of {interval} samples")
+    rho, pi = eq.rows(result.w_u)
+    theta = np.concatenate([result.w_v, result.w_u.ravel(order="F")])
+    return float(np.linalg.norm(rho @ theta - pi) / np.linalg.norm(pi))
+
+
 def policy_iteration(
     x: np.ndarray,
     u_behaviour: np.ndarray,
@@ -83,29 +134,18 @@ def policy_iteration(
 ) -> TrainingResult:
     """Iterate eqs. (35)-(40) from the initial actor `w_u0` (K_u x m) until
     ||W_{k+1} - W_k|| <= tolerance (eq. 40's stopping rule)."""
-    n_samples, m = u_behaviour.shape
-    phi_v = basis.phi_v(x)
-    phi_u = basis.phi_u(x)
-    k_v, k_u = phi_v.shape[1], phi_u.shape[1]
-    unknowns = k_v + m * k_u
-    d_phi_v = phi_v[:-interval:interval] - phi_v[interval::interval]
-    n_int = len(d_phi_v)
-    if n_int < unknowns:
+    eq = _Equations(x, u_behaviour, dt, basis, q, r, interval)
+    k_v, k_u, m, unknowns = eq.k_v, eq.k_u, eq.m, eq.unknowns
+    if eq.n_int < unknowns:
         raise TrainingError(
-            f"{n_int} intervals for {unknowns} unknowns: need at least as many intervals "
+            f"{eq.n_int} intervals for {unknowns} unknowns: need at least as many intervals "
             "as weights (longer window or shorter interval)"
         )
-    xqx = np.einsum("ni,ij,nj->n", x, q, x)
     w = np.asarray(w_u0, dtype=float)
     w_bar = np.concatenate([np.zeros(k_v), w.ravel(order="F")])
     history: list[IterationReport] = []
     for k in range(1, max_iterations + 1):
-        u_k = phi_u @ w  # (N, m) target policy on the data
-        r_delta = (u_behaviour - u_k) @ r  # R (u' - u^k), R symmetric
-        kron = (r_delta[:, :, None] * phi_u[:, None, :]).reshape(n_samples, m * k_u)
-        rho = np.hstack([d_phi_v, -_interval_integral(kron, interval, dt)[:n_int]])
-        cost = 0.5 * (xqx + np.einsum("ni,ij,nj->n", u_k, r, u_k))
-        pi = _interval_integral(cost, interval, dt)[:n_int]
+        rho, pi = eq.rows(w)
         sv = np.linalg.svd(rho, compute_uv=False)
         tol_rank = sv[0] * max(rho.shape) * np.finfo(float).eps
         rank = int(np.sum(sv > tol_rank))

@@ -21,8 +21,8 @@ from heli_hil.config import Config, load_config
 from heli_hil.units import rad2deg
 from tools.irl import TrainingError
 from tools.mfdc_data import DataError, TrainingData, collect_simulated
+from tools.mfdc_learn import train
 from tools.simulate import simulate
-from tools.train_mfdc import train
 
 REFS = ("circle", "square", "harmonic")
 ALL6 = ["e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi"]
@@ -73,11 +73,7 @@ def evaluate(job: tuple[str, int]) -> tuple[str, int, list[float] | str]:
     """Collect, train and fly one variant with one seed: J_IAE per reference, or why not."""
     name, seed = job
     cfg = _variant_config(name)
-    c = cfg.mfdc.collect
-    cols = collect_simulated(
-        cfg, c.scenario, c.duration_s, c.hover_deg, c.probe_scale, cfg.mfdc.train.initial_policy,
-        seed,
-    )  # fmt: skip
+    cols = collect_simulated(cfg, seed)
     try:
         weights, _ = train(TrainingData.from_columns(cols, {}), cfg.mfdc.train)
     except (TrainingError, DataError) as exc:

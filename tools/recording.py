@@ -83,6 +83,7 @@ def state_columns(path: Path) -> dict[str, np.ndarray]:
         raise RecordingError(f"{path}: {len(rows)} state samples, need at least 2")
     cols: dict[str, np.ndarray] = {
         "t": np.array([r["t"] for r in rows]),
+        "k": np.array([r["k"] for r in rows], dtype=float),
         "theta": np.array([r["y"][0] for r in rows]),
         "psi": np.array([r["y"][1] for r in rows]),
         "theta_ref": np.array([r["y_ref"][0] for r in rows]),
