@@ -9,15 +9,18 @@ import yaml
 
 from controllers.registry import make_controller
 from controllers.weights import load_weights
-from heli_hil.config import CONFIG_DIR
+from heli_hil.config import CONFIG_DIR, load_config
 from tools import train_mfdc
+from tools.irl import TrainingError, TrainingResult
 from tools.mfdc_data import (
     COLUMNS,
     DataError,
+    TrainingData,
     collect_simulated,
     load_training_data,
     save_training_data,
 )
+from tools.mfdc_learn import check_result, error_dynamics
 from tools.simulate import simulate
 
 
@@ -127,3 +130,102 @@ def test_paper_preset_loads_and_differs(cfg):
     preset = load_weights(CONFIG_DIR / "weights" / "paper_w13.yaml")
     assert preset[0][:2] == (-4.24, -13.89)
     assert preset != load_weights(cfg.resolve(cfg.controllers.ipd_mfdc.weights))
+
+
+# -- what the trainer refuses (issue 11), each with a one-line reason and exit 2 --------
+def run_trainer(data, out, *extra):
+    proc = subprocess.run(
+        [sys.executable, "-m", "tools.train_mfdc", "--data", str(data), "--out", str(out),
+         *extra], capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    return proc
+
+
+def assert_refused(proc, out, message):
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    err = proc.stderr.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_probe_data_with_stop_contact_is_refused(cfg, tmp_path):
+    """0.2 x eq. (54) throws the arm onto its stops during collection (docs/mfdc.md)."""
+    strong = load_config(overrides={"mfdc": {"collect": {"probe_scale": 0.2}}})
+    cols = collect_simulated(strong)
+    lo, hi = np.radians(cfg.rig.pitch_stops_deg)
+    assert cols["theta"].min() <= lo + 1e-3 and cols["theta"].max() >= hi - 1e-3  # both stops
+    data = tmp_path / "strong.npz"
+    save_training_data(data, cols, {"source": "test"})
+    out = tmp_path / "w.yaml"
+    assert_refused(run_trainer(data, out), out, "the pitch touches a stop in the training window")
+
+
+def _with_lost_samples(recorded, tmp_path, t0, n):
+    """The recording with n samples after t0 lost (gone from every column; k says so)."""
+    cols = {c: np.asarray(v) for c, v in recorded.items() if c in COLUMNS}
+    cols["k"] = np.arange(len(cols["t"]), dtype=float)
+    keep = np.ones(len(cols["t"]), dtype=bool)
+    i = int(np.searchsorted(cols["t"], t0))
+    keep[i : i + n] = False
+    path = tmp_path / f"gap{t0:g}.csv"
+    save_training_data(path, {c: v[keep] for c, v in cols.items()}, {})
+    return path
+
+
+def test_a_gap_inside_the_window_is_refused(recorded, tmp_path):
+    data = _with_lost_samples(recorded, tmp_path, 12.0, 3)
+    out = tmp_path / "w.yaml"
+    assert_refused(run_trainer(data, out), out, "3 lost sample(s) between t = 11.995 and 12.015")
+
+
+def test_a_gap_outside_the_window_is_named_and_trains(recorded, data_file, tmp_path):
+    data = _with_lost_samples(recorded, tmp_path, 2.0, 3)
+    loaded = load_training_data(data)
+    assert loaded.gaps == ((pytest.approx(1.995), pytest.approx(2.015)),)
+    out = tmp_path / "w.yaml"
+    proc = run_trainer(data, out)
+    assert proc.returncode == 0, proc.stderr
+    assert "gap: 3 sample(s) lost after t = 1.995 s" in proc.stdout
+    ref = tmp_path / "ref.yaml"
+    assert train_mfdc.main(["--data", str(data_file), "--out", str(ref)]) == 0
+    assert np.allclose(load_weights(out), load_weights(ref), atol=1e-6)  # the window is the same
+
+
+def test_closed_loop_data_is_refused(cfg, tmp_path):
+    """A flight of ipd_mfdc itself: its behaviour input is its own compensator."""
+    run = simulate(cfg, "ipd_mfdc", "circle", "uncertain", duration=21.0)
+    d = {**run.data, "theta": run.data["theta_meas"], "psi": run.data["psi_meas"]}
+    data = tmp_path / "flight.npz"
+    save_training_data(data, d, {})
+    out = tmp_path / "w.yaml"
+    assert_refused(run_trainer(data, out), out, "closed-loop-only data")
+
+
+def test_weights_that_destabilise_the_loop_are_refused(cfg):
+    """The issue's closed-loop recording trained to a pitch e weight of +1.86: with
+    alpha = 18 that more than cancels k_p."""
+    bad = ((1.86, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, -0.5, 0.0, -0.2, 0.0, 0.0))
+    assert error_dynamics(bad, cfg.controllers.ipd).real.max() > 0
+    shipped = load_weights(CONFIG_DIR / "weights" / "learned_sim.yaml")
+    assert error_dynamics(shipped, cfg.controllers.ipd).real.max() < 0
+    result = TrainingResult(np.zeros((4, 2)), np.zeros(10), 5, True)
+    data = TrainingData.from_columns(collect_simulated(cfg), {})
+    with pytest.raises(TrainingError, match="unstable"):
+        check_result(data, cfg, bad, result)
+    underdamped = ((-0.2, 0.0, 0.18, 0.0, 0.0, 0.0), (0.0, -0.2, 0.0, 0.2, 0.0, 0.0))
+    with pytest.raises(TrainingError, match="damped by"):
+        check_result(data, cfg, underdamped, result)
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"checks": {"max_holdout_residual": 0.01}}, "do not generalise"),
+        ({"max_iterations": 3}, "did not converge in 3 iterations"),
+    ],
+)
+def test_a_result_that_fails_its_checks_is_not_written(data_file, tmp_path, override, message):
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text(yaml.safe_dump({"mfdc": {"train": override}}))
+    out = tmp_path / "w.yaml"
+    assert_refused(run_trainer(data_file, out, "--config", str(cfg_file)), out, message)

@@ -22,7 +22,7 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from tests.harness import fresh_bus_spec, hil, wait_until
-from tools.mfdc_data import DataError, load_training_data
+from tools.mfdc_data import load_training_data
 from tools.recording import read_stream
 from tools.simulate import simulate
 
@@ -105,15 +105,12 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     assert all(set(required) <= set(s) for s in states)
     statuses = read_stream(rec_file, "status")
     assert statuses[-1]["state"] == "SAFE" and statuses[-1]["device"]["enabled"] is False
-    # the recording is training data for the MFDDC trainer (which needs a fixed sample
-    # time, so a run with missed cycles is refused, saying why) and input to the report
+    # the recording is training data for the MFDDC trainer: missed cycles are gaps on
+    # the cycle index k, kept and named (refused only inside a training window)
     missed = int(out.split("missed cycles ")[1].split()[0])
-    if missed == 0:
-        data = load_training_data(rec_file)
-        assert len(data.t) == cycles and data.dt == pytest.approx(0.005)
-    else:
-        with pytest.raises(DataError, match="equal steps"):
-            load_training_data(rec_file)
+    data = load_training_data(rec_file)
+    assert len(data.t) == cycles and data.dt == pytest.approx(0.005)
+    assert sum(round((b - a) / data.dt) - 1 for a, b in data.gaps) == missed
     plot = subprocess.run(
         [sys.executable, "-m", "tools.telemetry_cli", "plot", str(rec_file), "--out",
          str(tmp_path / "plot")], capture_output=True, text=True, timeout=120,

@@ -48,6 +48,29 @@ def test_a_frozen_channel_trips_only_off_the_rest_stop_and_with_effort():
     fly(monitor(), [(-10.0, 0.0)] * n, [(12.0, 0.0)] * n)  # a steady hover: fine
 
 
+def envelope_monitor():
+    return HealthMonitor.from_config(load_config(overrides={"supervision": {"envelope": True}}))
+
+
+def test_the_envelope_ends_a_lifted_flight_near_a_stop_or_at_a_clamp():
+    lift = [(-40.5 + 2.0 * k, 0.0) for k in range(8)]  # off the rest stop to -26.5 deg
+    fly(envelope_monitor(), lift + lift[::-1][:3], [(15.0, 0.0)] * 11)  # -30.5: inside
+    with pytest.raises(
+        HealthFault, match=r"envelope: pitch -36\.0 deg came within 5 deg of its lower"
+    ):
+        fly(
+            envelope_monitor(),
+            [*lift, (-30.0, 0.0), (-33.0, 0.0), (-36.0, 0.0)],
+            [(15.0, 0.0)] * 11,
+        )
+    with pytest.raises(HealthFault, match="envelope: yaw reached its 15 V clamp"):
+        fly(envelope_monitor(), [*lift, (-26.5, 0.0)], [(15.0, 0.0)] * 8 + [(15.0, -15.0)])
+    # before lift-off the arm lies on its stop, pushed hard: not the envelope's business
+    fly(envelope_monitor(), [(-40.5, 0.0)] * 5, [(24.0, 15.0)] * 5)
+    down = [(-26.5 - 2.0 * k, 0.0) for k in range(1, 6)]  # back to -36.5 deg
+    fly(monitor(), lift + down, [(15.0, 0.0)] * 13)  # off by default
+
+
 def test_the_applied_volts_must_match_the_command_they_reflect():
     m = monitor()
     ok = BackendStatus(1, (15.0, -6.0), enabled=True, motor_volts=(15.0, -6.01))

@@ -1,0 +1,106 @@
+"""MFDDC learned on the rig (issue 11): collect with `heli-hil --probe` against the
+device simulator in lockstep over a real bus, train on the service's own data file,
+fly the learned compensator, and refuse what must not be trained on."""
+
+import subprocess
+import sys
+
+import pytest
+
+from heli_hil import cli
+from tests.harness import DeviceProcess, fresh_bus_spec, hil
+from tools.mfdc_data import load_training_data
+
+REFS = ("circle", "square", "harmonic")
+
+
+def fly(netns, tmp_path, *args: str) -> tuple[int, str]:
+    """One lockstep run of heli-hil against a fresh device (uncertain scenario): device
+    time stands still between sessions, so every run gets its own device."""
+    bus = fresh_bus_spec()
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "uncertain")
+    try:
+        proc = hil(bus, "--lockstep", "--no-telemetry", *args)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        dev.stop()
+    return proc.returncode, out + err
+
+
+def jiae_deg(text: str) -> float:
+    return float(text.split("J_IAE (eq. 63, measured angles): ")[1].split()[0])
+
+
+def train(data, out) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "tools.train_mfdc", "--data", str(data), "--out", str(out)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+
+
+def test_collect_train_and_fly_on_the_rig(netns, tmp_path):
+    """The issue's end-to-end bar: probe data from the HIL service, trained, flown:
+    stable and better than iPD on circle, square and harmonic (uncertain scenario)."""
+    data = tmp_path / "probe.csv"
+    code, text = fly(netns, tmp_path, "--probe", "--log", str(data))
+    assert code == 0, text
+    assert "ipd_mfdc on hover: SAFE" in text
+    loaded = load_training_data(data)
+    assert len(loaded.t) == 4001 and not loaded.gaps  # 20 s at 5 ms, every cycle
+
+    weights = tmp_path / "learned.yaml"
+    trained = train(data, weights)
+    assert trained.returncode == 0, trained.stdout + trained.stderr
+    assert "checks passed" in trained.stdout
+
+    flown = {}
+    for ref in REFS:
+        for ctrl in ("ipd", "ipd_mfdc"):
+            extra = ["--weights", str(weights)] if ctrl == "ipd_mfdc" else []
+            log = tmp_path / f"{ctrl}_{ref}.csv"
+            args = ("--controller", ctrl, "--reference", ref, "--duration", "40", "--log",
+                    str(log), *extra)  # fmt: skip
+            code, text = fly(netns, tmp_path, *args)
+            assert code == 0, text  # SAFE: stable, no check tripped
+            flown[ctrl, ref] = jiae_deg(text)
+    for ref in REFS:
+        assert flown["ipd_mfdc", ref] < flown["ipd", ref], (ref, flown)
+
+    # a flight of the learned compensator is closed-loop data: it must not train
+    refused = train(tmp_path / "ipd_mfdc_circle.csv", tmp_path / "again.yaml")
+    assert refused.returncode == 2
+    assert "closed-loop-only data" in refused.stderr and len(refused.stderr.splitlines()) == 1
+    assert not (tmp_path / "again.yaml").exists()
+    # and an iPD flight has no behaviour input at all
+    refused = train(tmp_path / "ipd_circle.csv", tmp_path / "again.yaml")
+    assert refused.returncode == 2 and "zero in the training window" in refused.stderr
+
+
+def test_collection_ends_safely_at_the_envelope(netns, tmp_path):
+    """A probe too strong for the rig: the envelope check ends the run near a stop
+    or at a clamp (FAULT, 0 V, disarmed), and the data up to then is kept."""
+    data = tmp_path / "strong.csv"
+    code, text = fly(netns, tmp_path, "--probe", "0.2", "--log", str(data))
+    assert code == 1, text
+    assert "FAULT (envelope: " in text
+    rows = data.read_text().splitlines()
+    assert rows[0].startswith("t,k,theta,psi") and len(rows) > 100
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--probe",), "give --log"),
+        (("--probe", "--controller", "ipd", "--log", "x.csv"), "drop --controller"),
+        (("--probe", "--reference", "square", "--log", "x.csv"), "drop --reference"),
+        (("--probe", "-1", "--log", "x.csv"), "must be a number in (0, 10)"),
+        (("--probe", "lots", "--log", "x.csv"), "--probe lots"),
+        ((), "give --controller"),
+    ],
+)
+def test_probe_mistakes_are_one_line_and_fly_nothing(tmp_path, monkeypatch, capsys, args, message):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["--bus", "virtual", "--no-telemetry", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x.csv").exists()
