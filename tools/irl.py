@@ -4,7 +4,8 @@ iteration from input-state data, eqs. (35)-(42). No model of the system is used.
 Data: states x(t_j) sampled at a fixed step and the behaviour input u'(t_j) that was
 applied. Critic V = w_V^T phi_V(x) with phi_V the quadratic monomials of chosen states;
 actor u = w_u^T phi_u(x) with phi_u a chosen set of states (linear). For a linear system
-and these bases this is Kleinman's policy iteration done from data (Jiang & Jiang 2012).
+and these bases this is Kleinman's policy iteration done from data (Jiang & Jiang 2012);
+on the helicopter's error state it is not, and converges only linearly (docs/mfdc.md).
 """
 
 from __future__ import annotations
