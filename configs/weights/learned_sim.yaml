@@ -22,9 +22,11 @@ w_u:
 provenance:
   data: results/mfdc/training_sim.npz
   data_meta:
-    format: heli_hil.mfdc_data/1
+    format: heli_hil.mfdc_data/2
     columns:
     - t
+    - theta
+    - psi
     - e_theta
     - e_psi
     - de_theta
@@ -99,3 +101,10 @@ provenance:
   iterations: 29
   converged: true
   final_condition: 490.24013502245623
+  gaps: []
+  checks:
+    exploration_pitch: 0.32902270733444555
+    exploration_yaw: 0.7666377242577026
+    min_damping: 0.6645261372741232
+    holdout_residual: 0.05368655753895348
+    window_residual: 0.040898621262847976
