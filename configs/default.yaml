@@ -95,6 +95,12 @@ references:
         - {amp_deg: -6.0, fn: sin, omega_over_pi: 0.54, phase_over_pi: 0.1111111111111111}
         - {amp_deg: -4.0, fn: cos, omega_over_pi: 0.64, phase_over_pi: 0.3333333333333333}
 
+experiment:              # heli-experiment run and paper: how runs start and are scored (docs/design-choices.md, "A fair comparison")
+  start: reference       # reference: hold the reference's first point settle_s (not scored), then score from there; rest: on the pitch stop, scored from t = 0
+  settle_s: 10.0         # lift-off and settling; MFSMC's surface has a 5 s time constant
+  direction: forward     # forward | reverse: circle, square and harmonic traversed backwards, y_d(-t)
+  seeds: [2024, 1, 2, 3, 4]   # noise and disturbance seeds of the paper report's bands (min-max); run uses run.seed
+
 mfdc:                    # Section IV / V-B: data collection and off-policy IRL training
   collect:
     scenario: uncertain  # the "real" plant the compensator is learned on

@@ -242,6 +242,15 @@ class MfdcCollectConfig(_Strict):
     seed: int
 
 
+class ExperimentConfig(_Strict):
+    """How heli-experiment starts and scores its runs (docs/design-choices.md)."""
+
+    start: Literal["rest", "reference"]
+    settle_s: NonNeg
+    direction: Literal["forward", "reverse"]
+    seeds: Annotated[list[int], Field(min_length=1)]
+
+
 class MfdcChecksConfig(_Strict):
     """What heli-train-mfdc checks before it writes weights (docs/mfdc.md)."""
 
@@ -396,6 +405,7 @@ class Config(_Strict):
     derivative_filter: FilterConfig
     controllers: ControllersConfig
     references: ReferencesConfig
+    experiment: ExperimentConfig
     mfdc: MfdcConfig
     device: DeviceConfig
     service: ServiceConfig

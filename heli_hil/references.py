@@ -135,6 +135,18 @@ class Harmonic(Reference):
         return RefSample((p[0], y[0]), (p[1], y[1]), (p[2], y[2]))
 
 
+class Reversed(Reference):
+    """`base` traversed backwards from the same start point: y_d(-t), with its
+    velocity negated (the circle and the square the other way round)."""
+
+    def __init__(self, base: Reference):
+        self._base, self.name = base, base.name
+
+    def sample(self, t: float) -> RefSample:
+        s = self._base.sample(-t)
+        return RefSample(s.pos, (-s.vel[0], -s.vel[1]), s.acc)
+
+
 class FileReference(Reference):
     """A reference from a CSV file with columns t (s), theta_deg, psi_deg; linear
     interpolation, derivatives from the samples (np.gradient), held after the end."""

@@ -21,20 +21,25 @@ from rich.table import Table
 from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import OutputError, fail, output_dir
-from heli_hil.references import REFERENCE_NAMES
+from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
 from tools import figures, report
 from tools.simulate import SimResult, simulate
 
 console = Console()
-TRANSIENT_S = 10.0  # J_IAE is also shown from here on, after the lift-off from the stop
+STARTS = ("reference", "rest")
 
 
 @dataclass(frozen=True)
 class RunSpec:
+    """One simulated run: what flies, on what, in which plant, with which noise seed,
+    started at rest on the stop or on the reference (experiment.start)."""
+
     controller: str
     reference: str
     scenario: str
+    seed: int
+    start: str
 
 
 def _names(text: str, known: Sequence[str], what: str) -> list[str]:
@@ -51,14 +56,25 @@ def _names(text: str, known: Sequence[str], what: str) -> list[str]:
     return out
 
 
+def reference_of(cfg: Config, name: str) -> Reference:
+    """The reference `name`, traversed as experiment.direction says (the tracking
+    references only: a step or a file has no direction to reverse)."""
+    ref = make_reference(name, cfg.references)
+    if cfg.experiment.direction == "reverse" and name in report.TRACKING:
+        return Reversed(ref)
+    return ref
+
+
 class _Worker:
     def __init__(self, cfg: Config, weights: Path | None, duration: float | None):
         self.cfg, self.weights, self.duration = cfg, weights, duration
 
     def __call__(self, spec: RunSpec) -> SimResult:
+        on_ref = spec.start == "reference" and spec.reference in report.TRACKING
         return simulate(
-            self.cfg, spec.controller, spec.reference, spec.scenario,
-            weights=self.weights, duration=self.duration,
+            self.cfg, spec.controller, reference_of(self.cfg, spec.reference), spec.scenario,
+            seed=spec.seed, weights=self.weights, duration=self.duration,
+            settle_s=self.cfg.experiment.settle_s if on_ref else 0.0,
         )  # fmt: skip
 
 
@@ -98,12 +114,15 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     ctrls = _names(args.controller, CONTROLLER_NAMES, "controller")
     refs = _names(args.reference, REFERENCE_NAMES, "reference")
     scens = _names(args.scenario, sorted(cfg.scenarios), "scenario")
-    specs = [RunSpec(c, r, s) for s in scens for r in refs for c in ctrls]
+    e = cfg.experiment
+    specs = [RunSpec(c, r, s, cfg.run.seed, e.start) for s in scens for r in refs for c in ctrls]
     t0 = time.perf_counter()
     runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
     elapsed = time.perf_counter() - t0
+    how = f"started {start_text(cfg, e.start)}, {e.direction}, seed {cfg.run.seed}"
     for s in scens:
-        print_table(f"{s} scenario", report.jiae_table([r for r in runs if r.scenario == s]))
+        table = report.jiae_table([r for r in runs if r.scenario == s])
+        print_table(f"{s} scenario ({how})", table)
     if args.out:
         for r in runs:
             r.save_csv(args.out / f"{r.scenario}_{r.reference}_{r.controller}.csv")
@@ -117,27 +136,52 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def start_text(cfg: Config, start: str) -> str:
+    if start == "rest":
+        return "at rest on the stop"
+    return f"on the reference after {cfg.experiment.settle_s:g} s unscored"
+
+
 def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
+    """The paper's comparison: steps (Figs. 6-7) and the tracking references in both
+    scenarios, for both starts and every seed of experiment.seeds (J_IAE as the median
+    with its min-max band); figures, claims and robustness from the configured start."""
     out: Path = args.out
-    ctrls = list(CONTROLLER_NAMES)
-    specs = [RunSpec(c, "step", s) for s in ("nominal", "uncertain") for c in ctrls]
+    ctrls, e = list(CONTROLLER_NAMES), cfg.experiment
+    seed0 = cfg.run.seed
+    specs = [RunSpec(c, "step", s, seed0, "rest") for s in ("nominal", "uncertain") for c in ctrls]
     specs += [
-        RunSpec(c, r, s) for s in ("uncertain", "nominal") for r in report.TRACKING for c in ctrls
-    ]
+        RunSpec(c, r, s, seed, start)
+        for start in STARTS for seed in e.seeds for s in ("uncertain", "nominal")
+        for r in report.TRACKING for c in ctrls
+    ]  # fmt: skip
     t0 = time.perf_counter()
     runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
     elapsed = time.perf_counter() - t0
-    steps = [r for r in runs if r.reference == "step"]
+    by_spec = dict(zip(specs, runs, strict=True))
+    steps = [r for sp, r in by_spec.items() if sp.reference == "step"]
     figures.step_figure(steps, out / "fig6_step_outputs.png", "output")
     figures.step_figure(steps, out / "fig7_step_inputs.png", "input")
-    unc = [r for r in runs if r.scenario == "uncertain" and r.reference != "step"]
-    nom = [r for r in runs if r.scenario == "nominal" and r.reference != "step"]
-    table_unc, table_nom = report.jiae_table(unc), report.jiae_table(nom)
-    table_late = report.jiae_table(unc, TRANSIENT_S)
+
+    def tracking(scenario: str, start: str) -> list[SimResult]:
+        return [
+            r for sp, r in by_spec.items()
+            if sp.reference != "step" and sp.scenario == scenario and sp.start == start
+        ]  # fmt: skip
+
+    bands = {(s, st): report.band_table(tracking(s, st)) for s in ("uncertain", "nominal")
+             for st in STARTS}  # fmt: skip
+    table_unc = report.medians(bands["uncertain", e.start])
+    table_nom = report.medians(bands["nominal", e.start])
     table_step = {
         f"step ({s})": report.jiae_table([r for r in steps if r.scenario == s])["step"]
         for s in ("nominal", "uncertain")
     }
+    shown = [
+        r for sp, r in by_spec.items()
+        if sp.reference != "step" and sp.start == e.start and sp.seed == e.seeds[0]
+    ]  # fmt: skip
+    unc = [r for r in shown if r.scenario == "uncertain"]
     fig_lines = []
     for ref in report.TRACKING:
         group = [r for r in unc if r.reference == ref]
@@ -150,34 +194,37 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
             f"![{ref} J_IAE]({ref}_jiae.png)", "",
             f"![{ref} voltages]({ref}_voltages.png)", "",
         ]  # fmt: skip
-    for r in runs:
+    for r in [*steps, *shown]:
         r.save_csv(out / f"{r.scenario}_{r.reference}_{r.controller}.csv")
     vmax = report.max_voltages(runs)
+    seeds = ", ".join(map(str, e.seeds))
+    band_sections = []
+    for s in ("uncertain", "nominal"):
+        for st in (e.start, *[x for x in STARTS if x != e.start]):
+            mark = " (the configured start)" if st == e.start else ""
+            band_sections += [
+                f"## J_IAE (eq. 63), {s} scenario, started {start_text(cfg, st)}{mark}",
+                "", report.markdown_table(bands[s, st]), "",
+            ]  # fmt: skip
     text = [
         "# Paper comparison in simulation",
         "",
-        f"Controllers {', '.join(figures.label(c) for c in ctrls)}; {cfg.run.duration_s:g} s runs "
-        f"at {cfg.run.period_s * 1e3:g} ms with {cfg.run.substeps} RK4 substeps, seed "
-        f"{cfg.run.seed}; {len(runs)} runs in {elapsed:.1f} s. Model choices and every "
-        "deviation from the paper: `docs/design-choices.md`.",
+        f"Controllers {', '.join(figures.label(c) for c in ctrls)}; {cfg.run.duration_s:g} s "
+        f"scored runs at {cfg.run.period_s * 1e3:g} ms with {cfg.run.substeps} RK4 substeps; "
+        f"references traversed {e.direction}; {len(runs)} runs in {elapsed:.1f} s. Each J_IAE "
+        f"cell is the median over the noise and disturbance seeds {seeds}, with the min-max "
+        "band in brackets. Two starts: on the reference (the arm first holds the reference's "
+        f"first point for {e.settle_s:g} s, not scored: lift-off and settling) and at rest on "
+        "the pitch stop (lift-off scored). Model choices and every deviation from the paper: "
+        "`docs/design-choices.md`.",
         "",
-        "## J_IAE (eq. 63), uncertain scenario, degrees",
-        "",
-        report.markdown_table(table_unc),
-        "",
-        f"## J_IAE from t = {TRANSIENT_S:g} s on (after lift-off from the stop), uncertain",
-        "",
-        report.markdown_table(table_late),
-        "",
-        "## J_IAE, nominal scenario, degrees",
-        "",
-        report.markdown_table(table_nom),
-        "",
-        "## Robustness: J_IAE uncertain / J_IAE nominal (1 = unaffected)",
+        *band_sections,
+        "## Robustness: J_IAE uncertain / J_IAE nominal (medians, configured start; "
+        "1 = unaffected)",
         "",
         report.markdown_table(report.robustness_table(table_unc, table_nom)),
         "",
-        "## Step responses (Figs. 6-7), J_IAE in degrees",
+        f"## Step responses (Figs. 6-7), J_IAE in degrees, seed {seed0}",
         "",
         report.markdown_table(table_step),
         "",
@@ -185,28 +232,26 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
         "",
         "![Fig. 7: step inputs](fig7_step_inputs.png)",
         "",
-        "## The paper's claims, checked on this run (uncertain scenario)",
+        "## The paper's claims, checked on the medians (uncertain scenario, configured start)",
         "",
         *report.claims(table_unc),
         "",
         "Where a claim does not hold, `docs/design-choices.md` (section *The paper's claims "
-        "in simulation*) gives the evidence: the paper's own gains make iPD and iPD-MFSMC "
-        "much softer than LQR and OFLC, and the simulated perturbation of Section V-C is one "
-        "the model-based integral actions absorb; the robustness table shows the model-free "
-        "controllers losing least to it, as Section V-C reports.",
+        "in simulation*) gives the evidence.",
         "",
         f"Largest applied voltages over all runs: |V_theta| {vmax[0]:.2f} V, "
         f"|V_psi| {vmax[1]:.2f} V (clamps {cfg.safety.max_motor_volts[0]:g} / "
         f"{cfg.safety.max_motor_volts[1]:g} V).",
         "",
-        "## Figures (uncertain scenario)",
+        f"## Figures (uncertain scenario, configured start, seed {e.seeds[0]})",
         "",
         *fig_lines,
-        "Time series of every run are the CSV files beside this report (SI units, rad).",
+        "Time series of the runs in the figures and of the steps are the CSV files beside "
+        "this report (SI units, rad).",
         "",
     ]
     (out / "report.md").write_text("\n".join(text))
-    print_table("J_IAE, uncertain scenario", table_unc)
+    print_table(f"J_IAE, uncertain scenario (medians over seeds {seeds})", table_unc)
     for line in report.claims(table_unc):
         console.print(line.replace("**", ""), soft_wrap=True, highlight=False)
     console.print(f"report: {out / 'report.md'} ({len(runs)} runs in {elapsed:.1f} s)")
@@ -219,6 +264,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
     p.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
     p.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
+    p.add_argument(
+        "--start", choices=STARTS,
+        help="runs start on the reference or at rest on the stop (default: experiment.start)",
+    )  # fmt: skip
+    p.add_argument(
+        "--direction", choices=("forward", "reverse"),
+        help="traversal of circle, square, harmonic (default: experiment.direction)",
+    )  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run controllers on references and print J_IAE")
     r.add_argument(
@@ -291,7 +344,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError("--jobs must be at least 1")
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
-        cfg = load_config(args.config)
+        over = {k: v for k, v in (("start", args.start), ("direction", args.direction)) if v}
+        cfg = load_config(args.config, {"experiment": over} if over else None)
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
             output_dir(out if args.command != "faults" else out.parent)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from heli_hil.metrics import j_iae
 from heli_hil.units import rad2deg
 from tools.figures import label
@@ -36,13 +38,38 @@ def jiae_table(runs: Sequence[SimResult], t_from: float = 0.0) -> dict[str, dict
     return out
 
 
-def markdown_table(table: dict[str, dict[str, float]]) -> str:
-    """Controllers as rows, references as columns, J_IAE in degrees."""
+Band = tuple[float, float, float]  # median, min, max
+
+
+def band_table(runs: Sequence[SimResult]) -> dict[str, dict[str, Band]]:
+    """{reference: {controller: (median, min, max) of J_IAE deg}} over the runs' seeds."""
+    values: dict[str, dict[str, list[float]]] = {}
+    for r in runs:
+        values.setdefault(r.reference, {}).setdefault(r.controller, []).append(jiae_deg(r))
+    return {
+        ref: {c: (float(np.median(v)), min(v), max(v)) for c, v in row.items()}
+        for ref, row in values.items()
+    }
+
+
+def medians(table: dict[str, dict[str, Band]]) -> dict[str, dict[str, float]]:
+    return {ref: {c: b[0] for c, b in row.items()} for ref, row in table.items()}
+
+
+def _cell(value: float | Band) -> str:
+    if isinstance(value, tuple):
+        return f"{value[0]:.3f} [{value[1]:.3f}-{value[2]:.3f}]"
+    return f"{value:.3f}"
+
+
+def markdown_table(table: dict[str, dict[str, float]] | dict[str, dict[str, Band]]) -> str:
+    """Controllers as rows, references as columns, J_IAE in degrees (or a median with
+    its [min-max] band)."""
     refs = list(table)
     ctrls = list(dict.fromkeys(c for ref in refs for c in table[ref]))
     lines = ["| controller | " + " | ".join(refs) + " |", "|---" * (len(refs) + 1) + "|"]
     for c in ctrls:
-        cells = [f"{table[ref][c]:.3f}" if c in table[ref] else "-" for ref in refs]
+        cells = [_cell(table[ref][c]) if c in table[ref] else "-" for ref in refs]
         lines.append(f"| {label(c)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

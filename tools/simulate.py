@@ -17,7 +17,7 @@ from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config
 from heli_hil.csvio import write_columns
 from heli_hil.metrics import j_iae
-from heli_hil.references import Reference, make_reference
+from heli_hil.references import Reference, RefSample, make_reference
 from heli_hil.safety import VoltageClamp
 from heli_hil.supervision import HealthMonitor
 
@@ -66,11 +66,14 @@ def simulate(
     weights: Path | None = None,
     progress: Callable[[float], None] | None = None,
     supervise: bool = False,
+    settle_s: float = 0.0,
 ) -> SimResult:
     """Run `controller` on `reference` in `scenario` from rest and return the series;
-    both may be given by name or as ready objects. With `supervise` the service's
-    health checks (heli_hil.supervision) watch every cycle, with a healthy rig's report
-    at the device's 10 Hz, and a trip raises HealthFault."""
+    both may be given by name or as ready objects. With `settle_s` the loop first holds
+    the reference's start point that long, unrecorded (t < 0), so the recorded run
+    starts on the reference. With `supervise` the service's health checks
+    (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
+    device's 10 Hz, and a trip raises HealthFault."""
     ctrl = (
         make_controller(canonical_name(controller), cfg, weights)
         if isinstance(controller, str)
@@ -81,6 +84,9 @@ def simulate(
     seed = cfg.run.seed if seed is None else seed
     dt, substeps = cfg.run.period_s, cfg.run.substeps
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
+    n_settle = round(settle_s / dt)
+    start = ref.sample(0.0)
+    hold = RefSample(start.pos, (0.0, 0.0), (0.0, 0.0))
     plant = Plant.from_config(cfg, scen_cfg)
     streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
     clamp = VoltageClamp(*cfg.safety.max_motor_volts)
@@ -93,7 +99,7 @@ def simulate(
     health = HealthMonitor.from_config(cfg) if supervise else None
     status_every = max(1, round(0.1 / dt))
     report = BackendStatus()
-    for k in range(n + 1):
+    for k in range(-n_settle, n + 1):
         t = k * dt
         df1, df2, n1, n2 = streams.next()
         th, ps = plant.state[0], plant.state[1]
@@ -103,13 +109,14 @@ def simulate(
             if k % status_every == 0:
                 report = BackendStatus(k, u, enabled=True, motor_volts=plant.saturate(u))
             health.check(t, y, u, report)
-        r = ref.sample(t)
+        r = ref.sample(t) if k >= 0 else hold
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)
-        rows.append((t, th, ps, y[0], y[1], r.pos[0], r.pos[1], *u_cmd, *u))
-        extra.append(tuple(ctrl.internals().values()))
+        if k >= 0:
+            rows.append((t, th, ps, y[0], y[1], r.pos[0], r.pos[1], *u_cmd, *u))
+            extra.append(tuple(ctrl.internals().values()))
         plant.advance(u, dt, substeps, (df1, df2))
-        if progress is not None and k % report_every == 0:
+        if progress is not None and k >= 0 and k % report_every == 0:
             progress(k / n)
     table = np.asarray(rows)
     data = {name: table[:, i] for i, name in enumerate(BASE_COLUMNS)}
