@@ -1,0 +1,80 @@
+"""heli-experiment: how runs start, which way they go, and the seed bands of the paper
+report (issue 11, *a fair comparison*)."""
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from heli_hil.references import Reversed, make_reference
+from tools import experiment, report
+from tools.simulate import SimResult, simulate
+
+
+@pytest.mark.parametrize("name", ["circle", "square", "harmonic"])
+def test_reversed_reference_starts_at_the_same_point_and_goes_the_other_way(cfg, name):
+    fwd = make_reference(name, cfg.references)
+    rev = Reversed(fwd)
+    assert rev.sample(0.0).pos == pytest.approx(fwd.sample(0.0).pos)
+    for t in (0.3, 4.1, 13.7):
+        assert rev.sample(t).pos == pytest.approx(fwd.sample(-t).pos)
+        h = 1e-5  # its velocity is its own derivative
+        num = [
+            (a - b) / (2 * h)
+            for a, b in zip(rev.sample(t + h).pos, rev.sample(t - h).pos, strict=True)
+        ]
+        assert rev.sample(t).vel == pytest.approx(num, abs=1e-4)
+    if name == "circle":  # yaw rises forwards, falls backwards
+        assert fwd.sample(0.0).vel[1] > 0 > rev.sample(0.0).vel[1]
+
+
+def test_a_settled_run_starts_on_the_reference_and_scores_only_after(cfg):
+    rest = simulate(cfg, "ipd", "circle", "uncertain", duration=4.0)
+    settled = simulate(cfg, "ipd", "circle", "uncertain", duration=4.0, settle_s=10.0)
+    assert len(settled.t) == len(rest.t) and settled.t[0] == 0.0
+    e0 = [math.degrees(abs(e[0])) for e in rest.errors()]
+    e0_settled = [math.degrees(abs(e[0])) for e in settled.errors()]
+    assert e0[0] > 9.0  # from the stop: 10.5 deg of pitch below the circle's lowest point
+    assert e0_settled[0] < 1.0  # on the reference
+    assert settled.j_iae() < 0.5 * rest.j_iae()
+
+
+def _run(ctrl, seed, value):
+    t = np.linspace(0.0, 1.0, 11)
+    d = {"t": t, "theta": np.full(11, math.radians(value)), "psi": np.zeros(11),
+         "theta_ref": np.zeros(11), "psi_ref": np.zeros(11)}  # fmt: skip
+    return SimResult(ctrl, "circle", "uncertain", seed, d)
+
+
+def test_seed_bands_are_median_min_and_max():
+    runs = [_run("ipd", s, v) for s, v in enumerate((2.0, 1.0, 4.0))] + [_run("lqr", 0, 3.0)]
+    bands = report.band_table(runs)
+    assert bands["circle"]["ipd"] == pytest.approx((2.0, 1.0, 4.0))
+    assert bands["circle"]["lqr"] == pytest.approx((3.0, 3.0, 3.0))
+    assert "| iPD | 2.000 [1.000-4.000] |" in report.markdown_table(bands)
+
+
+def test_the_paper_report_shows_both_starts_with_seed_bands(tmp_path):
+    conf = tmp_path / "short.yaml"
+    conf.write_text(yaml.safe_dump({"experiment": {"seeds": [1, 2], "settle_s": 0.5}}))
+    out = tmp_path / "paper"
+    argv = ["--config", str(conf), "--duration", "0.5", "--jobs", "2", "paper", "--out", str(out)]
+    assert experiment.main(argv) == 0
+    text = (out / "report.md").read_text()
+    for s in ("uncertain", "nominal"):
+        assert f"## J_IAE (eq. 63), {s} scenario, started on the reference after 0.5 s" in text
+        assert f"## J_IAE (eq. 63), {s} scenario, started at rest on the stop" in text
+    assert "the noise and disturbance seeds 1, 2" in text
+    assert text.count(" [") >= 4 * 5 * 3  # a band in every cell of the four tables
+    assert (out / "circle_tracking.png").stat().st_size > 10_000
+
+
+def test_start_and_direction_flags_reach_the_runs(capsys):
+    base = ["--duration", "1", "--jobs", "1"]
+    assert experiment.main([*base, "--start", "rest", "run", "--controller", "lqr"]) == 0
+    rest = " ".join(capsys.readouterr().out.split())  # as words: rich wraps the title
+    assert experiment.main([*base, "--direction", "reverse", "run", "--controller", "lqr"]) == 0
+    rev = " ".join(capsys.readouterr().out.split())
+    assert "started at rest on the stop, forward" in rest
+    assert "on the reference after 10 s unscored, reverse" in rev
