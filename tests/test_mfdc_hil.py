@@ -2,13 +2,14 @@
 device simulator in lockstep over a real bus, train on the service's own data file,
 fly the learned compensator, and refuse what must not be trained on."""
 
+import signal
 import subprocess
 import sys
 
 import pytest
 
 from heli_hil import cli
-from tests.harness import DeviceProcess, fresh_bus_spec, hil
+from tests.harness import DeviceProcess, fresh_bus_spec, hil, wait_until
 from tools.mfdc_data import load_training_data
 
 REFS = ("circle", "square", "harmonic")
@@ -104,3 +105,26 @@ def test_probe_mistakes_are_one_line_and_fly_nothing(tmp_path, monkeypatch, caps
     err = capsys.readouterr().err
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.xdist_group("realtime")
+def test_a_collection_stopped_by_sigterm_keeps_its_data_and_cannot_train(device, tmp_path):
+    """Ctrl-C / SIGTERM mid-collection (real time): 0 V and disarmed, the cycles flown
+    are in the file, and the trainer says the window is not covered."""
+    dev, _ = device
+    data = tmp_path / "cut.csv"
+    svc = hil(dev.bus, "--probe", "--log", str(data), "--no-telemetry")
+    # 3 s of commands: lifted off the stop (before that the pitch error is rightly constant)
+    wait_until(lambda: (s := dev.ask("status"))["enabled"] and s["rx_count"] > 600, "no flight")
+    svc.send_signal(signal.SIGTERM)
+    out, err = svc.communicate(timeout=60)
+    assert svc.returncode in (0, 1), err  # SAFE, or a FAULT of the loaded VM: both honest
+    assert ("ipd_mfdc on hover: SAFE" in out) == (svc.returncode == 0), out
+    st = wait_until(lambda: (s := dev.ask("status")) and not s["enabled"] and s, "still enabled")
+    assert st["motor_v"] == [0.0, 0.0]
+    loaded = load_training_data(data)
+    assert 50 <= len(loaded.t) < 4001
+    out_w = tmp_path / "w.yaml"
+    refused = train(data, out_w)
+    assert refused.returncode == 2 and "training window [8, 20] s is not inside" in refused.stderr
+    assert not out_w.exists()

@@ -198,7 +198,7 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         if table.shape[1] != len(header):
             raise DataError(f"{path}: {table.shape[1]} values per row, {len(header)} names")
         cols = {h: table[:, i] for i, h in enumerate(header)}
-        if "u_mfc_theta" not in cols and "u_cmd_theta" in cols:  # a heli-hil --log
+        if "u_cmd_theta" in cols:  # a run's time series: a heli-hil --log
             meta = {"source": "heli-hil --log", "file": str(path)}
             return training_columns(cols, str(path)), meta
         return cols, {}
