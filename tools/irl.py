@@ -67,7 +67,7 @@ def _interval_integral(y: np.ndarray, step: int, dt: float) -> np.ndarray:
     return trap[:n].reshape(len(trap) // step, step, *y.shape[1:]).sum(axis=1)
 
 
-class _Equations:
+class Equations:
     """Eqs. (36)-(39) over the data: for an actor w, the rows of P (rho) and the
     right-hand side pi of the least-squares problem (40), one per interval of
     `interval` samples."""
@@ -97,22 +97,12 @@ class _Equations:
         return rho, _interval_integral(cost, self.interval, self.dt)[: self.n_int]
 
 
-def bellman_residual(
-    x: np.ndarray,
-    u_behaviour: np.ndarray,
-    dt: float,
-    basis: Basis,
-    q: np.ndarray,
-    r: np.ndarray,
-    result: TrainingResult,
-    interval: int,
-) -> float:
+def bellman_residual(eq: Equations, result: TrainingResult) -> float:
     """How well a trained critic and actor predict the data's integral Bellman equation
-    (35) over intervals of `interval` samples: ||P theta - pi|| / ||pi|| (0 is exact).
-    On data the training did not see, this is the prediction check of docs/mfdc.md."""
-    eq = _Equations(x, u_behaviour, dt, basis, q, r, interval)
+    (35) over the intervals of `eq`: ||P theta - pi|| / ||pi|| (0 is exact). On data the
+    training did not see, this is the prediction check of docs/mfdc.md."""
     if eq.n_int < 1:
-        raise TrainingError(f"{len(x)} samples hold no interval of {interval} samples")
+        raise TrainingError(f"the data hold no interval of {eq.interval} samples")
     rho, pi = eq.rows(result.w_u)
     theta = np.concatenate([result.w_v, result.w_u.ravel(order="F")])
     return float(np.linalg.norm(rho @ theta - pi) / np.linalg.norm(pi))
@@ -135,7 +125,7 @@ def policy_iteration(
 ) -> TrainingResult:
     """Iterate eqs. (35)-(40) from the initial actor `w_u0` (K_u x m) until
     ||W_{k+1} - W_k|| <= tolerance (eq. 40's stopping rule)."""
-    eq = _Equations(x, u_behaviour, dt, basis, q, r, interval)
+    eq = Equations(x, u_behaviour, dt, basis, q, r, interval)
     k_v, k_u, m, unknowns = eq.k_v, eq.k_u, eq.m, eq.unknowns
     if eq.n_int < unknowns:
         raise TrainingError(

@@ -19,6 +19,7 @@ from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
 from heli_hil.units import deg2rad, rad2deg
 from tools.irl import (
     Basis,
+    Equations,
     IterationReport,
     TrainingError,
     TrainingResult,
@@ -176,8 +177,8 @@ def check_result(
 
     def residual(span: tuple[float, float], what: str) -> float:
         part = prepared(data, tcfg, span, what)
-        return bellman_residual(part.x[:, cols], part.u_behaviour, data.dt, basis, q, r,
-                                result, block)  # fmt: skip
+        eq = Equations(part.x[:, cols], part.u_behaviour, data.dt, basis, q, r, block)
+        return bellman_residual(eq, result)
 
     held_out = residual(checks.holdout_s, "held-out window")
     in_window = residual(tcfg.window_s, "training window")
