@@ -165,7 +165,7 @@ def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference
         raise ConfigError("--probe collects training data: give --log FILE.csv to keep it")
     c = cfg.mfdc.collect
     scale = c.probe_scale if args.probe == "config" else _scale(args.probe)
-    reference = hover_reference(cfg.rig.rest_pose_deg, c.hover_deg)
+    reference = hover_reference(c.hover_deg)
     return make_probing_controller(cfg, scale), reference, args.duration or c.duration_s
 
 

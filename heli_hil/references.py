@@ -189,10 +189,10 @@ def _rad2(pair: tuple[float, float]) -> tuple[float, float]:
 REFERENCE_NAMES = ("step", "circle", "square", "harmonic")
 
 
-def hover_reference(rest_deg: tuple[float, float], hover_deg: tuple[float, float]) -> Reference:
-    """The MFDDC data collection's reference (Section V-B): from the rest pose to the
-    hover point at t = 0, then held there."""
-    ref = Step(_rad2(rest_deg), _rad2(hover_deg), 0.0)
+def hover_reference(hover_deg: tuple[float, float]) -> Reference:
+    """The MFDDC data collection's reference (Section V-B): the hover point, from t = 0
+    (the arm lifts off its rest pose to it)."""
+    ref = Step(_rad2(hover_deg), _rad2(hover_deg), 0.0)
     ref.name = "hover"
     return ref
 

@@ -132,7 +132,7 @@ def collect_simulated(cfg: Config, seed: int | None = None) -> dict[str, np.ndar
     configured one."""
     c = cfg.mfdc.collect
     ctrl = make_probing_controller(cfg, c.probe_scale)
-    ref = hover_reference(cfg.rig.rest_pose_deg, c.hover_deg)
+    ref = hover_reference(c.hover_deg)
     run = simulate(
         cfg, ctrl, ref, c.scenario, duration=c.duration_s, seed=c.seed if seed is None else seed
     )
