@@ -150,11 +150,12 @@ class Service:
         notes: list[str] = []
         self.cycles = 0
         refused = internal = False
+        wait = self.cfg.telemetry.wait_for_subscriber_s
+        if wait > 0 and not self.tel.wait_for_subscriber(wait):
+            notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
+        self._announce(notes)  # INIT, after the wait: a recorder sees the whole run
         try:
             self.backend.open()
-            wait = self.cfg.telemetry.wait_for_subscriber_s
-            if wait > 0 and not self.tel.wait_for_subscriber(wait):
-                notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
             if not self.lockstep:
                 notes += make_realtime(self.cfg.service.realtime)
             self._loop(log, stats, notes)
@@ -171,6 +172,8 @@ class Service:
             traceback.print_exc(file=sys.stderr)
         finally:
             tripped = time.monotonic()
+            if self.sup.state is State.FAULT:
+                self._announce(notes)  # before the disarm: what the rig is doing now
             notes += self._make_safe()
             safe_after = time.monotonic() - tripped
         data = {c: log[: self.cycles, i] for i, c in enumerate(columns)}
@@ -194,7 +197,9 @@ class Service:
             # arm last: the device's watchdog runs from ENABLE to the first command
             notes += backend.arm(self.clear_watchdog)
             self.sup.go(State.ARMED)
+            self._announce(notes)
             self.sup.go(State.RUNNING)
+            self._announce(notes)
             t0 = time.monotonic()
             k = 0
             paced = backend.owns_clock and not self.lockstep  # the rig's clock, not ours
@@ -276,9 +281,10 @@ class Service:
     def _make_safe(self) -> list[str]:
         """0 V, disarm, and the state that says how it ended: SAFE only when the rig
         confirmed 0 V and disabled; an unconfirmed disarm is a FAULT."""
-        notes = []
+        notes: list[str] = []
         if self.sup.state is not State.FAULT:
             self.sup.go(State.STOPPING)
+            self._announce(notes)
         try:
             self.backend.disarm()
         except BackendError as exc:
@@ -289,8 +295,13 @@ class Service:
             undo_realtime()
         if self.sup.state is State.STOPPING:
             self.sup.go(State.SAFE)
+        self._announce(notes)
+        return notes
+
+    def _announce(self, notes: list[str]) -> None:
+        """Publish the state just entered (every state once, docs/telemetry.md); a
+        telemetry failure is a note, never in the way of making the rig safe."""
         try:
             self._status(force=True)
-        except Exception as exc:  # telemetry must not hide the safe state
-            notes.append(f"final status not published: {exc}")
-        return notes
+        except Exception as exc:
+            notes.append(f"{self.sup.state.value} status not published: {exc}")

@@ -1,10 +1,11 @@
 """Telemetry over Zenoh (docs/telemetry.md): a state sample every control period, status
 on change and at a fixed rate, timing statistics, and a liveliness token.
 
-Payloads are JSON objects with a schema version `v` and a per-stream sequence number
-`seq`, so a subscriber can check them against `heli_hil/telemetry_schema.json` and count
-losses. Publishers drop rather than block (CongestionControl.DROP): publishing never
-waits for the network.
+Payloads are JSON objects (Zenoh encoding `application/json;heli_hil.<stream>`) with a
+schema version `v` and a per-stream sequence number `seq`, so a subscriber can check them
+against `heli_hil/telemetry_schema.json` and count losses. Publishers drop rather than
+block (CongestionControl.DROP): publishing never waits for the network. Every state of
+the service's state machine is published on the status stream when it is entered.
 """
 
 from __future__ import annotations
@@ -63,18 +64,33 @@ def key(rig: str, stream: str) -> str:
     return f"heli/{rig}/{stream}"
 
 
+def schema_name(stream: str) -> str:
+    """The stream's schema: its `$defs` entry in telemetry_schema.json, named as in the
+    MCAP recordings."""
+    return f"heli_hil.{stream}"
+
+
+def encoding(stream: str) -> zenoh.Encoding:
+    """application/json with the schema name, on every sample of `stream`."""
+    return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(stream))
+
+
 class Telemetry:
     """Publishes the service's streams under heli/<rig>/..."""
 
     def __init__(self, cfg: TelemetryConfig, rig: str):
         self._session = open_session(cfg)
-        opts = {"congestion_control": zenoh.CongestionControl.DROP}
+
+        def publisher(stream: str, **extra: Any) -> zenoh.Publisher:
+            return self._session.declare_publisher(
+                key(rig, stream), encoding=encoding(stream),
+                congestion_control=zenoh.CongestionControl.DROP, **extra,
+            )  # fmt: skip
+
         self._pub = {
-            "state": self._session.declare_publisher(
-                key(rig, "state"), priority=zenoh.Priority.REAL_TIME, express=True, **opts
-            ),
-            "status": self._session.declare_publisher(key(rig, "status"), **opts),
-            "timing": self._session.declare_publisher(key(rig, "timing"), **opts),
+            "state": publisher("state", priority=zenoh.Priority.REAL_TIME, express=True),
+            "status": publisher("status"),
+            "timing": publisher("timing"),
         }
         self._seq = dict.fromkeys(STREAMS, 0)
         self._token = self._session.liveliness().declare_token(key(rig, "alive"))

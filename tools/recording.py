@@ -12,7 +12,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from heli_hil.telemetry import SCHEMA_PATH, STREAMS
+from heli_hil.telemetry import SCHEMA_PATH, STREAMS, schema_name
 
 
 class RecordingError(ValueError):
@@ -31,7 +31,7 @@ class Recorder:
         for stream in STREAMS:
             schema = {**defs[stream], "$defs": defs}
             sid = self._w.register_schema(
-                name=f"heli_hil.{stream}", encoding="jsonschema", data=json.dumps(schema).encode()
+                name=schema_name(stream), encoding="jsonschema", data=json.dumps(schema).encode()
             )
             self._ch[stream] = self._w.register_channel(
                 topic=f"heli/{rig}/{stream}", message_encoding="json", schema_id=sid

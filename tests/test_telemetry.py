@@ -1,0 +1,75 @@
+"""Telemetry as a plain Zenoh subscriber sees it (docs/telemetry.md): every sample says
+`application/json` with its schema, and every state of a run is published when entered.
+A real Zenoh session on 127.0.0.1, the service over the in-process sim backend."""
+
+import json
+import socket
+import threading
+
+import zenoh
+
+from controllers.registry import make_controller
+from heli_hil.backends.sim import SimBackend
+from heli_hil.config import load_config
+from heli_hil.references import make_reference
+from heli_hil.safety import State
+from heli_hil.service import Service
+from heli_hil.telemetry import Telemetry
+from tests.harness import wait_until
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def subscriber(port: int) -> tuple[zenoh.Session, list[tuple[str, str, dict]], threading.Lock]:
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(c)
+    got: list[tuple[str, str, dict]] = []
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        with lock:
+            got.append((str(s.key_expr), str(s.encoding), json.loads(s.payload.to_bytes())))
+
+    session.declare_subscriber("heli/**", on_sample)
+    return session, got, lock
+
+
+def test_a_plain_subscriber_sees_json_with_schemas_and_every_state():
+    port = free_port()
+    session, got, lock = subscriber(port)
+    tel = {"listen": [], "connect": [f"tcp/127.0.0.1:{port}"], "wait_for_subscriber_s": 20.0}
+    cfg = load_config(overrides={"telemetry": tel, "service": {"rig": "enc"}})
+    telemetry = Telemetry(cfg.telemetry, "enc")
+    try:
+        svc = Service(cfg, SimBackend(cfg, lockstep=True), make_controller("ipd", cfg),
+                      make_reference("circle", cfg.references), telemetry,
+                      duration=1.0, lockstep=True)  # fmt: skip
+        res = svc.run()
+        assert res.state is State.SAFE, res.fault
+
+        def states():
+            with lock:
+                return [p["state"] for k, _, p in got if k.endswith("/status")]
+
+        wait_until(lambda: "SAFE" in states(), "the final SAFE status never arrived")
+    finally:
+        telemetry.close()
+        session.close()
+    seen = states()
+    order = [s for i, s in enumerate(seen) if i == 0 or seen[i - 1] != s]  # entries
+    assert order == ["INIT", "ARMED", "RUNNING", "STOPPING", "SAFE"], seen
+    with lock:
+        encodings = {k.rsplit("/", 1)[1]: e for k, e, _ in got}
+        n_state = sum(k.endswith("/state") for k, _, _ in got)
+    assert encodings["state"] == "application/json;heli_hil.state"
+    assert encodings["status"] == "application/json;heli_hil.status"
+    # lockstep publishes far faster than 200 Hz and the publishers drop rather than
+    # block, so the count is bounded, not exact (docs/telemetry.md)
+    assert 0 < n_state <= res.timing.cycles
