@@ -23,6 +23,11 @@ VCAN_HELP = (
     "create it with: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
     "sudo ip link set {ch} mtu 72 up (or use --bus udp_multicast)"
 )
+CAN_HELP = (  # a real adapter: never suggest faking it with a vcan of the same name
+    "{ch} is a real CAN interface: plug in the adapter and bring it up for CAN FD, e.g. "
+    "sudo ip link set {ch} up type can bitrate 1000000 dbitrate 5000000 fd on (or use "
+    "--bus vcan0 or --bus udp_multicast for the simulator)"
+)
 
 
 class BusError(RuntimeError):
@@ -81,6 +86,7 @@ def open_bus(spec: str) -> can.BusABC:
         channel = kwargs.get("channel", spec)
         hint = ""
         if kwargs.get("interface") == "socketcan":
-            hint = "; " + VCAN_HELP.format(ch=channel)
+            help_ = VCAN_HELP if str(channel).startswith("vcan") else CAN_HELP
+            hint = "; " + help_.format(ch=channel)
         detail = " ".join(str(exc).split()) or type(exc).__name__
         raise BusError(f"cannot open bus '{spec}': {detail}{hint}") from None

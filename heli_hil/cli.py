@@ -36,7 +36,7 @@ PROG = "heli-hil"
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=PROG,
-        description="\n".join(__doc__.splitlines()[2:]),
+        description=__doc__.replace("`", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(

@@ -11,6 +11,7 @@ the service's state machine is published on the status stream when it is entered
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,7 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
         try:
             return zenoh.Config.from_file(str(cfg.config_file))
         except Exception as exc:  # zenoh raises its own error type
-            raise TelemetryError(f"zenoh config {cfg.config_file}: {exc}") from None
+            raise TelemetryError(f"zenoh config {cfg.config_file}: {zenoh_reason(exc)}") from None
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(cfg.mode))
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -53,11 +54,23 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     return c
 
 
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's error text without its Rust wrappers and source locations."""
+    text = str(exc)
+    inner = re.search(r'msg: "(.*?)"', text)
+    if inner:
+        text = inner.group(1)
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip().rstrip(".")
+
+
 def open_session(cfg: TelemetryConfig) -> zenoh.Session:
     try:
         return zenoh.open(zenoh_config(cfg))
     except Exception as exc:
-        raise TelemetryError(f"cannot open a Zenoh session ({exc})") from None
+        where = f"listen {cfg.listen}, connect {cfg.connect}"
+        raise TelemetryError(
+            f"cannot open a Zenoh session ({where}): {zenoh_reason(exc)}"
+        ) from None
 
 
 def key(rig: str, stream: str) -> str:

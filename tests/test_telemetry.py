@@ -5,10 +5,13 @@ A real Zenoh session on 127.0.0.1, the service over the in-process sim backend."
 import json
 import socket
 import threading
+from pathlib import Path
 
+import pytest
 import zenoh
 
 from controllers.registry import make_controller
+from heli_hil import cli
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
 from heli_hil.references import make_reference
@@ -16,6 +19,7 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
 from tests.harness import wait_until
+from tools import telemetry_cli
 
 
 def free_port() -> int:
@@ -73,3 +77,43 @@ def test_a_plain_subscriber_sees_json_with_schemas_and_every_state():
     # lockstep publishes far faster than 200 Hz and the publishers drop rather than
     # block, so the count is bounded, not exact (docs/telemetry.md)
     assert 0 < n_state <= res.timing.cycles
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--zenoh-listen", "bogus"],
+            "(listen ['bogus'], connect []): Endpoints must be of the form",
+        ),
+        (["--zenoh-listen", "tcp/999.1.1.1:80"], "failed to lookup address information"),
+    ],
+)
+def test_a_bad_zenoh_endpoint_is_one_line_without_rust_paths(args, message, capsys):
+    argv = ["--backend", "sim", "--controller", "ipd", "--duration", "1", *args]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.splitlines()) == 1
+    assert ".rs:" not in err and "Json5Err" not in err
+
+
+@pytest.mark.parametrize(
+    ("bus", "hint"),
+    [("vcan0", "sudo ip link add dev vcan0 type vcan"), ("can0", "can0 is a real CAN interface")],
+)
+def test_a_missing_kernel_can_interface_gets_the_right_hint(bus, hint, capsys):
+    if Path(f"/sys/class/net/{bus}").exists():
+        pytest.skip(f"{bus} exists here")
+    assert cli.main(["--bus", bus, "--controller", "ipd", "--no-telemetry"]) == 2
+    err = capsys.readouterr().err
+    assert hint in err and len(err.splitlines()) == 1
+    assert bus != "can0" or "type vcan" not in err  # never fake a real adapter with a vcan
+
+
+def test_every_subcommand_of_heli_telemetry_has_a_help_line(capsys):
+    with pytest.raises(SystemExit):
+        telemetry_cli.parser().parse_args(["--help"])
+    out = capsys.readouterr().out
+    for line in ("echo ", "record ", "plot "):
+        row = next(r for r in out.splitlines() if r.strip().startswith(line))
+        assert len(row.split()) > 1, row

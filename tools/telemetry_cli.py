@@ -188,8 +188,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
-    for name in ("echo", "record"):
-        s = sub.add_parser(name)
+    helps = {
+        "echo": "print the live telemetry, human-readable",
+        "record": "record the live telemetry into an MCAP file (until the run ends)",
+    }
+    for name, text in helps.items():
+        s = sub.add_parser(name, help=text, description=text)
         s.add_argument("--rig", help="rig name (default: service.rig)")
         s.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
         s.add_argument(
