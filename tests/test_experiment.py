@@ -78,3 +78,19 @@ def test_start_and_direction_flags_reach_the_runs(capsys):
     rev = " ".join(capsys.readouterr().out.split())
     assert "started at rest on the stop, forward" in rest
     assert "on the reference after 10 s unscored, reverse" in rev
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--start", "rest", "--duration", "1", "run", "--controller", "lqr"],
+        ["run", "--controller", "lqr", "--start", "rest", "--duration", "1"],
+        ["--duration", "1", "run", "--start", "rest", "--controller", "lqr"],
+    ],
+)
+def test_options_work_before_and_after_the_subcommand(argv, capsys):
+    assert experiment.main(["--jobs", "1", *argv]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "started at rest on the stop" in out and "1 run(s)" in out
+    args = experiment.parse(argv)
+    assert args.duration == 1.0 and args.start == "rest" and args.jobs == 2

@@ -258,22 +258,38 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="heli-experiment", description=__doc__.splitlines()[0])
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
-    p.add_argument("--jobs", type=int, default=2, help="runs in parallel (default 2)")
-    p.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
-    p.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
-    p.add_argument(
+COMMON_DEFAULTS = {"config": None, "jobs": 2, "weights": None, "duration": None,
+                   "start": None, "direction": None}  # fmt: skip
+
+
+def common_options() -> argparse.ArgumentParser:
+    """The options every subcommand takes, before or after its name (defaults filled
+    in by `parse`, so a value given after the subcommand is not overwritten)."""
+    c = argparse.ArgumentParser(add_help=False, argument_default=argparse.SUPPRESS)
+    c.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    c.add_argument("--jobs", type=int, help="runs in parallel (default 2)")
+    c.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
+    c.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
+    c.add_argument(
         "--start", choices=STARTS,
         help="runs start on the reference or at rest on the stop (default: experiment.start)",
     )  # fmt: skip
-    p.add_argument(
+    c.add_argument(
         "--direction", choices=("forward", "reverse"),
         help="traversal of circle, square, harmonic (default: experiment.direction)",
     )  # fmt: skip
+    return c
+
+
+def parser() -> argparse.ArgumentParser:
+    common = common_options()
+    p = argparse.ArgumentParser(
+        prog="heli-experiment", description=__doc__.splitlines()[0], parents=[common]
+    )
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run controllers on references and print J_IAE")
+    r = sub.add_parser(
+        "run", help="run controllers on references and print J_IAE", parents=[common]
+    )
     r.add_argument(
         "--controller", default="ipd", help=f"{', '.join(CONTROLLER_NAMES)}, a list, or all"
     )
@@ -282,11 +298,14 @@ def parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--scenario", default="uncertain", help="nominal, uncertain, a list, or all")
     r.add_argument("--out", type=Path, help="folder for CSV time series and figures")
-    pp = sub.add_parser("paper", help="the paper's whole comparison, with a markdown report")
+    pp = sub.add_parser(
+        "paper", help="the paper's whole comparison, with a markdown report", parents=[common]
+    )
     pp.add_argument("--out", type=Path, required=True, help="folder for the report")
     f = sub.add_parser(
-        "faults", help="inject every device fault during a HIL flight and tabulate detection"
-    )
+        "faults", help="inject every device fault during a HIL flight and tabulate detection",
+        parents=[common],
+    )  # fmt: skip
     f.add_argument("--controller", default="ipd_mfdc", help=", ".join(CONTROLLER_NAMES))
     f.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
     f.add_argument("--scenario", default="uncertain", help="the simulated plant's scenario")
@@ -337,8 +356,16 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = parser().parse_args(argv)
+    for name, value in COMMON_DEFAULTS.items():
+        if not hasattr(args, name):
+            setattr(args, name, value)
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse(argv)
     try:
         if args.jobs < 1:
             raise ConfigError("--jobs must be at least 1")
