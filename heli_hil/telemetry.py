@@ -83,6 +83,13 @@ def schema_name(stream: str) -> str:
     return f"heli_hil.{stream}"
 
 
+def stream_schema(stream: str) -> dict[str, Any]:
+    """The JSON Schema of one stream, self-contained (its definitions included): what
+    MCAP recordings and the Foxglove bridge attach to the stream's channel."""
+    defs = json.loads(SCHEMA_PATH.read_text())["$defs"]
+    return {**defs[stream], "$defs": defs}
+
+
 def encoding(stream: str) -> zenoh.Encoding:
     """application/json with the schema name, on every sample of `stream`."""
     return zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(stream))

@@ -12,7 +12,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from heli_hil.telemetry import SCHEMA_PATH, STREAMS, schema_name
+from heli_hil.telemetry import STREAMS, schema_name, stream_schema
 
 
 class RecordingError(ValueError):
@@ -26,10 +26,9 @@ class Recorder:
         self._fh: BinaryIO = path.open("wb")
         self._w = Writer(self._fh)
         self._w.start(profile="", library="heli_hil")
-        defs = json.loads(SCHEMA_PATH.read_text())["$defs"]
         self._ch = {}
         for stream in STREAMS:
-            schema = {**defs[stream], "$defs": defs}
+            schema = stream_schema(stream)
             sid = self._w.register_schema(
                 name=schema_name(stream), encoding="jsonschema", data=json.dumps(schema).encode()
             )

@@ -3,6 +3,7 @@
 heli-telemetry echo   [--rig sim] [--stream state|status|timing|all] [--every 20]
 heli-telemetry record --out run.mcap [--duration S]
 heli-telemetry plot   run.mcap --out DIR
+heli-telemetry foxglove [--port 8765]   (a live view in Foxglove)
 """
 
 from __future__ import annotations
@@ -185,12 +186,40 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    from tools.foxglove_bridge import FoxgloveBridge
+
+    if not 0 <= args.port <= 65535:
+        raise ConfigError(f"--port {args.port}: must lie in 0-65535")
+    cfg, session = _session(args)
+    rig = args.rig or cfg.service.rig
+    try:
+        bridge = FoxgloveBridge(session, rig, args.host, args.port)
+    except Exception as exc:  # the SDK raises its own types for a port in use
+        session.close()
+        raise ConfigError(f"cannot serve Foxglove on {args.host}:{args.port}: {exc}") from None
+    stop = _stop_on_signals()
+    print(
+        f"{PROG}: serving heli/{rig}/ to Foxglove on ws://{args.host}:{bridge.port} (in "
+        "Foxglove: Open connection, Foxglove WebSocket; layout configs/foxglove/heli_hil.json);"
+        " Ctrl-C to stop", flush=True,
+    )  # fmt: skip
+    try:
+        stop.wait(args.duration)
+    finally:
+        bridge.close()
+        session.close()
+    print(f"{PROG}: relayed " + ", ".join(f"{s} {n}" for s, n in bridge.count.items()))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     helps = {
         "echo": "print the live telemetry, human-readable",
         "record": "record the live telemetry into an MCAP file (until the run ends)",
+        "foxglove": "serve the live telemetry to Foxglove over a WebSocket (127.0.0.1)",
     }
     for name, text in helps.items():
         s = sub.add_parser(name, help=text, description=text)
@@ -209,6 +238,10 @@ def parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--duration", type=float, help="seconds at most (default: until the service's run ends)"
     )
+    fox = sub.choices["foxglove"]
+    fox.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    fox.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    fox.add_argument("--duration", type=float, help="seconds at most (default: until Ctrl-C)")
     pl = sub.add_parser("plot", help="paper-style figures and J_IAE from a recording")
     pl.add_argument("recording", type=Path)
     pl.add_argument("--out", type=Path, required=True)
@@ -221,7 +254,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if getattr(args, "every", 1) < 1:
             raise ConfigError("--every must be at least 1")
-        return {"echo": cmd_echo, "record": cmd_record, "plot": cmd_plot}[args.command](args)
+        cmds = {"echo": cmd_echo, "record": cmd_record, "plot": cmd_plot, "foxglove": cmd_foxglove}
+        return cmds[args.command](args)
     except (ConfigError, TelemetryError, RecordingError, OutputError) as exc:
         return fail(PROG, exc)
 

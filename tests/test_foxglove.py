@@ -1,0 +1,98 @@
+"""`heli-telemetry foxglove`: a real WebSocket client (the Foxglove protocol, as the
+Foxglove app speaks it) subscribes to the bridge, a process relaying a real Zenoh session,
+while the service flies over the sim backend; samples arrive with their schema."""
+
+import json
+import struct
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+from websockets.sync.client import connect
+
+from controllers.registry import make_controller
+from heli_hil.backends.sim import SimBackend
+from heli_hil.config import load_config
+from heli_hil.references import make_reference
+from heli_hil.safety import State
+from heli_hil.service import Service
+from heli_hil.telemetry import Telemetry
+from tests.test_telemetry import free_port
+from tools.devclient import die_with_parent
+
+LAYOUT = Path(__file__).parents[1] / "configs" / "foxglove" / "heli_hil.json"
+
+
+def fly(zenoh_port: int, rig: str, out: dict) -> None:
+    tel = {"listen": [], "connect": [f"tcp/127.0.0.1:{zenoh_port}"], "wait_for_subscriber_s": 20.0}
+    cfg = load_config(overrides={"telemetry": tel, "service": {"rig": rig}})
+    telemetry = Telemetry(cfg.telemetry, rig)
+    try:
+        svc = Service(cfg, SimBackend(cfg, lockstep=True), make_controller("ipd", cfg),
+                      make_reference("circle", cfg.references), telemetry,
+                      duration=1.0, lockstep=True)  # fmt: skip
+        out["result"] = svc.run()
+    finally:
+        telemetry.close()
+
+
+def test_a_websocket_client_gets_live_samples_with_their_schema():
+    zport, wport, rig = free_port(), free_port(), "fox"
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "tools.telemetry_cli", "foxglove", "--listen",
+         f"tcp/127.0.0.1:{zport}", "--port", str(wport), "--rig", rig, "--duration", "120"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
+    )  # fmt: skip
+    try:
+        ready = bridge.stdout.readline()
+        assert f"ws://127.0.0.1:{wport}" in ready, ready + bridge.stderr.read()
+        with connect(
+            f"ws://127.0.0.1:{wport}",
+            subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=30,
+        ) as ws:  # fmt: skip
+            channels = {}
+            while len(channels) < 3:  # serverInfo, then the advertised channels
+                msg = json.loads(ws.recv(timeout=30))
+                if msg["op"] == "advertise":
+                    channels |= {c["topic"]: c for c in msg["channels"]}
+            state, status = channels[f"heli/{rig}/state"], channels[f"heli/{rig}/status"]
+            assert state["encoding"] == "json" and state["schemaName"] == "heli_hil.state"
+            assert state["schemaEncoding"] == "jsonschema"
+            required = json.loads(state["schema"])["required"]
+            subs = [{"id": 1, "channelId": state["id"]}, {"id": 2, "channelId": status["id"]}]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+            out: dict = {}
+            flight = threading.Thread(target=fly, args=(zport, rig, out))
+            flight.start()
+            got: dict[int, list[dict]] = {1: [], 2: []}
+            while not any(s["state"] == "SAFE" for s in got[2]):
+                data = ws.recv(timeout=60)
+                if isinstance(data, bytes) and data[0] == 0x01:  # MessageData
+                    sub_id, _ = struct.unpack_from("<IQ", data, 1)
+                    got[sub_id].append(json.loads(data[13:]))
+            flight.join(timeout=60)
+        assert out["result"].state is State.SAFE
+        assert got[1] and all(set(required) <= set(s) for s in got[1])
+        assert [s["seq"] for s in got[1]] == sorted(s["seq"] for s in got[1])
+        assert {"INIT", "RUNNING", "SAFE"} <= {s["state"] for s in got[2]}
+    finally:
+        bridge.terminate()
+        bridge.communicate(timeout=30)
+    assert bridge.returncode == 0
+
+
+def test_the_saved_layout_plots_topics_the_bridge_serves():
+    layout = json.loads(LAYOUT.read_text())
+    panels = layout["configById"]
+    paths = [p["value"] for c in panels.values() for p in c.get("paths", [])]
+    assert paths and all(p.startswith("heli/sim/") for p in paths)
+    topics = {p.split(".")[0].rsplit("/", 1)[1] for p in paths}
+    assert topics == {"state", "timing"}
+    assert any("y_ref[0]" in p for p in paths) and any("u[1]" in p for p in paths)
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert set(leaves(layout["layout"])) == set(panels)  # every panel placed, none missing
