@@ -35,6 +35,6 @@ case "$cmd" in
     demo)  exec "$VENV/bin/heli-demo" "$@" ;;
     paper) exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
     test)  exec "$VENV/bin/python" -m pytest -n 2 --dist loadgroup "$@" ;;
-    bench) exec "$VENV/bin/python" -m tools.bench_sim "$@" ;;
+    bench) exec "$VENV/bin/python" -m heli_hil.tools.bench_sim "$@" ;;
     *) echo "usage: ./run.sh [demo|paper|test|bench] [args...]" >&2; exit 2 ;;
 esac

@@ -5,9 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from controllers.base import Controller, Pair, gain_times
-from controllers.ipd import IPD
-from controllers.weights import Weights
+from heli_hil.controllers.base import Controller, Pair, gain_times
+from heli_hil.controllers.ipd import IPD
+from heli_hil.controllers.weights import Weights
+
 from heli_hil.config import FilterConfig, IpdConfig
 from heli_hil.references import RefSample
 

@@ -1,7 +1,7 @@
-"""`python -m device_sim` is `heli-devsim`."""
+"""`python -m heli_hil.device_sim` is `heli-devsim`."""
 
 import sys
 
-from device_sim.cli import main
+from heli_hil.device_sim.cli import main
 
 sys.exit(main())

@@ -18,9 +18,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from device_sim.device import Device
-from device_sim.faults import FaultError, parse_fault
-from device_sim.runner import ControlServer, Runner, control_request, default_control_path
+from heli_hil.device_sim.device import Device
+from heli_hil.device_sim.faults import FaultError, parse_fault
+from heli_hil.device_sim.runner import ControlServer, Runner, control_request, default_control_path
+
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import fail
@@ -141,7 +142,7 @@ def quanser_parser() -> argparse.ArgumentParser:
 
 
 def quanser_main(argv: Sequence[str]) -> int:
-    from device_sim.fake_quanser.server import FakeBoardServer
+    from heli_hil.device_sim.fake_quanser.server import FakeBoardServer
 
     args = quanser_parser().parse_args(argv)
     kind, _, ident = args.board.partition(":")

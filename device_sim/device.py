@@ -20,8 +20,8 @@ from collections import deque
 from typing import Any
 
 import can
+from heli_hil.device_sim.hardware import Hardware
 
-from device_sim.hardware import Hardware
 from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo
 from heli_hil.config import Config

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import math
 
-from device_sim.scenario import Uncertainty
+from heli_hil.device_sim.scenario import Uncertainty
+
 from heli_hil.config import Config, ScenarioConfig
 from heli_hil.model import HeliParams
 from heli_hil.units import deg2rad

@@ -19,11 +19,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from controllers.base import Controller
-from controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import fail
+from heli_hil.controllers.base import Controller
+from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
 from heli_hil.csvio import OutputFile
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.service import RunResult, Service

@@ -7,6 +7,7 @@ field (e.g. ``controllers.ipd.alpha: Field required``).
 from __future__ import annotations
 
 import copy
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -17,7 +18,7 @@ from heli_hil.model import HeliParams
 from heli_hil.rig import AMPLIFIER_RATINGS_V, UPM_CABLE_GAINS, AmplifierSpec, EncoderSpec, RigIO
 from heli_hil.units import deg2rad
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(str(resources.files("heli_hil.configs")))  # configs/ (package data)
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 Pos = Annotated[float, Field(gt=0)]

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Controller
 from heli_hil.backends.base import Backend, BackendError, BackendRefused
 from heli_hil.config import Config
+from heli_hil.controllers.base import Controller
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
 from heli_hil.rt import (

@@ -13,7 +13,7 @@ def cfg() -> Config:
 @pytest.fixture(scope="session")
 def netns():
     """This worker inside a network namespace of its own (udp_multicast on loopback)."""
-    from tools.netns import network_namespace
+    from heli_hil.tools.netns import network_namespace
 
     with network_namespace() as name:
         if name is None:

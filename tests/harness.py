@@ -6,8 +6,8 @@ import subprocess
 import sys
 import time
 
-from tools.devclient import Client, DeviceProcess, die_with_parent, fresh_bus_spec
-from tools.netns import network_namespace
+from heli_hil.tools.devclient import Client, DeviceProcess, die_with_parent, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 
 __all__ = [
     "WAIT_S",

@@ -9,8 +9,8 @@ import math
 from pathlib import Path
 
 import pytest
+from heli_hil.controllers.registry import make_controller
 
-from controllers.registry import make_controller
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.backends.base import BackendError
 from heli_hil.config import load_config

@@ -4,8 +4,8 @@ import copy
 
 import pytest
 import yaml
+from heli_hil.controllers.registry import make_controller
 
-from controllers.registry import make_controller
 from heli_hil.config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, validate_config
 
 
@@ -132,7 +132,7 @@ def test_config_holes_against_physics_are_closed(tmp_path, over, message):
     ],
 )
 def test_an_output_folder_that_cannot_be_written_is_refused_before_any_run(argv, capsys):
-    from tools import experiment
+    from heli_hil.tools import experiment
 
     assert experiment.main(argv) == 2
     err = capsys.readouterr().err.strip()

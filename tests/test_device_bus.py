@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from heli_hil.device_sim.plant import Plant
 
-from device_sim.plant import Plant
 from heli_hil import protocol as P
 from heli_hil.config import ScenarioConfig, load_config
 from tests.harness import Client, DeviceProcess, fresh_bus_spec
@@ -292,7 +292,7 @@ def test_bad_device_cli_input_is_one_line(args, message):
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-m", "device_sim", "--bus", "virtual", *args],
+    proc = subprocess.run([sys.executable, "-m", "heli_hil.device_sim", "--bus", "virtual", *args],
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
@@ -301,7 +301,7 @@ def test_bad_device_cli_input_is_one_line(args, message):
 def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
     import tempfile
 
-    from device_sim.runner import default_control_path
+    from heli_hil.device_sim.runner import default_control_path
 
     monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
     monkeypatch.setenv("TMPDIR", str(tmp_path))

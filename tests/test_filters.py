@@ -4,8 +4,7 @@ import math
 
 import numpy as np
 import pytest
-
-from controllers.filters import DerivativeFilter
+from heli_hil.controllers.filters import DerivativeFilter
 
 W, Z, DT = 20 * math.pi, 0.85, 0.005
 

@@ -9,9 +9,10 @@ import sys
 import threading
 from pathlib import Path
 
+from heli_hil.controllers.registry import make_controller
+from heli_hil.tools.devclient import die_with_parent
 from websockets.sync.client import connect
 
-from controllers.registry import make_controller
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
 from heli_hil.references import make_reference
@@ -19,7 +20,6 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
 from tests.test_telemetry import free_port
-from tools.devclient import die_with_parent
 
 LAYOUT = Path(__file__).parents[1] / "configs" / "foxglove" / "heli_hil.json"
 
@@ -40,7 +40,7 @@ def fly(zenoh_port: int, rig: str, out: dict) -> None:
 def test_a_websocket_client_gets_live_samples_with_their_schema():
     zport, wport, rig = free_port(), free_port(), "fox"
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "tools.telemetry_cli", "foxglove", "--listen",
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "foxglove", "--listen",
          f"tcp/127.0.0.1:{zport}", "--port", str(wport), "--rig", rig, "--duration", "120"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
     )  # fmt: skip

@@ -6,13 +6,11 @@ import sys
 import numpy as np
 import pytest
 import yaml
-
-from controllers.registry import make_controller
-from controllers.weights import load_weights
-from heli_hil.config import CONFIG_DIR, load_config
-from tools import train_mfdc
-from tools.irl import TrainingError, TrainingResult
-from tools.mfdc_data import (
+from heli_hil.controllers.registry import make_controller
+from heli_hil.controllers.weights import load_weights
+from heli_hil.tools import train_mfdc
+from heli_hil.tools.irl import TrainingError, TrainingResult
+from heli_hil.tools.mfdc_data import (
     COLUMNS,
     DataError,
     TrainingData,
@@ -20,8 +18,10 @@ from tools.mfdc_data import (
     load_training_data,
     save_training_data,
 )
-from tools.mfdc_learn import check_result, error_dynamics
-from tools.simulate import simulate
+from heli_hil.tools.mfdc_learn import check_result, error_dynamics
+from heli_hil.tools.simulate import simulate
+
+from heli_hil.config import CONFIG_DIR, load_config
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_cli_refuses_bad_data_in_one_line_and_writes_nothing(recorded, tmp_path)
     bad = _broken(recorded, tmp_path, lambda c: c["e_theta"].__setitem__(7, np.inf))
     out = tmp_path / "w.yaml"
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.train_mfdc", "--data", str(bad), "--out", str(out)],
+        [sys.executable, "-m", "heli_hil.tools.train_mfdc", "--data", str(bad), "--out", str(out)],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert proc.returncode == 2
@@ -135,7 +135,7 @@ def test_paper_preset_loads_and_differs(cfg):
 # -- what the trainer refuses (issue 11), each with a one-line reason and exit 2 --------
 def run_trainer(data, out, *extra):
     proc = subprocess.run(
-        [sys.executable, "-m", "tools.train_mfdc", "--data", str(data), "--out", str(out),
+        [sys.executable, "-m", "heli_hil.tools.train_mfdc", "--data", str(data), "--out", str(out),
          *extra], capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     return proc

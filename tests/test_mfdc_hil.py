@@ -7,10 +7,10 @@ import subprocess
 import sys
 
 import pytest
+from heli_hil.tools.mfdc_data import load_training_data
 
 from heli_hil import cli
 from tests.harness import DeviceProcess, fresh_bus_spec, hil, wait_until
-from tools.mfdc_data import load_training_data
 
 REFS = ("circle", "square", "harmonic")
 
@@ -34,11 +34,14 @@ def jiae_deg(text: str) -> float:
 
 def train(data, out) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "tools.train_mfdc", "--data", str(data), "--out", str(out)],
+        [sys.executable, "-m", "heli_hil.tools.train_mfdc", "--data", str(data), "--out", str(out)],
         capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
 
 
+# CPU-heavy (two busy lockstep processes for a minute): kept off the other worker while
+# a timing-sensitive test runs there
+@pytest.mark.xdist_group("realtime")
 def test_collect_train_and_fly_on_the_rig(netns, tmp_path):
     """The issue's end-to-end bar: probe data from the HIL service, trained, flown:
     stable and better than iPD on circle, square and harmonic (uncertain scenario)."""

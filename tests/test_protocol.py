@@ -2,10 +2,10 @@
 
 import can
 import pytest
+from heli_hil.device_sim.faults import CampaignFault, FaultSet
 from hypothesis import given
 from hypothesis import strategies as st
 
-from device_sim.faults import CampaignFault, FaultSet
 from heli_hil import protocol as P
 from heli_hil.bus import BusError, parse_spec
 

@@ -11,9 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from heli_hil.controllers.base import Controller
+from heli_hil.controllers.registry import make_controller
+from heli_hil.tools.mfdc_data import load_training_data
+from heli_hil.tools.recording import read_stream
+from heli_hil.tools.simulate import simulate
 
-from controllers.base import Controller
-from controllers.registry import make_controller
 from heli_hil.backends.can import CanBackend
 from heli_hil.config import load_config, merge
 from heli_hil.metrics import j_iae
@@ -22,9 +25,6 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from tests.harness import fresh_bus_spec, hil, wait_until
-from tools.mfdc_data import load_training_data
-from tools.recording import read_stream
-from tools.simulate import simulate
 
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
 # the way out), but no mlockall of the whole test process
@@ -71,7 +71,7 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     port = free_port()
     rec_file = tmp_path / "run.mcap"
     rec = subprocess.Popen(
-        [sys.executable, "-m", "tools.telemetry_cli", "record", "--out", str(rec_file),
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record", "--out", str(rec_file),
          "--listen", f"tcp/127.0.0.1:{port}", "--duration", "120"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -112,7 +112,7 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     assert len(data.t) == cycles and data.dt == pytest.approx(0.005)
     assert sum(round((b - a) / data.dt) - 1 for a, b in data.gaps) == missed
     plot = subprocess.run(
-        [sys.executable, "-m", "tools.telemetry_cli", "plot", str(rec_file), "--out",
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "plot", str(rec_file), "--out",
          str(tmp_path / "plot")], capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert plot.returncode == 0, plot.stderr
@@ -286,8 +286,8 @@ def test_bad_cli_input_is_one_line(args, message):
     ],
 )
 def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "tools.telemetry_cli", *args], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "heli_hil.tools.telemetry_cli", *args],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=60)  # fmt: skip
     assert proc.returncode == 2
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 

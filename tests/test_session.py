@@ -199,7 +199,7 @@ def test_lockstep_watchdog_runs_on_the_host_clock(device):
 def test_killed_demo_takes_its_device_with_it(netns):
     """heli-demo's heli-devsim dies with its parent (PR_SET_PDEATHSIG), even on SIGKILL."""
     demo = subprocess.Popen(
-        [sys.executable, "-m", "tools.demo", "--duration", "60", "--no-telemetry"],
+        [sys.executable, "-m", "heli_hil.tools.demo", "--duration", "60", "--no-telemetry"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert "starting heli-devsim" in demo.stdout.readline()

@@ -6,12 +6,12 @@ import json
 import math
 
 import pytest
+from heli_hil.tools.simulate import simulate
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import load_config
 from heli_hil.supervision import HealthFault, HealthMonitor
 from tests.harness import hil
-from tools.simulate import simulate
 
 DT = 0.005
 

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from heli_hil.controllers.registry import make_controller
+from heli_hil.tools import telemetry_cli
 
-from controllers.registry import make_controller
 from heli_hil import cli
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
@@ -19,7 +20,6 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
 from tests.harness import wait_until
-from tools import telemetry_cli
 
 
 def free_port() -> int:

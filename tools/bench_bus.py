@@ -1,4 +1,4 @@
-"""`python -m tools.bench_bus`: the device simulator on a real bus (docs/benchmarks.md).
+"""`python -m heli_hil.tools.bench_bus`: the device simulator on a real bus (docs/benchmarks.md).
 
 Runs heli-devsim as a separate process on udp_multicast inside a network namespace this
 tool makes (root and iproute2 needed), and reports:
@@ -20,10 +20,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from heli_hil.tools.devclient import Client, DeviceProcess, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 
 from heli_hil import protocol as P
-from tools.devclient import Client, DeviceProcess, fresh_bus_spec
-from tools.netns import network_namespace
 
 
 def pct(x: np.ndarray) -> str:
@@ -91,7 +91,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m tools.bench_bus", description=__doc__.splitlines()[0]
+        prog="python -m heli_hil.tools.bench_bus", description=__doc__.splitlines()[0]
     )
     p.add_argument("--steps", type=int, default=4000, help="lockstep steps (bounded)")
     p.add_argument("--seconds", type=float, default=10.0, help="real-time run length (bounded)")

@@ -5,7 +5,7 @@ flown on, missed cycles; and how many ended SAFE (docs/benchmarks.md). With
 `--fake-quanser` the same flight goes through the quanser backend to the FAKE Quanser
 board process instead (uncertain plant, default limits; no namespace needed).
 
-    python -m tools.bench_demo [--runs 10] [--duration 80] [--fake-quanser]
+    python -m heli_hil.tools.bench_demo [--runs 10] [--duration 80] [--fake-quanser]
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-from tools.devclient import FakeBoardProcess
-from tools.netns import network_namespace
+from heli_hil.tools.devclient import FakeBoardProcess
+from heli_hil.tools.netns import network_namespace
 
 FIELDS = {
     "end": r"heli-hil: \S+ on \S+: (\w+)",
@@ -45,7 +45,7 @@ def one_run(cmd: list[str], duration: float, env: dict[str, str] | None) -> dict
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m tools.bench_demo", description=__doc__.splitlines()[0]
+        prog="python -m heli_hil.tools.bench_demo", description=__doc__.splitlines()[0]
     )
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--duration", type=float, default=80.0)
@@ -62,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if stack.enter_context(network_namespace()) is None:
                 print("bench_demo needs root and iproute2 (it makes its own network namespace)")
                 return 2
-            cmd, env = [sys.executable, "-m", "tools.demo"], None
+            cmd, env = [sys.executable, "-m", "heli_hil.tools.demo"], None
         print(
             "| run | end | J_IAE, deg | stale-sample holds | oldest sample, ms | missed "
             "cycles | lateness p99, us | fault |\n|---|---|---|---|---|---|---|---|",

@@ -1,4 +1,4 @@
-"""`python -m tools.bench_service`: the whole HIL chain under time (docs/benchmarks.md).
+"""`python -m heli_hil.tools.bench_service`: the whole HIL chain under time (docs/benchmarks.md).
 
 Three OS processes in a network namespace this tool makes (root and iproute2 needed):
 heli-devsim (real time, uncertain plant), heli-hil (SCHED_FIFO when permitted) and
@@ -16,8 +16,8 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from tools.devclient import DeviceProcess, fresh_bus_spec
-from tools.netns import network_namespace
+from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 
 
 def free_port() -> int:
@@ -41,7 +41,7 @@ def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
     rec_port, svc_port = free_port(), free_port()
     out = tmp / f"bench-{period}.mcap"
     rec = subprocess.Popen(
-        [sys.executable, "-m", "tools.telemetry_cli", "record", "--out", str(out),
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record", "--out", str(out),
          "--listen", f"tcp/127.0.0.1:{rec_port}"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -69,7 +69,7 @@ def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m tools.bench_service", description=__doc__.splitlines()[0]
+        prog="python -m heli_hil.tools.bench_service", description=__doc__.splitlines()[0]
     )
     p.add_argument("--seconds", type=float, default=600.0, help="200 Hz run length")
     p.add_argument("--khz-seconds", type=float, default=60.0, help="1 kHz run length")

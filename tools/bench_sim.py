@@ -1,4 +1,4 @@
-"""`python -m tools.bench_sim`: offline speed of the control core (docs/benchmarks.md).
+"""`python -m heli_hil.tools.bench_sim`: offline speed of the control core (docs/benchmarks.md).
 
 Reports, as markdown: the wall time of one 80 s closed-loop run per controller (RK4 with
 the configured sub-steps), the cost of one controller step and of one plant period in
@@ -13,13 +13,14 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
-from controllers.registry import CONTROLLER_NAMES, make_controller
-from device_sim.plant import Plant
+from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
+from heli_hil.device_sim.plant import Plant
+from heli_hil.tools.mfdc_data import TrainingData, collect_simulated
+from heli_hil.tools.mfdc_learn import train
+from heli_hil.tools.simulate import simulate
+
 from heli_hil.config import load_config
 from heli_hil.references import make_reference
-from tools.mfdc_data import TrainingData, collect_simulated
-from tools.mfdc_learn import train
-from tools.simulate import simulate
 
 
 def best_of(repeat: int, fn: Callable[[], object]) -> float:
@@ -34,7 +35,7 @@ def best_of(repeat: int, fn: Callable[[], object]) -> float:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m tools.bench_sim", description=__doc__.splitlines()[0]
+        prog="python -m heli_hil.tools.bench_sim", description=__doc__.splitlines()[0]
     )
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--substeps", type=int, default=5)

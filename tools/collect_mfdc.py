@@ -12,11 +12,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from heli_hil.tools.mfdc_data import DataError, collect_simulated, save_training_data
 from rich.console import Console
 
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import fail
-from tools.mfdc_data import DataError, collect_simulated, save_training_data
 
 console = Console()
 

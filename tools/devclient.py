@@ -3,6 +3,7 @@ what tests and benchmarks use to drive a device over a real bus (docs/protocol.m
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import itertools
 import os
@@ -12,12 +13,13 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import can
+from heli_hil.device_sim.runner import control_request
 
-from device_sim.runner import control_request
 from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo, open_bus
 
@@ -63,6 +65,8 @@ class _Child:
                     return
                 if not line:
                     break
+        with contextlib.suppress(subprocess.TimeoutExpired):  # its stdout closed: exiting
+            self.proc.wait(timeout=5)
         err = self.proc.stderr.read() if self.proc.poll() is not None else ""
         self.stop()
         raise RuntimeError(f"{self.what} did not become ready: {err}")
@@ -87,10 +91,19 @@ class _Child:
 class DeviceProcess(_Child):
     """`heli-devsim` on a bus as a child process."""
 
-    def __init__(self, bus: str, tmp: Path, *extra: str, config: Path | None = None):
+    def __init__(
+        self,
+        bus: str,
+        tmp: Path,
+        *extra: str,
+        config: Path | None = None,
+        program: Sequence[str] = (sys.executable, "-m", "heli_hil.device_sim"),
+    ):
+        """`program` runs heli-devsim: this interpreter's by default, or another
+        installation's `heli-devsim`."""
         self.bus = bus
         self.control = tmp / f"dev{abs(hash(bus)) % 10**6}.sock"  # AF_UNIX paths are short
-        cmd = [sys.executable, "-m", "device_sim", "--bus", bus, "--control", str(self.control)]
+        cmd = [*program, "--bus", bus, "--control", str(self.control)]
         if config is not None:
             cmd += ["--config", str(config)]
         self._start([*cmd, *extra])
@@ -106,19 +119,19 @@ class FakeBoardProcess(_Child):
     what = "heli-devsim quanser"
 
     def __init__(self, board: str, *extra: str, config: Path | None = None):
-        from device_sim.fake_quanser import FAKE_SDK_PATH
+        from heli_hil.device_sim.fake_quanser import FAKE_SDK_PATH
 
         self.board = board
         self.env = {**os.environ, "PYTHONPATH": os.pathsep.join(
             [str(FAKE_SDK_PATH), *filter(None, [os.environ.get("PYTHONPATH")])]
         )}  # fmt: skip
-        cmd = [sys.executable, "-m", "device_sim", "quanser", "--board", board]
+        cmd = [sys.executable, "-m", "heli_hil.device_sim", "quanser", "--board", board]
         if config is not None:
             cmd += ["--config", str(config)]
         self._start([*cmd, *extra])
 
     def ask(self, op: str, **kw: Any) -> dict[str, Any]:
-        from device_sim.fake_quanser.server import request
+        from heli_hil.device_sim.fake_quanser.server import request
 
         return request(self.board, {"op": op, **kw})
 

@@ -14,17 +14,17 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
+from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
+from heli_hil.tools import figures, report
+from heli_hil.tools.simulate import SimResult, simulate
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.config import Config, ConfigError, load_config
 from heli_hil.console import OutputError, fail, output_dir
 from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
-from tools import figures, report
-from tools.simulate import SimResult, simulate
 
 console = Console()
 STARTS = ("reference", "rest")
@@ -322,7 +322,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
-    from tools.fault_campaign import header, run_campaign, run_healthy, summary
+    from heli_hil.tools.fault_campaign import header, run_campaign, run_healthy, summary
 
     if args.healthy:
         print("| controller | reference | scenario | end | J_IAE, deg | fault |\n"

@@ -24,10 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.device import Device
+from heli_hil.device_sim.faults import parse_fault
+from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 
-from controllers.registry import make_controller
-from device_sim.device import Device
-from device_sim.faults import parse_fault
 from heli_hil.backends.can import CanBackend
 from heli_hil.config import Config, merge
 from heli_hil.references import make_reference
@@ -35,8 +37,6 @@ from heli_hil.safety import State
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry
 from heli_hil.units import rad2deg
-from tools.devclient import DeviceProcess, fresh_bus_spec
-from tools.netns import network_namespace
 
 FAULTS: tuple[dict[str, Any], ...] = (
     *(

@@ -16,14 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from heli_hil.controllers.registry import make_probing_controller
+from heli_hil.tools.simulate import simulate
 from scipy.integrate import cumulative_trapezoid
 from scipy.signal import butter, filtfilt
 
-from controllers.registry import make_probing_controller
 from heli_hil.config import Config
 from heli_hil.csvio import write_columns
 from heli_hil.references import hover_reference
-from tools.simulate import simulate
 
 STATE_COLUMNS = ("e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi")
 COLUMNS = ("t", "theta", "psi", *STATE_COLUMNS, "u_mfc_theta", "u_mfc_psi", "u_theta", "u_psi")
@@ -170,7 +170,7 @@ def training_columns(cols: dict[str, np.ndarray], where: str) -> dict[str, np.nd
 
 def _from_recording(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Training columns from a heli-telemetry recording of an iPD-based controller."""
-    from tools.recording import RecordingError, state_columns
+    from heli_hil.tools.recording import RecordingError, state_columns
 
     try:
         rec = state_columns(path)

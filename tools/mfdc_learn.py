@@ -13,11 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from controllers.weights import Weights
-from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
-from heli_hil.units import deg2rad, rad2deg
-from tools.irl import (
+from heli_hil.controllers.weights import Weights
+from heli_hil.tools.irl import (
     Basis,
     Equations,
     IterationReport,
@@ -26,7 +23,10 @@ from tools.irl import (
     bellman_residual,
     policy_iteration,
 )
-from tools.mfdc_data import STATE_COLUMNS, TrainingData
+from heli_hil.tools.mfdc_data import STATE_COLUMNS, TrainingData
+
+from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
+from heli_hil.units import deg2rad, rad2deg
 
 
 def basis_of(tcfg: MfdcTrainConfig) -> tuple[list[int], Basis]:

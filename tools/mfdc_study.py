@@ -1,4 +1,4 @@
-"""`python -m tools.mfdc_study`: what each choice of the MFDDC training recipe does.
+"""`python -m heli_hil.tools.mfdc_study`: what each choice of the MFDDC training recipe does.
 
 Each variant changes one thing of the configured recipe (`mfdc` in the config), or
 reproduces the paper as written; for several seeds it collects data in simulation,
@@ -15,14 +15,14 @@ from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
+from heli_hil.controllers.ipd_mfdc import IPDMFDC
+from heli_hil.tools.irl import TrainingError
+from heli_hil.tools.mfdc_data import DataError, TrainingData, collect_simulated
+from heli_hil.tools.mfdc_learn import train
+from heli_hil.tools.simulate import simulate
 
-from controllers.ipd_mfdc import IPDMFDC
 from heli_hil.config import Config, load_config
 from heli_hil.units import rad2deg
-from tools.irl import TrainingError
-from tools.mfdc_data import DataError, TrainingData, collect_simulated
-from tools.mfdc_learn import train
-from tools.simulate import simulate
 
 REFS = ("circle", "square", "harmonic")
 ALL6 = ["e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi"]
@@ -88,7 +88,7 @@ def evaluate(job: tuple[str, int]) -> tuple[str, int, list[float] | str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
-        prog="python -m tools.mfdc_study", description=__doc__.splitlines()[0]
+        prog="python -m heli_hil.tools.mfdc_study", description=__doc__.splitlines()[0]
     )
     p.add_argument("--seeds", type=int, nargs="+", default=[7, 8, 9])
     p.add_argument("--jobs", type=int, default=2)

@@ -6,11 +6,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from heli_hil.tools.figures import label
+from heli_hil.tools.simulate import SimResult
 
 from heli_hil.metrics import j_iae
 from heli_hil.units import rad2deg
-from tools.figures import label
-from tools.simulate import SimResult
 
 TRACKING = ("circle", "square", "harmonic")
 PAPER_GAIN_OVER_IPD = {  # Section V-D: improvement over iPD reported in the paper, %

@@ -18,11 +18,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from heli_hil.tools.recording import Recorder, RecordingError
+
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import OutputError, fail, output_dir
 from heli_hil.telemetry import STREAMS, TelemetryError, key, open_session
 from heli_hil.units import rad2deg
-from tools.recording import Recorder, RecordingError
 
 PROG = "heli-telemetry"
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -164,10 +165,10 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from tools.figures import tracking_figure, voltage_figure
-    from tools.recording import state_columns
-    from tools.report import jiae_deg, markdown_table
-    from tools.simulate import SimResult
+    from heli_hil.tools.figures import tracking_figure, voltage_figure
+    from heli_hil.tools.recording import state_columns
+    from heli_hil.tools.report import jiae_deg, markdown_table
+    from heli_hil.tools.simulate import SimResult
 
     cols = state_columns(args.recording)
     controller = args.label or args.recording.stem
@@ -187,7 +188,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_foxglove(args: argparse.Namespace) -> int:
-    from tools.foxglove_bridge import FoxgloveBridge
+    from heli_hil.tools.foxglove_bridge import FoxgloveBridge
 
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port {args.port}: must lie in 0-65535")

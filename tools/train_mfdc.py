@@ -13,14 +13,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from heli_hil.controllers.weights import save_weights
+from heli_hil.tools.irl import IterationReport, TrainingError
+from heli_hil.tools.mfdc_data import DataError, load_training_data
+from heli_hil.tools.mfdc_learn import learn
 from rich.console import Console
 
-from controllers.weights import save_weights
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import fail
-from tools.irl import IterationReport, TrainingError
-from tools.mfdc_data import DataError, load_training_data
-from tools.mfdc_learn import learn
 
 console = Console()
 

@@ -20,9 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import device_sim.fake_quanser as fq
-from device_sim.board import BoardError, SimBoard
-from device_sim.faults import FaultError, parse_fault
+import heli_hil.device_sim.fake_quanser as fq
+from heli_hil.device_sim.board import BoardError, SimBoard
+from heli_hil.device_sim.faults import FaultError, parse_fault
+
 from heli_hil.config import Config
 
 IDLE_WAKE_S = 0.05  # longest select while nothing is due

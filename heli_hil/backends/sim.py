@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 import time
 
-from device_sim.board import BoardError, SimBoard
 from heli_hil.backends.base import Backend, BackendError, BackendStatus, Sample
 from heli_hil.config import Config
+from heli_hil.device_sim.board import BoardError, SimBoard
 from heli_hil.rt import sleep_until
 
 BUFFER_S = 0.1  # the board's sample buffer, as the Quanser examples size it
