@@ -16,11 +16,12 @@ from collections import deque
 from heli_hil.device_sim.hardware import Hardware
 
 from heli_hil.config import Config
+from heli_hil.errors import HeliError
 
 DAC_RANGE_V = 10.0  # Q-series analog outputs
 
 
-class BoardError(RuntimeError):
+class BoardError(HeliError, RuntimeError):
     """What the board refuses, as the vendor's error (`code` names it)."""
 
     def __init__(self, code: str, message: str):

@@ -22,9 +22,10 @@ from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
 from heli_hil.device_sim.runner import ControlServer, Runner, control_request, default_control_path
 
-from heli_hil.bus import BusError, open_bus
+from heli_hil.bus import open_bus
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import fail
+from heli_hil.errors import HeliError
 from heli_hil.rt import make_realtime
 
 PROG = "heli-devsim"
@@ -112,7 +113,7 @@ def control_main(op: str, argv: Sequence[str]) -> int:
             req["fault"] = fault_from_words(args.spec)
             parse_fault(req["fault"])  # refuse here already, before it travels
         answer = control_request(path, req)
-    except (ConfigError, FaultError, ValueError) as exc:
+    except (HeliError, ValueError) as exc:
         return fail(f"{PROG} {op}", exc)
     except OSError as exc:
         return fail(f"{PROG} {op}", OSError(f"no device answers on {path} ({exc.strerror or exc})"))
@@ -152,7 +153,7 @@ def quanser_main(argv: Sequence[str]) -> int:
             cfg, kind, ident or "0", scenario=args.scenario, seed=args.seed,
             expiration_state=False if args.no_expiration_state else None,
         )  # fmt: skip
-    except (ConfigError, ValueError) as exc:
+    except (HeliError, ValueError) as exc:
         return fail(f"{PROG} quanser", exc)
     except OSError as exc:
         return fail(f"{PROG} quanser", OSError(f"cannot listen: {exc.strerror or exc}"))
@@ -186,7 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = cfg.model_copy(update={"device": cfg.device.model_copy(update={"faults": faults})})
         device = Device(cfg, scenario=args.scenario, seed=args.seed)
         bus = open_bus(args.bus)
-    except (ConfigError, FaultError, BusError, ValueError) as exc:
+    except (HeliError, ValueError) as exc:
         return fail(PROG, exc)
     control_path = args.control or default_control_path(args.bus)
     try:

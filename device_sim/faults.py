@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from heli_hil.errors import HeliError
+
 Pos = Annotated[float, Field(gt=0)]
 Prob = Annotated[float, Field(gt=0, le=1)]
 
@@ -62,7 +64,7 @@ FaultSpec = Annotated[
 _ADAPTER = TypeAdapter(FaultSpec)
 
 
-class FaultError(ValueError):
+class FaultError(HeliError, ValueError):
     """An unsupported or malformed fault, with what is wrong."""
 
 

@@ -18,6 +18,8 @@ import socket
 
 import can
 
+from heli_hil.errors import HeliError
+
 DEFAULT_GROUP = "239.74.163.2"  # python-can's IPv4 default group for udp_multicast
 VCAN_HELP = (
     "create it with: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
@@ -30,7 +32,7 @@ CAN_HELP = (  # a real adapter: never suggest faking it with a vcan of the same 
 )
 
 
-class BusError(RuntimeError):
+class BusError(HeliError, RuntimeError):
     """A bus that cannot be opened, with what to do about it in one line."""
 
 

@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
 from heli_hil.rig import AMPLIFIER_RATINGS_V, UPM_CABLE_GAINS, AmplifierSpec, EncoderSpec, RigIO
 from heli_hil.units import deg2rad
@@ -29,7 +30,7 @@ PosPair = tuple[Pos, Pos]
 Row6 = tuple[float, float, float, float, float, float]
 
 
-class ConfigError(ValueError):
+class ConfigError(HeliError, ValueError):
     """A configuration mistake, with a one-line message naming the field."""
 
 

@@ -5,8 +5,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+from heli_hil.errors import HeliError
 
-class OutputError(ValueError):
+
+class OutputError(HeliError, ValueError):
     """An output path that cannot be written, named with the flag that gave it."""
 
 

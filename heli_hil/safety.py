@@ -10,8 +10,10 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from heli_hil.errors import HeliError
 
-class NonFiniteCommand(RuntimeError):
+
+class NonFiniteCommand(HeliError, RuntimeError):
     """A controller produced NaN or infinity; the caller must go to the safe state."""
 
 
@@ -34,7 +36,7 @@ class VoltageClamp:
         )
 
 
-class SafetyFault(RuntimeError):
+class SafetyFault(HeliError, RuntimeError):
     """A condition that stops the loop and latches FAULT, with its reason."""
 
 

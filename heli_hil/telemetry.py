@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from heli_hil.config import TelemetryConfig
+from heli_hil.errors import HeliError
 
 SCHEMA_VERSION = 1
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
@@ -27,7 +28,7 @@ TX_QUEUE_BATCHES = 16
 DROP_WAIT_US = 50
 
 
-class TelemetryError(RuntimeError):
+class TelemetryError(HeliError, RuntimeError):
     """Zenoh could not be set up, with the reason in one line."""
 
 

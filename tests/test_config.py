@@ -139,3 +139,26 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_run(argv,
     assert (
         err == "heli-experiment: error: --out /proc/nope: cannot write (No such file or directory)"
     )
+
+
+def test_every_user_facing_error_has_one_root():
+    """python-can's model: one error root that every console script catches."""
+    from heli_hil.device_sim.board import BoardError
+    from heli_hil.device_sim.faults import FaultError
+    from heli_hil.tools.irl import TrainingError
+    from heli_hil.tools.mfdc_data import DataError
+    from heli_hil.tools.recording import RecordingError
+
+    from heli_hil.backends.base import BackendError
+    from heli_hil.bus import BusError
+    from heli_hil.console import OutputError
+    from heli_hil.errors import HeliError
+    from heli_hil.protocol.codec import FrameError
+    from heli_hil.safety import SafetyFault
+    from heli_hil.telemetry import TelemetryError
+
+    for cls in (ConfigError, BackendError, BusError, OutputError, BoardError, FaultError,
+                FrameError, SafetyFault, TelemetryError, TrainingError, DataError,
+                RecordingError):  # fmt: skip
+        assert issubclass(cls, HeliError), cls
+    assert issubclass(ConfigError, ValueError)  # and still what callers caught before

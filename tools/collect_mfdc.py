@@ -12,11 +12,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.tools.mfdc_data import DataError, collect_simulated, save_training_data
+from heli_hil.tools.mfdc_data import collect_simulated, save_training_data
 from rich.console import Console
 
-from heli_hil.config import ConfigError, load_config
+from heli_hil.config import load_config
 from heli_hil.console import fail
+from heli_hil.errors import HeliError
 
 console = Console()
 
@@ -58,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "period_s": cfg.run.period_s,
         }
         save_training_data(args.out, cols, meta)
-    except (ConfigError, DataError) as exc:
+    except HeliError as exc:
         return fail("heli-collect-mfdc", exc)
     console.print(f"wrote {len(cols['t'])} samples to {args.out}")
     return 0

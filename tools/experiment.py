@@ -22,7 +22,8 @@ from rich.progress import Progress
 from rich.table import Table
 
 from heli_hil.config import Config, ConfigError, load_config
-from heli_hil.console import OutputError, fail, output_dir
+from heli_hil.console import fail, output_dir
+from heli_hil.errors import HeliError
 from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
 
@@ -378,7 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             output_dir(out if args.command != "faults" else out.parent)
         cmd = {"run": cmd_run, "paper": cmd_paper, "faults": cmd_faults}[args.command]
         return cmd(args, cfg)
-    except (ConfigError, OutputError) as exc:
+    except HeliError as exc:
         return fail("heli-experiment", exc)
 
 

@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heli_hil.errors import HeliError
 
-class TrainingError(ValueError):
+
+class TrainingError(HeliError, ValueError):
     """The data cannot support the least-squares problem (rank, conditioning, size)."""
 
 

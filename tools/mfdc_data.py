@@ -23,6 +23,7 @@ from scipy.signal import butter, filtfilt
 
 from heli_hil.config import Config
 from heli_hil.csvio import write_columns
+from heli_hil.errors import HeliError
 from heli_hil.references import hover_reference
 
 STATE_COLUMNS = ("e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi")
@@ -30,7 +31,7 @@ COLUMNS = ("t", "theta", "psi", *STATE_COLUMNS, "u_mfc_theta", "u_mfc_psi", "u_t
 FORMAT = "heli_hil.mfdc_data/2"
 
 
-class DataError(ValueError):
+class DataError(HeliError, ValueError):
     """A training-data file that cannot be used, with what is wrong in one line."""
 
 

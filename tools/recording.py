@@ -12,10 +12,11 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from heli_hil.errors import HeliError
 from heli_hil.telemetry import STREAMS, schema_name, stream_schema
 
 
-class RecordingError(ValueError):
+class RecordingError(HeliError, ValueError):
     """A recording that cannot be read, with what is wrong."""
 
 

@@ -18,11 +18,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.tools.recording import Recorder, RecordingError
+from heli_hil.tools.recording import Recorder
 
 from heli_hil.config import ConfigError, load_config
-from heli_hil.console import OutputError, fail, output_dir
-from heli_hil.telemetry import STREAMS, TelemetryError, key, open_session
+from heli_hil.console import fail, output_dir
+from heli_hil.errors import HeliError
+from heli_hil.telemetry import STREAMS, key, open_session
 from heli_hil.units import rad2deg
 
 PROG = "heli-telemetry"
@@ -257,7 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError("--every must be at least 1")
         cmds = {"echo": cmd_echo, "record": cmd_record, "plot": cmd_plot, "foxglove": cmd_foxglove}
         return cmds[args.command](args)
-    except (ConfigError, TelemetryError, RecordingError, OutputError) as exc:
+    except HeliError as exc:
         return fail(PROG, exc)
 
 

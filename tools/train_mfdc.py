@@ -14,13 +14,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil.controllers.weights import save_weights
-from heli_hil.tools.irl import IterationReport, TrainingError
-from heli_hil.tools.mfdc_data import DataError, load_training_data
+from heli_hil.tools.irl import IterationReport
+from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.mfdc_learn import learn
 from rich.console import Console
 
 from heli_hil.config import ConfigError, load_config
 from heli_hil.console import fail
+from heli_hil.errors import HeliError
 
 console = Console()
 
@@ -73,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         vetted = learn(data, cfg, show)
         elapsed = time.perf_counter() - t0
-    except (ConfigError, DataError, TrainingError) as exc:
+    except HeliError as exc:
         return fail("heli-train-mfdc", exc)
     weights, res, fig = vetted.weights, vetted.result, vetted.figures
     console.print(

@@ -9,8 +9,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
+from heli_hil.errors import HeliError
 
-class BackendError(RuntimeError):
+
+class BackendError(HeliError, RuntimeError):
     """The rig cannot be reached, refuses, or fails under the loop: a FAULT, with what
     happened in one line."""
 

@@ -14,6 +14,8 @@ from typing import Any
 import can
 import cantools
 
+from heli_hil.errors import HeliError
+
 DBC_PATH = Path(__file__).with_name("heli.dbc")
 DB = cantools.database.load_file(DBC_PATH)
 
@@ -39,7 +41,7 @@ class Request(IntEnum):
     CLOSE = 6
 
 
-class FrameError(ValueError):
+class FrameError(HeliError, ValueError):
     """A frame that must be rejected (and counted), with the reason."""
 
 
