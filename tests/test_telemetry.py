@@ -4,6 +4,8 @@ A real Zenoh session on 127.0.0.1, the service over the in-process sim backend."
 
 import json
 import socket
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import pytest
 import zenoh
 from heli_hil.controllers.registry import make_controller
 from heli_hil.tools import telemetry_cli
+from heli_hil.tools.devclient import die_with_parent
 
 from heli_hil import cli
 from heli_hil.backends.sim import SimBackend
@@ -117,3 +120,34 @@ def test_every_subcommand_of_heli_telemetry_has_a_help_line(capsys):
     for line in ("echo ", "record ", "plot "):
         row = next(r for r in out.splitlines() if r.strip().startswith(line))
         assert len(row.split()) > 1, row
+
+
+def test_the_documented_client_follows_a_run_to_its_end(tmp_path):
+    """docs/telemetry.md's "write your own client" block, run as written against a live
+    service: it sees the run's states through to SAFE and exits."""
+    doc = (Path(__file__).parents[1] / "docs" / "telemetry.md").read_text()
+    code = doc.split("## Write your own client")[1].split("```python\n")[1].split("```")[0]
+    client_py = tmp_path / "client.py"
+    client_py.write_text(code)
+    port = free_port()
+    tel = {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "wait_for_subscriber_s": 30.0}
+    cfg = load_config(overrides={"telemetry": tel, "service": {"rig": "doc"}})
+    telemetry = Telemetry(cfg.telemetry, "doc")
+    client = subprocess.Popen(
+        [sys.executable, str(client_py), f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
+    )  # fmt: skip
+    try:
+        svc = Service(cfg, SimBackend(cfg, lockstep=True), make_controller("ipd", cfg),
+                      make_reference("circle", cfg.references), telemetry,
+                      duration=2.0, lockstep=True)  # fmt: skip
+        assert svc.run().state is State.SAFE
+        out, err = client.communicate(timeout=60)
+    finally:
+        if client.poll() is None:
+            client.kill()
+        telemetry.close()
+    assert client.returncode == 0, err
+    lines = out.splitlines()
+    assert lines[0].startswith("status INIT") and lines[-1].startswith("status SAFE"), out
+    assert any(line.startswith("t=") and "theta=" in line for line in lines)
