@@ -34,7 +34,13 @@ setup
 case "$cmd" in
     demo)  exec "$VENV/bin/heli-demo" "$@" ;;
     paper) exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
-    test)  exec "$VENV/bin/python" -m pytest -n 2 --dist loadgroup "$@" ;;
+    test)  # the rest in parallel, then the timing-sensitive tests alone (tests/conftest.py);
+           # exit 5 is "no test selected" in one phase
+           rc=0; "$VENV/bin/python" -m pytest -n 2 -m "not realtime" "$@" || rc=$?
+           [ "$rc" -ne 5 ] || rc=0
+           rc2=0; "$VENV/bin/python" -m pytest -m realtime "$@" || rc2=$?
+           [ "$rc2" -ne 5 ] || rc2=0
+           [ "$rc" -eq 0 ] && [ "$rc2" -eq 0 ] ;;
     bench) exec "$VENV/bin/python" -m heli_hil.tools.bench_sim "$@" ;;
     *) echo "usage: ./run.sh [demo|paper|test|bench] [args...]" >&2; exit 2 ;;
 esac

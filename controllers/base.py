@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
-from heli_hil.controllers.filters import DerivativeFilter
-
 from heli_hil.config import FilterConfig
+from heli_hil.controllers.filters import DerivativeFilter
 from heli_hil.references import RefSample
 
 Pair = tuple[float, float]

@@ -5,9 +5,8 @@ This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfd
 
 from __future__ import annotations
 
-from heli_hil.controllers.base import Controller, Pair, TrackingError
-
 from heli_hil.config import FilterConfig, IpdConfig
+from heli_hil.controllers.base import Controller, Pair, TrackingError
 from heli_hil.references import RefSample
 
 

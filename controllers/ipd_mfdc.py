@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from heli_hil.config import FilterConfig, IpdConfig
 from heli_hil.controllers.base import Controller, Pair, gain_times
 from heli_hil.controllers.ipd import IPD
 from heli_hil.controllers.weights import Weights
-
-from heli_hil.config import FilterConfig, IpdConfig
 from heli_hil.references import RefSample
 
 

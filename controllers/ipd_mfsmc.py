@@ -3,10 +3,9 @@ eqs. (11)-(24), parameters (52)-(53)."""
 
 from __future__ import annotations
 
+from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
 from heli_hil.controllers.base import Controller, Pair
 from heli_hil.controllers.ipd import IPD
-
-from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
 from heli_hil.references import RefSample
 
 

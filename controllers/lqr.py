@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
 from scipy.linalg import solve_continuous_are
 
 from heli_hil.config import FilterConfig, LqrConfig
+from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
 from heli_hil.model import HeliParams, linearised_lqi
 from heli_hil.references import RefSample
 

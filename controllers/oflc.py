@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
-
 from heli_hil.config import FilterConfig, OflcConfig
+from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
 from heli_hil.model import HeliParams, drift, input_gains
 from heli_hil.references import RefSample
 

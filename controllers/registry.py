@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from heli_hil.config import Config, ConfigError
 from heli_hil.controllers.base import Controller
 from heli_hil.controllers.ipd import IPD
 from heli_hil.controllers.ipd_mfdc import IPDMFDC, probe_eq54
@@ -11,8 +12,6 @@ from heli_hil.controllers.ipd_mfsmc import IPDMFSMC
 from heli_hil.controllers.lqr import LQR
 from heli_hil.controllers.oflc import OFLC
 from heli_hil.controllers.weights import load_weights
-
-from heli_hil.config import Config, ConfigError
 
 CONTROLLER_NAMES = ("lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc")
 ALIASES = {"ipd_mfddc": "ipd_mfdc"}

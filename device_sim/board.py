@@ -13,9 +13,8 @@ from __future__ import annotations
 
 from collections import deque
 
-from heli_hil.device_sim.hardware import Hardware
-
 from heli_hil.config import Config
+from heli_hil.device_sim.hardware import Hardware
 from heli_hil.errors import HeliError
 
 DAC_RANGE_V = 10.0  # Q-series analog outputs

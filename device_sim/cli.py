@@ -18,13 +18,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from heli_hil.bus import open_bus
+from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.config import ConfigError
+from heli_hil.console import fail
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
 from heli_hil.device_sim.runner import ControlServer, Runner, control_request, default_control_path
-
-from heli_hil.bus import open_bus
-from heli_hil.config import ConfigError, load_config
-from heli_hil.console import fail
 from heli_hil.errors import HeliError
 from heli_hil.rt import make_realtime
 
@@ -76,7 +76,7 @@ def run_parser() -> argparse.ArgumentParser:
         "--bus BUS ... (heli-devsim fault --help); a fake Quanser board: heli-devsim quanser",
     )
     p.add_argument("--bus", required=True, help="vcan0, udp_multicast[:GROUP], virtual, ...")
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
     p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
     p.add_argument("--lockstep", action="store_true", help="one control period per command")
@@ -131,7 +131,7 @@ def quanser_parser() -> argparse.ArgumentParser:
         "(docs/hardware.md). Not the vendor's software.",
     )
     p.add_argument("--board", default="q2_usb:0", help="TYPE:ID (q2_usb, q8_usb)")
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
     p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -148,9 +148,9 @@ def quanser_main(argv: Sequence[str]) -> int:
     args = quanser_parser().parse_args(argv)
     kind, _, ident = args.board.partition(":")
     try:
-        cfg = load_config(args.config)
+        cfg = config_from(args.config, {"device.scenario": args.scenario, "run.seed": args.seed})
         server = FakeBoardServer(
-            cfg, kind, ident or "0", scenario=args.scenario, seed=args.seed,
+            cfg, kind, ident or "0",
             expiration_state=False if args.no_expiration_state else None,
         )  # fmt: skip
     except (HeliError, ValueError) as exc:
@@ -178,14 +178,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return quanser_main(argv[1:])
     args = run_parser().parse_args(argv)
     try:
-        cfg = load_config(
-            args.config, {"run": {"period_s": args.period}} if args.period is not None else None
-        )
-        faults = list(cfg.device.faults) + [_fault_json(f) for f in args.fault]
+        flags = {"run.period_s": args.period, "device.scenario": args.scenario,
+                 "run.seed": args.seed}  # fmt: skip
+        # --fault adds to the configured faults: the file's list, then the flags'
+        configured = config_from(args.config, flags).device.faults
+        faults = [*configured, *(_fault_json(f) for f in args.fault)]
+        cfg = config_from(args.config, {**flags, "device.faults": faults})
         for spec in faults:
             parse_fault(spec)
-        cfg = cfg.model_copy(update={"device": cfg.device.model_copy(update={"faults": faults})})
-        device = Device(cfg, scenario=args.scenario, seed=args.seed)
+        device = Device(cfg)
         bus = open_bus(args.bus)
     except (HeliError, ValueError) as exc:
         return fail(PROG, exc)

@@ -20,11 +20,11 @@ from collections import deque
 from typing import Any
 
 import can
-from heli_hil.device_sim.hardware import Hardware
 
 from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo
 from heli_hil.config import Config
+from heli_hil.device_sim.hardware import Hardware
 
 U32 = 1 << 32
 COMMAND_LOG = 4096  # (seq, device time) of the latest accepted commands, for latency reports

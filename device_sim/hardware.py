@@ -10,11 +10,10 @@ import bisect
 import math
 from collections import deque
 
+from heli_hil.config import Config
 from heli_hil.device_sim.faults import FaultSet
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
-
-from heli_hil.config import Config
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
 

@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import math
 
-from heli_hil.device_sim.scenario import Uncertainty
-
 from heli_hil.config import Config, ScenarioConfig
+from heli_hil.device_sim.scenario import Uncertainty
 from heli_hil.model import HeliParams
-from heli_hil.units import deg2rad
 
 State = tuple[float, float, float, float]
 
@@ -40,8 +38,8 @@ class Plant:
             cfg.rig.params.to_params(),
             Uncertainty.from_config(scenario),
             (rig.pitch_amp.max_motor_volts, rig.yaw_amp.max_motor_volts),
-            (deg2rad(cfg.rig.pitch_stops_deg[0]), deg2rad(cfg.rig.pitch_stops_deg[1])),
-            (deg2rad(cfg.rig.rest_pose_deg[0]), deg2rad(cfg.rig.rest_pose_deg[1])),
+            cfg.rig.si("pitch_stops_deg"),
+            cfg.rig.si("rest_pose_deg"),
         )
 
     def reset(self) -> None:

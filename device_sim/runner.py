@@ -22,10 +22,10 @@ from typing import Any
 
 import can
 import numpy as np
-from heli_hil.device_sim.device import Device
-from heli_hil.device_sim.faults import FaultError, parse_fault
 
 from heli_hil.config import DeviceConfig, TimingConfig
+from heli_hil.device_sim.device import Device
+from heli_hil.device_sim.faults import FaultError, parse_fault
 
 RECV_SLICE_S = 0.02  # longest wait in one recv, so control requests are served promptly
 

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from heli_hil.config import ScenarioConfig
-from heli_hil.units import deg2_to_rad2
 
 _BLOCK = 4096
 
@@ -35,7 +34,7 @@ class Uncertainty:
             (1.0 + g.g11, 1.0 + g.g12, 1.0 + g.g21, 1.0 + g.g22),
             cfg.disturbance_mean,
             (math.sqrt(cfg.disturbance_variance[0]), math.sqrt(cfg.disturbance_variance[1])),
-            math.sqrt(deg2_to_rad2(cfg.sensor_noise_variance_deg2)),
+            math.sqrt(cfg.si("sensor_noise_variance_deg2")),
         )
 
 

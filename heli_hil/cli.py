@@ -20,7 +20,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil.backends import BackendRefused, backend_names, make_backend
-from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.commandline import add_config_argument, add_rig_argument, config_from
+from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail
 from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
@@ -51,12 +52,12 @@ def parser() -> argparse.ArgumentParser:
         "SCALE x the eq. (54) probe (default: mfdc.collect.probe_scale), ending at a stop "
         "or clamp; needs --log",
     )  # fmt: skip
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(p)
     p.add_argument(
         "--reference", help=f"{', '.join(REFERENCE_NAMES)} or a .csv file (default: circle)"
     )
     p.add_argument("--duration", type=float, help="seconds (default: run.duration_s)")
-    p.add_argument("--rig", help="rig name in telemetry keys (default: service.rig)")
+    add_rig_argument(p)
     p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
     p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
@@ -79,26 +80,17 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def overrides(args: argparse.Namespace) -> dict:
-    over: dict = {}
-    if args.probe is not None:
-        over["supervision"] = {"envelope": True}
-    if args.period is not None:
-        over["run"] = {"period_s": args.period}
-    if args.rig is not None:
-        over["service"] = {"rig": args.rig}
-    tel: dict = {}
-    if args.no_telemetry:
-        tel["enabled"] = False
-    if args.zenoh_listen:
-        tel["listen"] = args.zenoh_listen
-    if args.zenoh_connect:
-        tel["connect"] = args.zenoh_connect
-    if args.wait_for_subscriber is not None:
-        tel["wait_for_subscriber_s"] = args.wait_for_subscriber
-    if tel:
-        over["telemetry"] = tel
-    return over
+def flags(args: argparse.Namespace) -> dict[str, object]:
+    """The command line as config keys (heli_hil.commandline: defaults < file < flags)."""
+    return {
+        "supervision.envelope": True if args.probe is not None else None,
+        "run.period_s": args.period,
+        "service.rig": args.rig,
+        "telemetry.enabled": False if args.no_telemetry else None,
+        "telemetry.listen": args.zenoh_listen,
+        "telemetry.connect": args.zenoh_connect,
+        "telemetry.wait_for_subscriber_s": args.wait_for_subscriber,
+    }
 
 
 def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) -> list[str]:
@@ -165,7 +157,7 @@ def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference
         raise ConfigError("--probe collects training data: give --log FILE.csv to keep it")
     c = cfg.mfdc.collect
     scale = c.probe_scale if args.probe == "config" else _scale(args.probe)
-    reference = hover_reference(c.hover_deg)
+    reference = hover_reference(c.si("hover_deg"))
     return make_probing_controller(cfg, scale), reference, args.duration or c.duration_s
 
 
@@ -185,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         backend_name, channel = backend_choice(args)
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
-        cfg = load_config(args.config, overrides(args))
+        cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
         log = open_log(args.log) if args.log is not None else None
     except ConfigError as exc:

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
 from heli_hil.rig import AMPLIFIER_RATINGS_V, UPM_CABLE_GAINS, AmplifierSpec, EncoderSpec, RigIO
-from heli_hil.units import deg2rad
+from heli_hil.units import deg2_to_rad2, deg2rad
 
 CONFIG_DIR = Path(str(resources.files("heli_hil.configs")))  # configs/ (package data)
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -36,6 +36,21 @@ class ConfigError(HeliError, ValueError):
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    def si(self, name: str) -> Any:
+        """The field `name` in SI units: a `_deg`/`_deg_s` value (or pair) in rad
+        (rad/s), a `_deg2` variance in rad^2. Config values in degrees become radians
+        here and nowhere else (docs/design-choices.md, Units)."""
+        value = getattr(self, name)
+        if name.endswith("_deg2"):
+            convert = deg2_to_rad2
+        elif name.endswith(("_deg", "_deg_s")):
+            convert = deg2rad
+        else:
+            raise ValueError(f"{name} is not a field in degrees")
+        if isinstance(value, tuple | list):
+            return tuple(convert(v) for v in value)
+        return convert(value)
 
 
 MIN_PERIOD_S = 2e-4  # 5 kHz: faster than any loop Python can hold on a normal kernel
@@ -114,7 +129,7 @@ class RigConfig(_Strict):
             self.encoder.yaw.to_spec(),
             self.amplifier.pitch.to_spec(),
             self.amplifier.yaw.to_spec(),
-            (deg2rad(self.rest_pose_deg[0]), deg2rad(self.rest_pose_deg[1])),
+            self.si("rest_pose_deg"),
         )
 
     @model_validator(mode="after")

@@ -101,11 +101,11 @@ class _HarmonicSum:
     """offset + sum_k a_k fn_k(w_k t + p_k) with its derivatives, in rad."""
 
     def __init__(self, axis: HarmonicAxis):
-        self._offset = deg2rad(axis.offset_deg)
+        self._offset = axis.si("offset_deg")
         # cos(x) = sin(x + pi/2): store every term as a sine
         self._terms = [
             (
-                deg2rad(term.amp_deg),
+                term.si("amp_deg"),
                 term.omega_over_pi * math.pi,
                 term.phase_over_pi * math.pi + (math.pi / 2 if term.fn == "cos" else 0.0),
             )
@@ -182,17 +182,13 @@ class FileReference(Reference):
         return RefSample(at(self._pos), at(self._vel), at(self._acc))
 
 
-def _rad2(pair: tuple[float, float]) -> tuple[float, float]:
-    return deg2rad(pair[0]), deg2rad(pair[1])
-
-
 REFERENCE_NAMES = ("step", "circle", "square", "harmonic")
 
 
-def hover_reference(hover_deg: tuple[float, float]) -> Reference:
-    """The MFDDC data collection's reference (Section V-B): the hover point, from t = 0
-    (the arm lifts off its rest pose to it)."""
-    ref = Step(_rad2(hover_deg), _rad2(hover_deg), 0.0)
+def hover_reference(hover: tuple[float, float]) -> Reference:
+    """The MFDDC data collection's reference (Section V-B): the hover point (rad), from
+    t = 0 (the arm lifts off its rest pose to it)."""
+    ref = Step(hover, hover, 0.0)
     ref.name = "hover"
     return ref
 
@@ -201,13 +197,13 @@ def make_reference(name: str, cfg: ReferencesConfig) -> Reference:
     """The reference called `name`, built from its config section."""
     if name == "step":
         s = cfg.step
-        return Step(_rad2(s.before_deg), _rad2(s.after_deg), s.at_s)
+        return Step(s.si("before_deg"), s.si("after_deg"), s.at_s)
     if name == "circle":
         c = cfg.circle
-        return Circle(_rad2(c.center_deg), deg2rad(c.radius_deg), c.period_s)
+        return Circle(c.si("center_deg"), c.si("radius_deg"), c.period_s)
     if name == "square":
         q = cfg.square
-        return Square(_rad2(q.center_deg), deg2rad(q.side_deg), q.period_s)
+        return Square(q.si("center_deg"), q.si("side_deg"), q.period_s)
     if name == "harmonic":
         return Harmonic(cfg.harmonic.pitch, cfg.harmonic.yaw)
     if name.endswith(".csv"):

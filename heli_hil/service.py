@@ -113,7 +113,7 @@ class Service:
         self._last_status: tuple[Any, ...] | None = None
 
     # -- telemetry helpers (after the command is written) ------------------------------
-    def _status(self, force: bool = False) -> None:
+    def _status(self, force: bool = False, reliable: bool = False) -> None:
         st = self.backend.status()
         key = (self.sup.state, self.sup.fault, st.enabled, st.watchdog_expired, st.saturated)
         if force or key != self._last_status:
@@ -139,6 +139,7 @@ class Service:
                         else None,
                     },
                 },
+                reliable=reliable,
             )
 
     # -- the loop --------------------------------------------------------------------------
@@ -153,7 +154,7 @@ class Service:
         wait = self.cfg.telemetry.wait_for_subscriber_s
         if wait > 0 and not self.tel.wait_for_subscriber(wait):
             notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
-        self._announce(notes)  # INIT, after the wait: a recorder sees the whole run
+        self._announce(notes, reliable=True)  # INIT, after the wait: a recorder sees it
         try:
             self.backend.open()
             if not self.lockstep:
@@ -295,13 +296,15 @@ class Service:
             undo_realtime()
         if self.sup.state is State.STOPPING:
             self.sup.go(State.SAFE)
-        self._announce(notes)
+        self._announce(notes, reliable=True)  # the rig is safe: this one may wait
         return notes
 
-    def _announce(self, notes: list[str]) -> None:
+    def _announce(self, notes: list[str], reliable: bool = False) -> None:
         """Publish the state just entered (every state once, docs/telemetry.md); a
-        telemetry failure is a note, never in the way of making the rig safe."""
+        telemetry failure is a note, never in the way of making the rig safe. Only the
+        first and the last status are `reliable`: the others must not wait, the
+        amplifiers are armed then."""
         try:
-            self._status(force=True)
+            self._status(force=True, reliable=reliable)
         except Exception as exc:
             notes.append(f"{self.sup.state.value} status not published: {exc}")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.safety import SafetyFault
-from heli_hil.units import deg2rad, rad2deg
+from heli_hil.units import rad2deg
 
 AXES = ("pitch", "yaw")
 
@@ -66,15 +66,15 @@ class HealthMonitor:
         rest_pitch: float,
     ):
         self.cfg, self.clamps = cfg, clamps
-        m = deg2rad(cfg.pitch_margin_deg)
+        m = cfg.si("pitch_margin_deg")
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
         self._rest = rest_pitch
-        self._rates = tuple(deg2rad(r) for r in cfg.max_rate_deg_s)
-        self._jump_margin = deg2rad(cfg.jump_margin_deg)
-        self._still = deg2rad(cfg.still_deg)
-        self._rest_margin = deg2rad(cfg.rest_margin_deg)
+        self._rates = cfg.si("max_rate_deg_s")
+        self._jump_margin = cfg.si("jump_margin_deg")
+        self._still = cfg.si("still_deg")
+        self._rest_margin = cfg.si("rest_margin_deg")
         self._pitch = rest_pitch  # the newest pitch reading
-        e = deg2rad(cfg.envelope_margin_deg)
+        e = self._margin = cfg.si("envelope_margin_deg")
         self._envelope = (pitch_stops[0] + e, pitch_stops[1] - e)
         self._lifted = False
         self._axes = (_Axis(), _Axis())
@@ -82,10 +82,9 @@ class HealthMonitor:
 
     @classmethod
     def from_config(cls, cfg: Config) -> HealthMonitor:
-        lo, hi = cfg.rig.pitch_stops_deg
         return cls(
-            cfg.supervision, cfg.safety.max_motor_volts, (deg2rad(lo), deg2rad(hi)),
-            deg2rad(cfg.rig.rest_pose_deg[0]),
+            cfg.supervision, cfg.safety.max_motor_volts, cfg.rig.si("pitch_stops_deg"),
+            cfg.rig.si("rest_pose_deg")[0],
         )  # fmt: skip
 
     def check(
@@ -119,7 +118,7 @@ class HealthMonitor:
     def _in_envelope(self, pitch: float, u: tuple[float, float]) -> None:
         lo, hi = self._envelope
         if not self._lifted:  # off the rest stop: the margin inside the envelope
-            m = deg2rad(self.cfg.envelope_margin_deg)
+            m = self._margin
             self._lifted = lo + m <= pitch <= hi - m
             return
         if not lo <= pitch <= hi:

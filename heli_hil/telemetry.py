@@ -101,6 +101,7 @@ class Telemetry:
 
     def __init__(self, cfg: TelemetryConfig, rig: str):
         self._session = open_session(cfg)
+        self._rig = rig
 
         def publisher(stream: str, **extra: Any) -> zenoh.Publisher:
             return self._session.declare_publisher(
@@ -125,11 +126,21 @@ class Telemetry:
             time.sleep(0.01)
         return True
 
-    def publish(self, stream: str, payload: dict[str, Any]) -> None:
-        """Put one sample on `stream`, numbered."""
+    def publish(self, stream: str, payload: dict[str, Any], *, reliable: bool = False) -> None:
+        """Put one sample on `stream`, numbered. `reliable` waits for room in a full
+        queue instead of dropping (CongestionControl.BLOCK, bounded by Zenoh's
+        wait_before_close): only for samples outside the loop that must arrive, the
+        first status and the last."""
         self._seq[stream] += 1
-        body = {"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload}
-        self._pub[stream].put(json.dumps(body, separators=(",", ":")))
+        body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
+                          separators=(",", ":"))  # fmt: skip
+        if reliable:
+            self._session.put(
+                key(self._rig, stream), body, encoding=encoding(stream),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )  # fmt: skip
+        else:
+            self._pub[stream].put(body)
 
     def close(self) -> None:
         self._token.undeclare()
@@ -144,7 +155,7 @@ class NoTelemetry:
     def wait_for_subscriber(self, timeout: float) -> bool:
         return False
 
-    def publish(self, stream: str, payload: dict[str, Any]) -> None:
+    def publish(self, stream: str, payload: dict[str, Any], *, reliable: bool = False) -> None:
         return None
 
     def close(self) -> None:

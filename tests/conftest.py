@@ -5,6 +5,16 @@ import pytest
 from heli_hil.config import Config, load_config
 
 
+def pytest_collection_modifyitems(items):
+    """Tests in xdist_group("realtime") also get the `realtime` marker, so that
+    `./run.sh test` can run them alone (-m realtime) after the rest ran in parallel: on
+    2 vCPUs a busy neighbour process stalls them by tens of milliseconds."""
+    for item in items:
+        group = item.get_closest_marker("xdist_group")
+        if group is not None and group.args[:1] == ("realtime",):
+            item.add_marker(pytest.mark.realtime)
+
+
 @pytest.fixture(scope="session")
 def cfg() -> Config:
     return load_config()

@@ -9,11 +9,11 @@ import math
 from pathlib import Path
 
 import pytest
-from heli_hil.controllers.registry import make_controller
 
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.backends.base import BackendError
 from heli_hil.config import load_config
+from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service

@@ -4,12 +4,12 @@ import math
 
 import numpy as np
 import pytest
-from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
-from heli_hil.tools.simulate import simulate
 
 from heli_hil.config import load_config
+from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.references import REFERENCE_NAMES, RefSample
 from heli_hil.safety import NonFiniteCommand, VoltageClamp
+from heli_hil.tools.simulate import simulate
 
 SETTLE_S = 15.0  # lift-off from the stop and the slow MFSMC surface (lambda = 5 s) are over
 STABLE_DEG = 6.0  # a stable run tracks within this after settling; unstable runs leave by 30+

@@ -1,12 +1,14 @@
 """Bad configuration is refused with one line that names the field."""
 
 import copy
+import subprocess
+import sys
 
 import pytest
 import yaml
-from heli_hil.controllers.registry import make_controller
 
 from heli_hil.config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, validate_config
+from heli_hil.controllers.registry import make_controller
 
 
 def write(tmp_path, data):
@@ -143,22 +145,48 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_any_run(argv,
 
 def test_every_user_facing_error_has_one_root():
     """python-can's model: one error root that every console script catches."""
-    from heli_hil.device_sim.board import BoardError
-    from heli_hil.device_sim.faults import FaultError
-    from heli_hil.tools.irl import TrainingError
-    from heli_hil.tools.mfdc_data import DataError
-    from heli_hil.tools.recording import RecordingError
-
     from heli_hil.backends.base import BackendError
     from heli_hil.bus import BusError
     from heli_hil.console import OutputError
+    from heli_hil.device_sim.board import BoardError
+    from heli_hil.device_sim.faults import FaultError
     from heli_hil.errors import HeliError
     from heli_hil.protocol.codec import FrameError
     from heli_hil.safety import SafetyFault
     from heli_hil.telemetry import TelemetryError
+    from heli_hil.tools.irl import TrainingError
+    from heli_hil.tools.mfdc_data import DataError
+    from heli_hil.tools.recording import RecordingError
 
     for cls in (ConfigError, BackendError, BusError, OutputError, BoardError, FaultError,
                 FrameError, SafetyFault, TelemetryError, TrainingError, DataError,
                 RecordingError):  # fmt: skip
         assert issubclass(cls, HeliError), cls
     assert issubclass(ConfigError, ValueError)  # and still what callers caught before
+
+
+def test_flags_reach_the_config_by_one_path_over_the_file(tmp_path, capsys):
+    """heli_hil.commandline: defaults < --config file < flags, a flag not given leaves
+    the key alone; the same help text for --config in every script."""
+    from heli_hil.commandline import CONFIG_HELP, config_from, flag_overrides
+    from heli_hil.tools import experiment
+
+    assert flag_overrides({"run.period_s": 0.002, "service.rig": None, "run.seed": 3}) == {
+        "run": {"period_s": 0.002, "seed": 3}
+    }
+    f = tmp_path / "c.yaml"
+    f.write_text("experiment: {start: rest, settle_s: 2.0}\nrun: {seed: 5}\n")
+    cfg = config_from(f, {"experiment.start": "reference", "experiment.direction": None})
+    assert cfg.experiment.start == "reference"  # the flag over the file
+    assert cfg.experiment.settle_s == 2.0 and cfg.run.seed == 5  # the file over defaults
+    assert cfg.experiment.direction == load_config().experiment.direction  # not given
+    argv = ["--config", str(f), "--duration", "1", "--jobs", "1", "run", "--controller", "lqr"]
+    assert experiment.main(argv) == 0
+    assert "started at rest on the stop" in " ".join(capsys.readouterr().out.split())
+    assert experiment.main([*argv, "--start", "reference"]) == 0
+    assert "on the reference after 2 s" in " ".join(capsys.readouterr().out.split())
+    for prog in ("heli_hil", "heli_hil.tools.experiment", "heli_hil.tools.train_mfdc",
+                 "heli_hil.tools.collect_mfdc", "heli_hil.device_sim"):  # fmt: skip
+        out = subprocess.run([sys.executable, "-m", prog, "--help"], capture_output=True,
+                             text=True, timeout=60, check=True).stdout  # fmt: skip
+        assert " ".join(CONFIG_HELP.split()) in " ".join(out.split()), prog

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from heli_hil.device_sim.plant import Plant
 
 from heli_hil import protocol as P
 from heli_hil.config import ScenarioConfig, load_config
+from heli_hil.device_sim.plant import Plant
 from tests.harness import Client, DeviceProcess, fresh_bus_spec
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")

@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 import yaml
-from heli_hil.tools import experiment, report
-from heli_hil.tools.simulate import SimResult, simulate
 
 from heli_hil.references import Reversed, make_reference
+from heli_hil.tools import experiment, report
+from heli_hil.tools.simulate import SimResult, simulate
 
 
 @pytest.mark.parametrize("name", ["circle", "square", "harmonic"])
@@ -55,7 +55,6 @@ def test_seed_bands_are_median_min_and_max():
     assert "| iPD | 2.000 [1.000-4.000] |" in report.markdown_table(bands)
 
 
-@pytest.mark.xdist_group("realtime")  # CPU-heavy: not beside a timing-sensitive test
 def test_the_paper_report_shows_both_starts_with_seed_bands(tmp_path):
     conf = tmp_path / "short.yaml"
     conf.write_text(yaml.safe_dump({"experiment": {"seeds": [1, 2], "settle_s": 0.5}}))

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from heli_hil.controllers.filters import DerivativeFilter
 
 W, Z, DT = 20 * math.pi, 0.85, 0.005

@@ -9,16 +9,16 @@ import sys
 import threading
 from pathlib import Path
 
-from heli_hil.controllers.registry import make_controller
-from heli_hil.tools.devclient import die_with_parent
 from websockets.sync.client import connect
 
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
+from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
+from heli_hil.tools.devclient import die_with_parent
 from tests.test_telemetry import free_port
 
 LAYOUT = Path(__file__).parents[1] / "configs" / "foxglove" / "heli_hil.json"

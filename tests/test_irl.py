@@ -3,9 +3,10 @@ A, B (used only to make the data), it must reach the Riccati gain."""
 
 import numpy as np
 import pytest
-from heli_hil.tools.irl import Basis, TrainingError, policy_iteration
 from scipy.integrate import solve_ivp
 from scipy.linalg import solve_continuous_are
+
+from heli_hil.tools.irl import Basis, TrainingError, policy_iteration
 
 A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-0.1, -0.5, -0.7]])
 B = np.array([[0.0, 0.0], [1.0, 0.0], [0.3, 1.0]])

@@ -6,6 +6,8 @@ import sys
 import numpy as np
 import pytest
 import yaml
+
+from heli_hil.config import CONFIG_DIR, load_config
 from heli_hil.controllers.registry import make_controller
 from heli_hil.controllers.weights import load_weights
 from heli_hil.tools import train_mfdc
@@ -20,8 +22,6 @@ from heli_hil.tools.mfdc_data import (
 )
 from heli_hil.tools.mfdc_learn import check_result, error_dynamics
 from heli_hil.tools.simulate import simulate
-
-from heli_hil.config import CONFIG_DIR, load_config
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ import subprocess
 import sys
 
 import pytest
-from heli_hil.tools.mfdc_data import load_training_data
 
 from heli_hil import cli
+from heli_hil.tools.mfdc_data import load_training_data
 from tests.harness import DeviceProcess, fresh_bus_spec, hil, wait_until
 
 REFS = ("circle", "square", "harmonic")
@@ -39,9 +39,6 @@ def train(data, out) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
-# CPU-heavy (two busy lockstep processes for a minute): kept off the other worker while
-# a timing-sensitive test runs there
-@pytest.mark.xdist_group("realtime")
 def test_collect_train_and_fly_on_the_rig(netns, tmp_path):
     """The issue's end-to-end bar: probe data from the HIL service, trained, flown:
     stable and better than iPD on circle, square and harmonic (uncertain scenario)."""

@@ -4,11 +4,11 @@ import math
 
 import numpy as np
 import pytest
+
+from heli_hil.config import ScenarioConfig
 from heli_hil.controllers.lqr import design_gain
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import Uncertainty
-
-from heli_hil.config import ScenarioConfig
 from heli_hil.model import drift, input_gains
 
 QUANSER_Q = [200, 150, 100, 200, 50, 50]

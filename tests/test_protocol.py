@@ -2,12 +2,12 @@
 
 import can
 import pytest
-from heli_hil.device_sim.faults import CampaignFault, FaultSet
 from hypothesis import given
 from hypothesis import strategies as st
 
 from heli_hil import protocol as P
 from heli_hil.bus import BusError, parse_spec
+from heli_hil.device_sim.faults import CampaignFault, FaultSet
 
 
 def test_command_round_trip_and_strict_range():

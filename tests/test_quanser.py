@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
-from heli_hil.tools.simulate import simulate
 
 from heli_hil.config import load_config
 from heli_hil.metrics import j_iae
+from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
+from heli_hil.tools.simulate import simulate
 from tests.harness import wait_until
 from tests.rigs import fresh_board_spec
 

@@ -11,19 +11,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from heli_hil.controllers.base import Controller
-from heli_hil.controllers.registry import make_controller
-from heli_hil.tools.mfdc_data import load_training_data
-from heli_hil.tools.recording import read_stream
-from heli_hil.tools.simulate import simulate
 
 from heli_hil.backends.can import CanBackend
 from heli_hil.config import load_config, merge
+from heli_hil.controllers.base import Controller
+from heli_hil.controllers.registry import make_controller
 from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
+from heli_hil.tools.mfdc_data import load_training_data
+from heli_hil.tools.recording import read_stream
+from heli_hil.tools.simulate import simulate
 from tests.harness import fresh_bus_spec, hil, wait_until
 
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on

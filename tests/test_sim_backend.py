@@ -7,17 +7,17 @@ import subprocess
 import sys
 
 import pytest
-from heli_hil.controllers.registry import make_controller
-from heli_hil.device_sim.faults import parse_fault
-from heli_hil.tools.simulate import simulate
 
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
+from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.faults import parse_fault
 from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
+from heli_hil.tools.simulate import simulate
 
 
 def fly(cfg, backend, controller, seconds, lockstep):

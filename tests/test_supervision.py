@@ -6,11 +6,11 @@ import json
 import math
 
 import pytest
-from heli_hil.tools.simulate import simulate
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import load_config
 from heli_hil.supervision import HealthFault, HealthMonitor
+from heli_hil.tools.simulate import simulate
 from tests.harness import hil
 
 DT = 0.005

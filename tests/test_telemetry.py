@@ -11,17 +11,17 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from heli_hil.controllers.registry import make_controller
-from heli_hil.tools import telemetry_cli
-from heli_hil.tools.devclient import die_with_parent
 
 from heli_hil import cli
 from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
+from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
+from heli_hil.tools import telemetry_cli
+from heli_hil.tools.devclient import die_with_parent
 from tests.harness import wait_until
 
 

@@ -2,6 +2,7 @@
 outside the repository, and run from another directory: the configs and weights come as
 package data, every import name is under heli_hil."""
 
+import shutil
 import site
 import subprocess
 import sys
@@ -9,10 +10,10 @@ import zipfile
 from pathlib import Path
 
 import pytest
+
 from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
 
 ROOT = Path(__file__).parents[1]
-pytestmark = pytest.mark.xdist_group("realtime")  # CPU-heavy build: not beside timing tests
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +21,11 @@ def installed(tmp_path_factory):
     """The wheel, and a venv holding it (dependencies from this environment, by path:
     the wheel is installed with --no-deps, nothing comes from the repository)."""
     tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"  # a copy: the build leaves nothing in (nor takes stale files from) the tree
+    skip = shutil.ignore_patterns(".venv", "build", "results", "*.egg-info", "__pycache__", ".*")
+    shutil.copytree(ROOT, src, ignore=skip)
     build = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(tmp)],
+        [sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "-q", "-w", str(tmp)],
         capture_output=True, text=True, timeout=600, check=False,
     )  # fmt: skip
     assert build.returncode == 0, build.stderr

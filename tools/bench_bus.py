@@ -20,10 +20,10 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from heli_hil.tools.devclient import Client, DeviceProcess, fresh_bus_spec
-from heli_hil.tools.netns import network_namespace
 
 from heli_hil import protocol as P
+from heli_hil.tools.devclient import Client, DeviceProcess, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 
 
 def pct(x: np.ndarray) -> str:

@@ -13,14 +13,13 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
+from heli_hil.config import load_config
 from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.device_sim.plant import Plant
+from heli_hil.references import make_reference
 from heli_hil.tools.mfdc_data import TrainingData, collect_simulated
 from heli_hil.tools.mfdc_learn import train
 from heli_hil.tools.simulate import simulate
-
-from heli_hil.config import load_config
-from heli_hil.references import make_reference
 
 
 def best_of(repeat: int, fn: Callable[[], object]) -> float:

@@ -12,12 +12,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.tools.mfdc_data import collect_simulated, save_training_data
 from rich.console import Console
 
-from heli_hil.config import load_config
+from heli_hil.commandline import add_config_argument, config_from
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
+from heli_hil.tools.mfdc_data import collect_simulated, save_training_data
 
 console = Console()
 
@@ -25,7 +25,7 @@ console = Console()
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="heli-collect-mfdc", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True, help="file to write (.npz or .csv)")
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: mfdc.collect.scenario)")
     p.add_argument("--duration", type=float, help="seconds (default: mfdc.collect.duration_s)")
     p.add_argument("--probe-scale", type=float, help="times eq. (54)")
@@ -35,16 +35,11 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    over = {
-        k: v
-        for k, v in (
-            ("scenario", args.scenario), ("duration_s", args.duration),
-            ("probe_scale", args.probe_scale), ("seed", args.seed),
-        )
-        if v is not None
-    }  # fmt: skip
     try:
-        cfg = load_config(args.config, {"mfdc": {"collect": over}} if over else None)
+        cfg = config_from(args.config, {
+            "mfdc.collect.scenario": args.scenario, "mfdc.collect.duration_s": args.duration,
+            "mfdc.collect.probe_scale": args.probe_scale, "mfdc.collect.seed": args.seed,
+        })  # fmt: skip
         c = cfg.mfdc.collect
         cfg.scenario(c.scenario)
         cols = collect_simulated(cfg)

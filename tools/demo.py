@@ -14,11 +14,10 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.tools.devclient import DeviceProcess
-
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
 from heli_hil.console import fail
+from heli_hil.tools.devclient import DeviceProcess
 
 DEMO_BUS = f"udp_multicast:{DEFAULT_GROUP}"
 

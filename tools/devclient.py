@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import can
-from heli_hil.device_sim.runner import control_request
 
 from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo, open_bus
+from heli_hil.device_sim.runner import control_request
 
 READY_TIMEOUT_S = 20.0  # generous: a cold interpreter start on a loaded 2-core machine
 PR_SET_PDEATHSIG = 1

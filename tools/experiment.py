@@ -14,18 +14,19 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
-from heli_hil.tools import figures, report
-from heli_hil.tools.simulate import SimResult, simulate
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from heli_hil.config import Config, ConfigError, load_config
+from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
+from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
 from heli_hil.errors import HeliError
 from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
+from heli_hil.tools import figures, report
+from heli_hil.tools.simulate import SimResult, simulate
 
 console = Console()
 STARTS = ("reference", "rest")
@@ -267,7 +268,7 @@ def common_options() -> argparse.ArgumentParser:
     """The options every subcommand takes, before or after its name (defaults filled
     in by `parse`, so a value given after the subcommand is not overwritten)."""
     c = argparse.ArgumentParser(add_help=False, argument_default=argparse.SUPPRESS)
-    c.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(c)
     c.add_argument("--jobs", type=int, help="runs in parallel (default 2)")
     c.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
     c.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
@@ -372,8 +373,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError("--jobs must be at least 1")
         if args.duration is not None and args.duration <= 0:
             raise ConfigError("--duration must be positive")
-        over = {k: v for k, v in (("start", args.start), ("direction", args.direction)) if v}
-        cfg = load_config(args.config, {"experiment": over} if over else None)
+        cfg = config_from(
+            args.config, {"experiment.start": args.start, "experiment.direction": args.direction}
+        )
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
             output_dir(out if args.command != "faults" else out.parent)

@@ -24,18 +24,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from heli_hil.controllers.registry import make_controller
-from heli_hil.device_sim.device import Device
-from heli_hil.device_sim.faults import parse_fault
-from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
-from heli_hil.tools.netns import network_namespace
 
 from heli_hil.backends.can import CanBackend
 from heli_hil.config import Config, merge
+from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.device import Device
+from heli_hil.device_sim.faults import parse_fault
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry
+from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
+from heli_hil.tools.netns import network_namespace
 from heli_hil.units import rad2deg
 
 FAULTS: tuple[dict[str, Any], ...] = (

@@ -9,9 +9,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-from heli_hil.tools.simulate import SimResult
 
 from heli_hil.metrics import j_e
+from heli_hil.tools.simulate import SimResult
 from heli_hil.units import rad2deg
 
 LABELS = {

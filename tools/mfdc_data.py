@@ -16,15 +16,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from heli_hil.controllers.registry import make_probing_controller
-from heli_hil.tools.simulate import simulate
 from scipy.integrate import cumulative_trapezoid
 from scipy.signal import butter, filtfilt
 
 from heli_hil.config import Config
+from heli_hil.controllers.registry import make_probing_controller
 from heli_hil.csvio import write_columns
 from heli_hil.errors import HeliError
 from heli_hil.references import hover_reference
+from heli_hil.tools.simulate import simulate
 
 STATE_COLUMNS = ("e_theta", "e_psi", "de_theta", "de_psi", "int_e_theta", "int_e_psi")
 COLUMNS = ("t", "theta", "psi", *STATE_COLUMNS, "u_mfc_theta", "u_mfc_psi", "u_theta", "u_psi")
@@ -133,7 +133,7 @@ def collect_simulated(cfg: Config, seed: int | None = None) -> dict[str, np.ndar
     configured one."""
     c = cfg.mfdc.collect
     ctrl = make_probing_controller(cfg, c.probe_scale)
-    ref = hover_reference(c.hover_deg)
+    ref = hover_reference(c.si("hover_deg"))
     run = simulate(
         cfg, ctrl, ref, c.scenario, duration=c.duration_s, seed=c.seed if seed is None else seed
     )

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
 from heli_hil.controllers.weights import Weights
 from heli_hil.tools.irl import (
     Basis,
@@ -24,9 +26,7 @@ from heli_hil.tools.irl import (
     policy_iteration,
 )
 from heli_hil.tools.mfdc_data import STATE_COLUMNS, TrainingData
-
-from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
-from heli_hil.units import deg2rad, rad2deg
+from heli_hil.units import rad2deg
 
 
 def basis_of(tcfg: MfdcTrainConfig) -> tuple[list[int], Basis]:
@@ -109,8 +109,8 @@ def check_data(data: TrainingData, cfg: Config) -> dict[str, float]:
             f"(at most {100 * (1 - checks.min_exploration):.0f} % allowed); collect with "
             "`heli-hil --probe`"
         )
-    lo, hi = (deg2rad(v) for v in cfg.rig.pitch_stops_deg)
-    margin = deg2rad(checks.contact_margin_deg)
+    lo, hi = cfg.rig.si("pitch_stops_deg")
+    margin = checks.si("contact_margin_deg")
     pitch = win.y[:, 0]
     near = (pitch <= lo + margin) | (pitch >= hi - margin)
     if near.any():

@@ -15,13 +15,13 @@ from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
+
+from heli_hil.config import Config, load_config
 from heli_hil.controllers.ipd_mfdc import IPDMFDC
 from heli_hil.tools.irl import TrainingError
 from heli_hil.tools.mfdc_data import DataError, TrainingData, collect_simulated
 from heli_hil.tools.mfdc_learn import train
 from heli_hil.tools.simulate import simulate
-
-from heli_hil.config import Config, load_config
 from heli_hil.units import rad2deg
 
 REFS = ("circle", "square", "harmonic")

@@ -6,10 +6,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from heli_hil.tools.figures import label
-from heli_hil.tools.simulate import SimResult
 
 from heli_hil.metrics import j_iae
+from heli_hil.tools.figures import label
+from heli_hil.tools.simulate import SimResult
 from heli_hil.units import rad2deg
 
 TRACKING = ("circle", "square", "harmonic")

@@ -8,14 +8,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from heli_hil.controllers.base import Controller
-from heli_hil.controllers.registry import canonical_name, make_controller
-from heli_hil.device_sim.plant import Plant
-from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config
+from heli_hil.controllers.base import Controller
+from heli_hil.controllers.registry import canonical_name, make_controller
 from heli_hil.csvio import write_columns
+from heli_hil.device_sim.plant import Plant
+from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, RefSample, make_reference
 from heli_hil.safety import VoltageClamp

@@ -18,26 +18,31 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.tools.recording import Recorder
+import zenoh
 
-from heli_hil.config import ConfigError, load_config
+from heli_hil.commandline import add_config_argument, add_rig_argument, config_from
+from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.errors import HeliError
 from heli_hil.telemetry import STREAMS, key, open_session
+from heli_hil.tools.recording import Recorder
 from heli_hil.units import rad2deg
 
 PROG = "heli-telemetry"
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-def _session(args: argparse.Namespace):
-    over = {
-        "telemetry": {
-            "listen": args.listen or [],
-            "connect": args.connect or ([] if args.listen else [DEFAULT_CONNECT]),
-        }
-    }
-    cfg = load_config(args.config, over)
+def _config(args: argparse.Namespace) -> Config:
+    """A subscriber's config: it connects to the service (default endpoint) unless told
+    to listen."""
+    return config_from(args.config, {
+        "service.rig": args.rig, "telemetry.listen": args.listen or [],
+        "telemetry.connect": args.connect or ([] if args.listen else [DEFAULT_CONNECT]),
+    })  # fmt: skip
+
+
+def _session(args: argparse.Namespace) -> tuple[Config, zenoh.Session]:
+    cfg = _config(args)
     return cfg, open_session(cfg.telemetry)
 
 
@@ -73,7 +78,7 @@ def _line(stream: str, d: dict) -> str:
 
 def cmd_echo(args: argparse.Namespace) -> int:
     cfg, session = _session(args)
-    rig = args.rig or cfg.service.rig
+    rig = cfg.service.rig
     streams = STREAMS if args.stream == "all" else (args.stream,)
     q: collections.deque[tuple[str, bytes]] = collections.deque()
     subs = [
@@ -106,14 +111,13 @@ def cmd_echo(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     if args.out.suffix != ".mcap":
         raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
-    cfg = load_config(args.config)
-    rig = args.rig or cfg.service.rig
+    rig = _config(args).service.rig
     try:  # before any subscription: a path that cannot be written records nothing
         recorder = Recorder(args.out, rig)
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
     try:
-        cfg, session = _session(args)
+        _, session = _session(args)
     except Exception:
         recorder.close()
         raise
@@ -194,7 +198,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port {args.port}: must lie in 0-65535")
     cfg, session = _session(args)
-    rig = args.rig or cfg.service.rig
+    rig = cfg.service.rig
     try:
         bridge = FoxgloveBridge(session, rig, args.host, args.port)
     except Exception as exc:  # the SDK raises its own types for a port in use
@@ -225,8 +229,8 @@ def parser() -> argparse.ArgumentParser:
     }
     for name, text in helps.items():
         s = sub.add_parser(name, help=text, description=text)
-        s.add_argument("--rig", help="rig name (default: service.rig)")
-        s.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+        add_rig_argument(s)
+        add_config_argument(s)
         s.add_argument(
             "--connect", action="append", help=f"Zenoh endpoint (default {DEFAULT_CONNECT})"
         )

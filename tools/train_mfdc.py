@@ -13,15 +13,16 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from rich.console import Console
+
+from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.config import ConfigError
+from heli_hil.console import fail
 from heli_hil.controllers.weights import save_weights
+from heli_hil.errors import HeliError
 from heli_hil.tools.irl import IterationReport
 from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.mfdc_learn import learn
-from rich.console import Console
-
-from heli_hil.config import ConfigError, load_config
-from heli_hil.console import fail
-from heli_hil.errors import HeliError
 
 console = Console()
 
@@ -34,7 +35,7 @@ def parser() -> argparse.ArgumentParser:
         "or a heli-telemetry .mcap recording",
     )  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="weights file to write (.yaml)")
-    p.add_argument("--config", type=Path, help="YAML merged over configs/default.yaml")
+    add_config_argument(p)
     p.add_argument("--window", type=float, nargs=2, metavar=("START", "END"), help="seconds")
     p.add_argument("--tolerance", type=float, help="stop when ||W_k+1 - W_k|| <= this")
     p.add_argument("--q", type=float, nargs=6, help="diagonal of Q over the error states")
@@ -44,17 +45,13 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    overrides = {
-        k: v
-        for k, v in (
-            ("window_s", args.window), ("tolerance", args.tolerance), ("q", args.q), ("r", args.r)
-        )
-        if v is not None
-    }  # fmt: skip
     try:
         if args.out.suffix not in (".yaml", ".yml"):
             raise ConfigError(f"--out {args.out}: weights are written as .yaml")
-        cfg = load_config(args.config, {"mfdc": {"train": overrides}} if overrides else None)
+        cfg = config_from(args.config, {
+            "mfdc.train.window_s": args.window, "mfdc.train.tolerance": args.tolerance,
+            "mfdc.train.q": args.q, "mfdc.train.r": args.r,
+        })  # fmt: skip
         tcfg = cfg.mfdc.train
         data = load_training_data(args.data)
         console.print(

@@ -21,10 +21,9 @@ from pathlib import Path
 from typing import Any
 
 import heli_hil.device_sim.fake_quanser as fq
+from heli_hil.config import Config
 from heli_hil.device_sim.board import BoardError, SimBoard
 from heli_hil.device_sim.faults import FaultError, parse_fault
-
-from heli_hil.config import Config
 
 IDLE_WAKE_S = 0.05  # longest select while nothing is due
 Reply = dict[str, Any]

@@ -147,10 +147,10 @@ class QuanserBackend(Backend):
             time.sleep(REST_POLL_S)
             self.card.read_encoder(self._enc, 2, self._counts)
             lo, hi = min(lo, self._counts[0]), max(hi, self._counts[0])
-            moved = rad2deg((hi - lo) * enc.rad_per_count)
-            if moved > self.q.rest_tolerance_deg:
+            moved = (hi - lo) * enc.rad_per_count
+            if moved > self.q.si("rest_tolerance_deg"):
                 raise BackendRefused(
-                    f"{self.name}: the pitch is moving ({moved:.1f} deg within "
+                    f"{self.name}: the pitch is moving ({rad2deg(moved):.1f} deg within "
                     f"{self.q.rest_check_s:g} s); let the arm come to rest on its stop, then "
                     "start again (the pitch encoder is zeroed at the rest pose)"
                 )

@@ -12,6 +12,7 @@ import socket
 from typing import Any
 
 import numpy as np
+
 from heli_hil.device_sim.fake_quanser import (
     QERR_BOARD_NOT_FOUND,
     QERR_INVALID_ANALOG_OUTPUT_CHANNEL,

@@ -1,0 +1,46 @@
+"""What every console script shares, as python-can's scripts share can/cli.py: the
+--config and --rig arguments, and one path from flags into the config with one
+precedence: configs/default.yaml < the --config file < flags. A flag names the config
+key it sets ("run.period_s"); a flag not given (None) leaves the key alone. Exit codes,
+the same for every script: 0 done (and SAFE), 1 a run that ended in FAULT (or a result
+that is not what was asked, e.g. a campaign with detections missed), 2 a user mistake
+(nothing armed, nothing written), 3 an internal error."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from heli_hil.config import Config, load_config
+
+CONFIG_HELP = "YAML merged over configs/default.yaml, key by key (flags override it)"
+
+
+def add_config_argument(p: argparse.ArgumentParser, **kw: Any) -> None:
+    p.add_argument("--config", type=Path, help=CONFIG_HELP, **kw)
+
+
+def add_rig_argument(p: argparse.ArgumentParser, **kw: Any) -> None:
+    p.add_argument("--rig", help="rig name in telemetry keys (default: service.rig)", **kw)
+
+
+def flag_overrides(flags: Mapping[str, Any]) -> dict[str, Any]:
+    """Nested config overrides from dotted keys; None values are flags not given."""
+    out: dict[str, Any] = {}
+    for dotted, value in flags.items():
+        if value is None:
+            continue
+        *parents, leaf = dotted.split(".")
+        node = out
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return out
+
+
+def config_from(path: Path | None, flags: Mapping[str, Any] | None = None) -> Config:
+    """The run's config: defaults, then the --config file, then the flags."""
+    over = flag_overrides(flags or {})
+    return load_config(path, over or None)
