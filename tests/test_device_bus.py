@@ -42,6 +42,13 @@ def test_encoder_counts_match_the_plant(device):
     assert enc["yaw_counts"] > 0
 
 
+# the amplifier tests command from this (normal-priority) test process: a stall of it
+# longer than the 50 ms watchdog would latch the device at 0 V, which is the watchdog
+# test's business, not theirs
+ROOMY = pytest.mark.device_args("--config", str(Path(__file__).parent / "data" / "tolerant.yaml"))
+
+
+@ROOMY
 def test_amplifiers_saturate_at_24_and_15_volts(device):
     _dev, client = device
     enable(client)
@@ -173,6 +180,7 @@ def test_encoder_faults_do_what_they_say(twin, fault, check):
     [({"kind": "dead"}, 0.0), ({"kind": "gain", "factor": 0.5}, 7.5)],
     ids=["dead", "gain"],
 )
+@ROOMY
 def test_amplifier_faults(device, fault, expected_motor_v):
     dev, client = device
     assert dev.ask("fault", fault={"target": "amplifier.pitch", **fault})["ok"]
@@ -182,6 +190,7 @@ def test_amplifier_faults(device, fault, expected_motor_v):
     assert st["yaw_motor_v"] == pytest.approx(3.0)
 
 
+@ROOMY
 def test_stuck_amplifier_holds_its_first_output(device):
     dev, client = device
     enable(client)

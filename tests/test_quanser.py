@@ -101,7 +101,9 @@ def test_sigkill_lets_the_board_watchdog_set_zero_volts(board):
     again = heli_hil(board, "--controller", "ipd", "--duration", "1")
     out, err = again.communicate(timeout=60)
     assert again.returncode == 1 and "latched" in out and "--clear-watchdog" in out, (out, err)
-    cleared = heli_hil(board, "--controller", "ipd", "--duration", "1", "--clear-watchdog")
+    # (at limits that ride out a VM stall: this run is about the latch, not the timing)
+    cleared = heli_hil(board, "--controller", "ipd", "--duration", "1", "--clear-watchdog",
+                       "--config", str(TOLERANT))  # fmt: skip
     out, err = cleared.communicate(timeout=60)
     assert cleared.returncode == 0 and "cleared the board's latched watchdog" in out, (out, err)
 

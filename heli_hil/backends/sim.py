@@ -19,8 +19,6 @@ from heli_hil.config import Config
 from heli_hil.device_sim.board import BoardError, SimBoard
 from heli_hil.rt import sleep_until
 
-BUFFER_S = 0.1  # the board's sample buffer, as the Quanser examples size it
-
 
 class SimBackend(Backend):
     def __init__(
@@ -87,7 +85,8 @@ class SimBackend(Backend):
             b.write_analog(now, (0.0, 0.0))
             if b.expiration_state_supported:
                 b.watchdog_set_expiration_state((0.0, 0.0))
-            b.task_start(now, 1.0 / self.period, max(1, math.ceil(BUFFER_S / self.period)))
+            size = max(1, math.ceil(self.cfg.quanser.buffer_s / self.period))  # as a board's
+            b.task_start(now, 1.0 / self.period, size)
             b.watchdog_start(now, self.watchdog_s)
         except BoardError as exc:
             raise self._board(str(exc)) from None

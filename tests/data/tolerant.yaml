@@ -5,5 +5,6 @@ device:
   watchdog_timeout_s: 0.5
 quanser:
   watchdog_s: 0.5
+  buffer_s: 0.5
 service:
   stale_limit_s: 0.2
