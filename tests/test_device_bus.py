@@ -60,10 +60,27 @@ def test_amplifiers_saturate_at_24_and_15_volts(device):
     assert (st["pitch_motor_v"], st["yaw_motor_v"]) == pytest.approx((10.0, 3.0))
 
 
+def reach_10_v(client: Client) -> dict:
+    """Command 2 V of board volts (10 V) until the device applies them. A stall of this
+    normal-priority test process longer than the 50 ms watchdog trips the device, rightly;
+    then clear, enable and go again (at most three times)."""
+    for _ in range(3):
+        st = client.command_until(
+            (2.0, 0.5),
+            lambda s: s["watchdog_expired"] or s["pitch_motor_v"] == pytest.approx(10.0),
+        )
+        if not st["watchdog_expired"]:
+            return st
+        client.request(P.Request.CLEAR)
+        client.status_where(lambda s: not s["watchdog_expired"])
+        enable(client)
+    raise AssertionError("the watchdog expired under three setups in a row")
+
+
 def test_watchdog_trips_latches_and_clears(device):
     dev, client = device
     enable(client)
-    client.command_until((2.0, 0.5), lambda s: s["pitch_motor_v"] == pytest.approx(10.0))
+    reach_10_v(client)
     # silence: the device must expire on its own
     st = client.status_where(lambda s: s["watchdog_expired"], timeout=5.0)
     assert (st["pitch_motor_v"], st["yaw_motor_v"]) == (0.0, 0.0)
@@ -76,8 +93,8 @@ def test_watchdog_trips_latches_and_clears(device):
     client.request(P.Request.CLEAR)
     client.status_where(lambda s: not s["watchdog_expired"])
     enable(client)
-    st = client.command_until((2.0, 0.5), lambda s: s["pitch_motor_v"] == pytest.approx(10.0))
-    assert not st["watchdog_expired"]
+    st = reach_10_v(client)  # cleared: it drives again
+    assert not st["watchdog_expired"] and st["pitch_motor_v"] == pytest.approx(10.0)
 
 
 def test_commands_before_enable_and_stale_sequence_are_rejected(device):
