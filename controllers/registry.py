@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from heli_hil.config import Config, ConfigError
 from heli_hil.controllers.base import Controller
 from heli_hil.controllers.ipd import IPD
@@ -27,9 +25,9 @@ def canonical_name(name: str) -> str:
     return name
 
 
-def make_controller(name: str, cfg: Config, weights: Path | None = None) -> Controller:
-    """A fresh controller `name` with its parameters from `cfg`; `weights` overrides the
-    configured compensator weight file of ipd_mfdc."""
+def make_controller(name: str, cfg: Config) -> Controller:
+    """A fresh controller `name` with its parameters (and ipd_mfdc's weight file) from
+    `cfg`."""
     name = canonical_name(name)
     c, filt, dt = cfg.controllers, cfg.derivative_filter, cfg.run.period_s
     params = cfg.rig.params.to_params()
@@ -41,8 +39,13 @@ def make_controller(name: str, cfg: Config, weights: Path | None = None) -> Cont
         return IPD(c.ipd, filt, dt)
     if name == "ipd_mfsmc":
         return IPDMFSMC(c.ipd, c.ipd_mfsmc, filt, dt)
-    path = weights if weights is not None else cfg.resolve(c.ipd_mfdc.weights)
-    return IPDMFDC(c.ipd, load_weights(path), filt, dt)
+    try:
+        weights = load_weights(cfg.resolve(c.ipd_mfdc.weights))
+    except ConfigError as exc:
+        raise ConfigError(
+            f"ipd_mfdc weights (controllers.ipd_mfdc.weights, --weights): {exc}"
+        ) from None
+    return IPDMFDC(c.ipd, weights, filt, dt)
 
 
 def make_probing_controller(cfg: Config, scale: float) -> Controller:

@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any
 
 from heli_hil.bus import open_bus
-from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.commandline import (
+    Parser,
+    add_bus_argument,
+    add_config_argument,
+    config_from,
+    positive,
+)
 from heli_hil.config import ConfigError
 from heli_hil.console import fail
 from heli_hil.device_sim.device import Device
@@ -69,27 +75,27 @@ def _fault_json(text: str) -> dict[str, Any]:
 
 
 def run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog=PROG,
         description=__doc__.splitlines()[0],
         epilog="control a running device: heli-devsim {fault,status,clear-faults,stop} "
         "--bus BUS ... (heli-devsim fault --help); a fake Quanser board: heli-devsim quanser",
     )
-    p.add_argument("--bus", required=True, help="vcan0, udp_multicast[:GROUP], virtual, ...")
+    add_bus_argument(p, required=True)
     add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
     p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
     p.add_argument("--lockstep", action="store_true", help="one control period per command")
     p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
-    p.add_argument("--duration", type=float, help="stop after this many device seconds")
+    p.add_argument("--duration", type=positive, help="stop after this many device seconds")
     p.add_argument("--fault", action="append", default=[], help="JSON fault to start with")
     p.add_argument("--control", type=Path, help="control socket path")
     return p
 
 
 def control_parser(op: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"{PROG} {op}")
-    p.add_argument("--bus", help="the running device's bus (for its default control socket)")
+    p = Parser(prog=f"{PROG} {op}")
+    add_bus_argument(p, "the running device's (it names the control socket)")
     p.add_argument("--control", type=Path, help="control socket path")
     if op == "fault":
         p.add_argument("spec", nargs="+", help="TARGET KIND [key=value ...] or a JSON object")
@@ -124,7 +130,7 @@ def control_main(op: str, argv: Sequence[str]) -> int:
 
 
 def quanser_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog=f"{PROG} quanser",
         description="A FAKE Quanser HIL board with the simulated helicopter on it, for "
         "heli-hil --backend quanser with device_sim/fake_quanser on PYTHONPATH "
@@ -134,7 +140,7 @@ def quanser_parser() -> argparse.ArgumentParser:
     add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: device.scenario)")
     p.add_argument("--seed", type=int, help="disturbance and noise seed (default: run.seed)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--duration", type=positive, help="stop after this many seconds")
     p.add_argument(
         "--no-expiration-state", action="store_true",
         help="act as a board that cannot set a watchdog expiration state",

@@ -20,7 +20,14 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil.backends import BackendRefused, backend_names, make_backend
-from heli_hil.commandline import add_config_argument, add_rig_argument, config_from
+from heli_hil.commandline import (
+    Parser,
+    add_bus_argument,
+    add_config_argument,
+    add_rig_argument,
+    config_from,
+    positive,
+)
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail
 from heli_hil.controllers.base import Controller
@@ -35,7 +42,7 @@ PROG = "heli-hil"
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog=PROG,
         description=__doc__.replace("`", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -43,7 +50,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--backend", help=f"{', '.join(backend_names())} (default: can, which needs --bus)"
     )
-    p.add_argument("--bus", help="the can backend's bus: vcan0, can0, udp_multicast[:GROUP], ...")
+    add_bus_argument(p, "for the can backend")
     p.add_argument("--board", help="the quanser backend's board, TYPE:ID (default: quanser.board)")
     p.add_argument("--controller", help=", ".join(CONTROLLER_NAMES))
     p.add_argument(
@@ -56,7 +63,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--reference", help=f"{', '.join(REFERENCE_NAMES)} or a .csv file (default: circle)"
     )
-    p.add_argument("--duration", type=float, help="seconds (default: run.duration_s)")
+    p.add_argument(
+        "--duration",
+        type=positive,
+        help="seconds (default: run.duration_s; with --probe mfdc.collect.duration_s)",
+    )
     add_rig_argument(p)
     p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
@@ -84,6 +95,8 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
     """The command line as config keys (heli_hil.commandline: defaults < file < flags)."""
     return {
         "supervision.envelope": True if args.probe is not None else None,
+        ("run.duration_s" if args.probe is None else "mfdc.collect.duration_s"): args.duration,
+        "controllers.ipd_mfdc.weights": args.weights and str(args.weights.resolve()),
         "run.period_s": args.period,
         "service.rig": args.rig,
         "telemetry.enabled": False if args.no_telemetry else None,
@@ -146,9 +159,9 @@ def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference
     if args.probe is None:
         if args.controller is None:
             raise ConfigError(f"give --controller ({', '.join(CONTROLLER_NAMES)}) or --probe")
-        controller = make_controller(args.controller, cfg, args.weights)
+        controller = make_controller(args.controller, cfg)
         reference = make_reference(args.reference or "circle", cfg.references)
-        return controller, reference, args.duration or cfg.run.duration_s
+        return controller, reference, cfg.run.duration_s
     clash = [f for f, v in (("--controller", args.controller), ("--reference", args.reference),
                             ("--weights", args.weights)) if v is not None]  # fmt: skip
     if clash:
@@ -158,7 +171,7 @@ def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference
     c = cfg.mfdc.collect
     scale = c.probe_scale if args.probe == "config" else _scale(args.probe)
     reference = hover_reference(c.si("hover_deg"))
-    return make_probing_controller(cfg, scale), reference, args.duration or c.duration_s
+    return make_probing_controller(cfg, scale), reference, c.duration_s
 
 
 def _scale(text: str) -> float:
@@ -175,8 +188,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         backend_name, channel = backend_choice(args)
-        if args.duration is not None and args.duration <= 0:
-            raise ConfigError("--duration must be positive")
         cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
         log = open_log(args.log) if args.log is not None else None

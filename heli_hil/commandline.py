@@ -9,17 +9,43 @@ that is not what was asked, e.g. a campaign with detections missed), 2 a user mi
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from heli_hil.config import Config, load_config
 
 CONFIG_HELP = "YAML merged over configs/default.yaml, key by key (flags override it)"
+BUS_HELP = "python-can channel: vcan0, can0, udp_multicast[:GROUP], virtual (docs/protocol.md)"
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a command-line mistake in one line (exit 2), pointing at --help."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        sys.exit(2)
 
 
 def add_config_argument(p: argparse.ArgumentParser, **kw: Any) -> None:
     p.add_argument("--config", type=Path, help=CONFIG_HELP, **kw)
+
+
+def add_bus_argument(p: argparse.ArgumentParser, note: str = "", **kw: Any) -> None:
+    """--bus, the CAN channel, with the script's own `note` (whose bus, its default)."""
+    p.add_argument("--bus", help=f"{BUS_HELP}; {note}" if note else BUS_HELP, **kw)
+
+
+def positive(text: str) -> float:
+    """An argparse type: a positive, finite number of seconds (or a scale)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text!r}")
+    return value
 
 
 def add_rig_argument(p: argparse.ArgumentParser, **kw: Any) -> None:

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
@@ -403,6 +403,9 @@ class SupervisionConfig(_Strict):
     envelope_margin_deg: NonNeg
 
 
+IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+
+
 class TelemetryConfig(_Strict):
     enabled: bool
     mode: Literal["peer", "client"]
@@ -412,6 +415,19 @@ class TelemetryConfig(_Strict):
     status_rate_hz: Pos
     timing_rate_hz: Pos
     wait_for_subscriber_s: NonNeg
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _ports_in_range(cls, endpoints: list[str]) -> list[str]:
+        """Zenoh refuses a malformed endpoint itself but retries a connect to port 99999
+        for ever: an IP endpoint's port must be 0-65535."""
+        for ep in endpoints:
+            proto, _, address = ep.partition("/")
+            if proto in IP_PROTOCOLS:
+                port = address.split("?")[0].split("#")[0].rpartition(":")[2]
+                if not port.isdigit() or int(port) > 65535:
+                    raise ValueError(f"endpoint {ep!r} needs HOST:PORT with a port 0-65535")
+        return endpoints
 
 
 class Config(_Strict):
@@ -480,6 +496,10 @@ class Config(_Strict):
     def resolve(self, path: Path) -> Path:
         """A path from the config, relative to the folder of the file that named it."""
         return path if path.is_absolute() else self.source_dir / path
+
+    def updated(self, overrides: dict[str, Any]) -> Config:
+        """This config with nested `overrides` merged over it, validated again."""
+        return validate_config(merge(self.model_dump(), overrides), self.source_dir)
 
 
 def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:

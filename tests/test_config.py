@@ -81,12 +81,12 @@ def test_bad_weights_file_is_refused(tmp_path, cfg):
     broken["w_u"][1] = broken["w_u"][1][:5]
     w.write_text(yaml.safe_dump(broken))
     with pytest.raises(ConfigError, match="w_u must be 2 rows of 6"):
-        make_controller("ipd_mfdc", cfg, weights=w)
+        make_controller("ipd_mfdc", cfg.updated({"controllers": {"ipd_mfdc": {"weights": w}}}))
     broken = copy.deepcopy(doc)
     broken["format"] = "something/2"
     w.write_text(yaml.safe_dump(broken))
     with pytest.raises(ConfigError, match="format must be"):
-        make_controller("ipd_mfdc", cfg, weights=w)
+        make_controller("ipd_mfdc", cfg.updated({"controllers": {"ipd_mfdc": {"weights": w}}}))
 
 
 def test_relative_paths_keep_the_folder_of_the_file_that_wrote_them(tmp_path):
@@ -190,3 +190,39 @@ def test_flags_reach_the_config_by_one_path_over_the_file(tmp_path, capsys):
         out = subprocess.run([sys.executable, "-m", prog, "--help"], capture_output=True,
                              text=True, timeout=60, check=True).stdout  # fmt: skip
         assert " ".join(CONFIG_HELP.split()) in " ".join(out.split()), prog
+
+
+def test_duration_and_weights_flags_are_config_keys(tmp_path, monkeypatch):
+    """--duration and --weights set run.duration_s (mfdc.collect.duration_s with --probe)
+    and controllers.ipd_mfdc.weights, over a file that sets them too; a relative
+    --weights means the caller's folder, not the config file's."""
+    from heli_hil import cli
+    from heli_hil.commandline import config_from
+
+    f = tmp_path / "c.yaml"
+    f.write_text("run: {duration_s: 7}\nmfdc: {collect: {duration_s: 9}}\n"
+                 "controllers: {ipd_mfdc: {weights: elsewhere.yaml}}\n")  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+
+    def cfg_of(*argv: str):
+        args = cli.parser().parse_args(["--config", str(f), *argv])
+        return config_from(args.config, cli.flags(args))
+
+    assert cfg_of().run.duration_s == 7.0  # the file over the default
+    mine = cfg_of("--duration", "3", "--weights", "mine.yaml")
+    assert mine.run.duration_s == 3.0 and mine.mfdc.collect.duration_s == 9.0
+    assert mine.resolve(mine.controllers.ipd_mfdc.weights) == tmp_path / "mine.yaml"
+    probe = cfg_of("--probe", "--duration", "4")
+    assert probe.mfdc.collect.duration_s == 4.0 and probe.run.duration_s == 7.0
+
+
+def test_a_command_line_mistake_is_one_line_in_every_script():
+    for prog, *argv in (["heli_hil"], ["heli_hil.tools.experiment", "run"],
+                        ["heli_hil.tools.demo"], ["heli_hil.tools.telemetry_cli", "echo"],
+                        ["heli_hil.device_sim", "--bus", "virtual"]):  # fmt: skip
+        proc = subprocess.run([sys.executable, "-m", prog, *argv, "--no-such-flag"],
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert proc.returncode == 2, prog
+        assert len(proc.stderr.strip().splitlines()) == 1, (prog, proc.stderr)
+        assert "--no-such-flag" in proc.stderr and "--help" in proc.stderr, prog
+        assert "starting" not in proc.stdout, prog  # heli-demo started no device

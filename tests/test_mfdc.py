@@ -115,7 +115,14 @@ def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, data_fil
     assert doc["provenance"]["window_s"] == list(cfg.mfdc.train.window_s)
     for ref in ("circle", "square", "harmonic"):
         ipd = simulate(cfg, "ipd", ref, "uncertain").j_iae()
-        mfdc = simulate(cfg, make_controller("ipd_mfdc", cfg, out), ref, "uncertain").j_iae()
+        mfdc = simulate(
+            cfg,
+            make_controller(
+                "ipd_mfdc", cfg.updated({"controllers": {"ipd_mfdc": {"weights": out}}})
+            ),
+            ref,
+            "uncertain",
+        ).j_iae()
         assert mfdc < ipd, ref
 
 

@@ -262,7 +262,10 @@ def test_clamps_bound_every_applied_voltage(device):
     [
         (["--controller", "pid"], "unknown controller 'pid'"),
         (["--controller", "ipd", "--reference", "nope.csv"], "reference nope.csv"),
-        (["--controller", "ipd", "--duration", "-1"], "--duration must be positive"),
+        (
+            ["--controller", "ipd", "--duration", "-1"],
+            "argument --duration: must be a positive number",
+        ),
         (["--controller", "ipd", "--rig", "a/b"], "service.rig"),
         (["--controller", "ipd", "--period", "0.1"], "run.period_s"),
         (["--controller", "ipd", "--bus", "nosuch:1"], "unknown interface 'nosuch'"),

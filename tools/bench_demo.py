@@ -10,13 +10,13 @@ board process instead (uncertain plant, default limits; no namespace needed).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import re
 import subprocess
 import sys
 from collections.abc import Sequence
 
+from heli_hil.commandline import Parser, positive
 from heli_hil.tools.devclient import FakeBoardProcess
 from heli_hil.tools.netns import network_namespace
 
@@ -44,11 +44,9 @@ def one_run(cmd: list[str], duration: float, env: dict[str, str] | None) -> dict
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m heli_hil.tools.bench_demo", description=__doc__.splitlines()[0]
-    )
+    p = Parser(prog="python -m heli_hil.tools.bench_demo", description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=10)
-    p.add_argument("--duration", type=float, default=80.0)
+    p.add_argument("--duration", type=positive, default=80.0)
     p.add_argument("--fake-quanser", action="store_true", help="through the fake Quanser board")
     args = p.parse_args(argv)
     with contextlib.ExitStack() as stack:

@@ -8,7 +8,6 @@ and missed cycles, and the telemetry samples the recorder missed. Bounded in tim
 
 from __future__ import annotations
 
-import argparse
 import socket
 import subprocess
 import sys
@@ -16,6 +15,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from heli_hil.commandline import Parser
 from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
 from heli_hil.tools.netns import network_namespace
 
@@ -68,9 +68,7 @@ def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m heli_hil.tools.bench_service", description=__doc__.splitlines()[0]
-    )
+    p = Parser(prog="python -m heli_hil.tools.bench_service", description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=600.0, help="200 Hz run length")
     p.add_argument("--khz-seconds", type=float, default=60.0, help="1 kHz run length")
     p.add_argument("--controller", default="ipd_mfdc")

@@ -3,12 +3,13 @@ plant, real time) and the heli-hil service together on python-can's udp_multicas
 limit 0: the frames never leave the host), tracks the circle for 80 s with iPD-MFDDC,
 prints the J_IAE and the timing summary, and stops the device.
 
-    heli-demo [--controller ipd_mfdc] [--reference circle] [--duration 80]
+    heli-demo [--controller ipd_mfdc] [--reference circle] [--duration 80] [heli-hil options]
+
+Any other option is heli-hil's (heli-hil --help), checked before anything starts.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
+from heli_hil.commandline import Parser, add_bus_argument, positive
 from heli_hil.console import fail
 from heli_hil.tools.devclient import DeviceProcess
 
@@ -23,13 +25,22 @@ DEMO_BUS = f"udp_multicast:{DEFAULT_GROUP}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="heli-demo", description=__doc__.splitlines()[0])
-    p.add_argument("--controller", default="ipd_mfdc")
-    p.add_argument("--reference", default="circle")
-    p.add_argument("--duration", type=float, default=80.0)
+    p = Parser(
+        prog="heli-demo",
+        description=__doc__.split("\n\n")[0],
+        epilog="Any other option goes to heli-hil (heli-hil --help).",
+    )
+    p.add_argument("--controller", default="ipd_mfdc", help="default ipd_mfdc")
+    p.add_argument("--reference", default="circle", help="default circle")
+    p.add_argument("--duration", type=positive, default=80.0, help="seconds (default 80)")
     p.add_argument("--scenario", default="uncertain", help="the simulated plant's scenario")
-    p.add_argument("--bus", default=DEMO_BUS)
-    args, service_args = p.parse_known_args(argv)
+    add_bus_argument(p, f"default {DEMO_BUS}", default=DEMO_BUS)
+    args, rest = p.parse_known_args(argv)
+    service_argv = ["--bus", args.bus, "--controller", args.controller, "--reference",
+                    args.reference, "--duration", str(args.duration), *rest]  # fmt: skip
+    service = hil.parser()
+    service.prog = "heli-demo"
+    service.parse_args(service_argv)  # a flag neither knows ends here: exit 2, nothing started
     with tempfile.TemporaryDirectory() as tmp:
         print(f"heli-demo: starting heli-devsim on {args.bus} ({args.scenario} plant)", flush=True)
         try:
@@ -42,10 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{args.duration:g} s; watch it with: heli-telemetry echo",
                 flush=True,
             )
-            return hil.main(
-                ["--bus", args.bus, "--controller", args.controller, "--reference",
-                 args.reference, "--duration", str(args.duration), *service_args]
-            )  # fmt: skip
+            return hil.main(service_argv)
         finally:
             dev.stop()
 

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.commandline import Parser, add_config_argument, config_from, positive
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
@@ -68,23 +68,21 @@ def reference_of(cfg: Config, name: str) -> Reference:
 
 
 class _Worker:
-    def __init__(self, cfg: Config, weights: Path | None, duration: float | None):
-        self.cfg, self.weights, self.duration = cfg, weights, duration
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
 
     def __call__(self, spec: RunSpec) -> SimResult:
         on_ref = spec.start == "reference" and spec.reference in report.TRACKING
         return simulate(
             self.cfg, spec.controller, reference_of(self.cfg, spec.reference), spec.scenario,
-            seed=spec.seed, weights=self.weights, duration=self.duration,
+            seed=spec.seed,
             settle_s=self.cfg.experiment.settle_s if on_ref else 0.0,
         )  # fmt: skip
 
 
-def run_all(
-    cfg: Config, specs: list[RunSpec], jobs: int, weights: Path | None, duration: float | None
-) -> list[SimResult]:
+def run_all(cfg: Config, specs: list[RunSpec], jobs: int) -> list[SimResult]:
     """Run every spec, `jobs` at a time, with a progress bar; results in spec order."""
-    worker = _Worker(cfg, weights, duration)
+    worker = _Worker(cfg)
     results: dict[RunSpec, SimResult] = {}
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task(f"simulating {len(specs)} run(s)", total=len(specs))
@@ -119,7 +117,7 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     e = cfg.experiment
     specs = [RunSpec(c, r, s, cfg.run.seed, e.start) for s in scens for r in refs for c in ctrls]
     t0 = time.perf_counter()
-    runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
+    runs = run_all(cfg, specs, args.jobs)
     elapsed = time.perf_counter() - t0
     how = f"started {start_text(cfg, e.start)}, {e.direction}, seed {cfg.run.seed}"
     for s in scens:
@@ -158,7 +156,7 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
         for r in report.TRACKING for c in ctrls
     ]  # fmt: skip
     t0 = time.perf_counter()
-    runs = run_all(cfg, specs, args.jobs, args.weights, args.duration)
+    runs = run_all(cfg, specs, args.jobs)
     elapsed = time.perf_counter() - t0
     by_spec = dict(zip(specs, runs, strict=True))
     steps = [r for sp, r in by_spec.items() if sp.reference == "step"]
@@ -267,11 +265,11 @@ COMMON_DEFAULTS = {"config": None, "jobs": 2, "weights": None, "duration": None,
 def common_options() -> argparse.ArgumentParser:
     """The options every subcommand takes, before or after its name (defaults filled
     in by `parse`, so a value given after the subcommand is not overwritten)."""
-    c = argparse.ArgumentParser(add_help=False, argument_default=argparse.SUPPRESS)
+    c = Parser(add_help=False, argument_default=argparse.SUPPRESS)
     add_config_argument(c)
     c.add_argument("--jobs", type=int, help="runs in parallel (default 2)")
     c.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
-    c.add_argument("--duration", type=float, help="seconds per run (default: run.duration_s)")
+    c.add_argument("--duration", type=positive, help="seconds per run (default: run.duration_s)")
     c.add_argument(
         "--start", choices=STARTS,
         help="runs start on the reference or at rest on the stop (default: experiment.start)",
@@ -285,9 +283,7 @@ def common_options() -> argparse.ArgumentParser:
 
 def parser() -> argparse.ArgumentParser:
     common = common_options()
-    p = argparse.ArgumentParser(
-        prog="heli-experiment", description=__doc__.splitlines()[0], parents=[common]
-    )
+    p = Parser(prog="heli-experiment", description=__doc__.splitlines()[0], parents=[common])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser(
         "run", help="run controllers on references and print J_IAE", parents=[common]
@@ -331,14 +327,14 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
               "|---|---|---|---|---|---|", flush=True)  # fmt: skip
         runs = run_healthy(
             cfg, controllers=CONTROLLER_NAMES, references=("circle", "square", "harmonic"),
-            scenarios=("nominal", "uncertain"), duration=args.duration or cfg.run.duration_s,
+            scenarios=("nominal", "uncertain"), duration=cfg.run.duration_s,
             lockstep=not args.realtime,
         )  # fmt: skip
         tripped = [r for *_, r in runs if r.state is not State.SAFE]
         print(f"{len(runs) - len(tripped)} of {len(runs)} healthy flights ended SAFE")
         return 1 if tripped else 0
 
-    duration = args.duration or args.at + 7.0
+    duration = cfg.run.duration_s if args.duration is not None else args.at + 7.0
     if not 0 < args.at < duration:
         raise ConfigError("--at must lie inside the flight (0 < at < --duration)")
     mode = "real time" if args.realtime else "lockstep"
@@ -371,11 +367,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.jobs < 1:
             raise ConfigError("--jobs must be at least 1")
-        if args.duration is not None and args.duration <= 0:
-            raise ConfigError("--duration must be positive")
-        cfg = config_from(
-            args.config, {"experiment.start": args.start, "experiment.direction": args.direction}
-        )
+        cfg = config_from(args.config, {
+            "experiment.start": args.start, "experiment.direction": args.direction,
+            "run.duration_s": args.duration,
+            "controllers.ipd_mfdc.weights": args.weights and str(args.weights.resolve()),
+        })  # fmt: skip
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
             output_dir(out if args.command != "faults" else out.parent)

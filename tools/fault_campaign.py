@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from heli_hil.backends.can import CanBackend
-from heli_hil.config import Config, merge
+from heli_hil.config import Config
 from heli_hil.controllers.registry import make_controller
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import parse_fault
@@ -130,7 +130,7 @@ def fly(
             args += ["--fault", json.dumps({**spec, "at_s": at})]
     dev = DeviceProcess(bus, tmp, *args)
     try:
-        svc_cfg = cfg.model_validate(merge(cfg.model_dump(), IN_PROCESS))
+        svc_cfg = cfg.updated(IN_PROCESS)
         backend = CanBackend.from_config(svc_cfg, bus, lockstep=lockstep)
         svc = Service(
             svc_cfg, backend, make_controller(controller, svc_cfg),

@@ -63,7 +63,6 @@ def simulate(
     *,
     seed: int | None = None,
     duration: float | None = None,
-    weights: Path | None = None,
     progress: Callable[[float], None] | None = None,
     supervise: bool = False,
     settle_s: float = 0.0,
@@ -75,7 +74,7 @@ def simulate(
     (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
     device's 10 Hz, and a trip raises HealthFault."""
     ctrl = (
-        make_controller(canonical_name(controller), cfg, weights)
+        make_controller(canonical_name(controller), cfg)
         if isinstance(controller, str)
         else controller
     )

@@ -20,7 +20,13 @@ from pathlib import Path
 
 import zenoh
 
-from heli_hil.commandline import add_config_argument, add_rig_argument, config_from
+from heli_hil.commandline import (
+    Parser,
+    add_config_argument,
+    add_rig_argument,
+    config_from,
+    positive,
+)
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.errors import HeliError
@@ -220,7 +226,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = Parser(prog=PROG, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     helps = {
         "echo": "print the live telemetry, human-readable",
@@ -242,12 +248,12 @@ def parser() -> argparse.ArgumentParser:
     rec = sub.choices["record"]
     rec.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     rec.add_argument(
-        "--duration", type=float, help="seconds at most (default: until the service's run ends)"
+        "--duration", type=positive, help="seconds at most (default: until the service's run ends)"
     )
     fox = sub.choices["foxglove"]
     fox.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     fox.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
-    fox.add_argument("--duration", type=float, help="seconds at most (default: until Ctrl-C)")
+    fox.add_argument("--duration", type=positive, help="seconds at most (default: until Ctrl-C)")
     pl = sub.add_parser("plot", help="paper-style figures and J_IAE from a recording")
     pl.add_argument("recording", type=Path)
     pl.add_argument("--out", type=Path, required=True)
