@@ -2,16 +2,31 @@
 
 One second-order low-pass H(s) = w^2 / (s^2 + 2 zeta w s + w^2) in state space gives
 y_f = H y, y_f' = L_1 y (eq. 6) and y_f'' = L_2 y (eq. 7) from the same two states.
-The state space is discretised with the bilinear (Tustin) transform by scipy: it maps
-the stable filter to a stable one, keeps the DC gains (so a ramp's slope and a
-parabola's curvature come out exact in steady state) and, unlike a zero-order hold of
-the input, does not treat the sampled angle as a staircase.
+The state space is discretised with the bilinear (Tustin) transform: it maps the stable
+filter to a stable one, keeps the DC gains (so a ramp's slope and a parabola's curvature
+come out exact in steady state) and, unlike a zero-order hold of the input, does not
+treat the sampled angle as a staircase. `tustin` is scipy.signal.cont2discrete's
+bilinear formula (alpha 1/2) in numpy, checked against it in tests/test_filters.py:
+importing scipy.signal costs every service start 2.6 s here (it imports scipy.stats),
+and 60 s in an emulated guest.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import cont2discrete
+
+Matrix = np.ndarray
+
+
+def tustin(
+    a: Matrix, b: Matrix, c: Matrix, d: Matrix, dt: float
+) -> tuple[Matrix, Matrix, Matrix, Matrix]:
+    """The bilinear transform of (A, B, C, D) at period dt, as scipy's cont2discrete
+    (method "bilinear"): with M = (I - A dt/2)^-1, Ad = M (I + A dt/2), Bd = M B dt,
+    Cd = C M, Dd = D + C M B dt/2."""
+    eye = np.eye(a.shape[0])
+    m = np.linalg.inv(eye - 0.5 * dt * a)
+    return m @ (eye + 0.5 * dt * a), m @ b * dt, c @ m, d + c @ m @ b * (0.5 * dt)
 
 
 class DerivativeFilter:
@@ -22,7 +37,7 @@ class DerivativeFilter:
         b = np.array([[0.0], [omega * omega]])
         c = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
         d = np.array([[0.0], [omega * omega]])
-        ad, bd, cd, dd, _ = cont2discrete((a, b, c, d), dt, method="bilinear")
+        ad, bd, cd, dd = tustin(a, b, c, d, dt)
         self._a = tuple(map(float, ad.ravel()))
         self._b = tuple(map(float, bd.ravel()))
         self._c = tuple(map(float, cd.ravel()))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 
 from heli_hil.config import FilterConfig, LqrConfig
 from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
@@ -43,6 +42,8 @@ class LQR(Controller):
 def design_gain(params: HeliParams, q_diag: list[float], r_diag: list[float]) -> np.ndarray:
     """The LQR gain K = R^-1 B^T P of the linearised, integral-augmented model
     (Quanser's design behind eq. 45), from scipy's continuous Riccati solver."""
+    from scipy.linalg import solve_continuous_are  # here: scipy.linalg costs 0.5 s to import
+
     a, b = linearised_lqi(params)
     q, r = np.diag(q_diag), np.diag(r_diag)
     p = solve_continuous_are(a, b, q, r)

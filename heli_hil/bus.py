@@ -6,15 +6,19 @@
     INTERFACE:CHANNEL             any interface python-can knows
     default                       python-can's own config file and CAN_* variables
 
-Every bus is opened for CAN FD. udp_multicast also delivers a bus's own frames back to
-it; `is_own_echo` recognises them, since every frame id of the protocol has one sender.
-Everything else reaches the endpoint, so unknown ids and error frames can be counted.
+Every bus is opened for CAN FD; a SocketCAN interface must have the CAN FD MTU (72).
+udp_multicast also delivers a bus's own frames back to it; `is_own_echo` recognises
+them, since every frame id of the protocol has one sender. An endpoint may pass
+receive filters (`receive=` ids): on SocketCAN the kernel drops other frames before they
+wake the reader, elsewhere python-can drops them; error frames always arrive.
 """
 
 from __future__ import annotations
 
 import re
 import socket
+from collections.abc import Iterable
+from pathlib import Path
 
 import can
 
@@ -25,10 +29,11 @@ VCAN_HELP = (
     "create it with: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
     "sudo ip link set {ch} mtu 72 up (or use --bus udp_multicast)"
 )
+CAN_FD_UP = "sudo ip link set {ch} up type can bitrate 1000000 dbitrate 5000000 fd on"
 CAN_HELP = (  # a real adapter: never suggest faking it with a vcan of the same name
     "{ch} is a real CAN interface: plug in the adapter and bring it up for CAN FD, e.g. "
-    "sudo ip link set {ch} up type can bitrate 1000000 dbitrate 5000000 fd on (or use "
-    "--bus vcan0 or --bus udp_multicast for the simulator)"
+    + CAN_FD_UP
+    + " (or use --bus vcan0 or --bus udp_multicast for the simulator)"
 )
 
 
@@ -63,6 +68,32 @@ def is_own_echo(msg: can.Message, own_tx: frozenset[int]) -> bool:
     return not msg.is_error_frame and msg.arbitration_id in own_tx
 
 
+CANFD_MTU = 72  # sizeof(struct canfd_frame), <linux/can.h>
+
+
+def _check_mtu(channel: str) -> None:
+    """A SocketCAN interface with the classic MTU (16) accepts the socket but refuses
+    every CAN FD frame at send: refuse it at open, saying how to fix it."""
+    try:
+        mtu = int(Path(f"/sys/class/net/{channel}/mtu").read_text())
+    except (OSError, ValueError):
+        return  # no such interface: python-can's own error says so
+    if mtu < CANFD_MTU:
+        fix = (
+            f"sudo ip link set {channel} down && sudo ip link set {channel} mtu 72 up"
+            if channel.startswith("vcan")
+            else f"sudo ip link set {channel} down && " + CAN_FD_UP.format(ch=channel)
+        )
+        raise BusError(
+            f"cannot open bus '{channel}': its MTU is {mtu}, CAN FD needs {CANFD_MTU}: {fix}"
+        )
+
+
+def receive_filters(ids: Iterable[int]) -> list[dict[str, int | bool]]:
+    """python-can filters passing exactly these standard (11-bit) ids."""
+    return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(ids)]
+
+
 IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)  # Linux <linux/in.h>
 
 
@@ -76,9 +107,14 @@ def _own_group_only(bus: can.BusABC) -> None:
         sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
 
 
-def open_bus(spec: str) -> can.BusABC:
-    """Open the bus `spec` for CAN FD; a BusError says what to do when it fails."""
+def open_bus(spec: str, receive: Iterable[int] | None = None) -> can.BusABC:
+    """Open the bus `spec` for CAN FD, hearing only the ids `receive` if given (and
+    error frames); a BusError says what to do when it fails."""
     kwargs = parse_spec(spec)
+    if kwargs.get("interface") == "socketcan":
+        _check_mtu(str(kwargs["channel"]))
+    if receive is not None:
+        kwargs["can_filters"] = receive_filters(receive)
     try:
         bus = can.Bus(fd=True, **kwargs)
         if kwargs.get("interface") == "udp_multicast":

@@ -1,18 +1,31 @@
 """Shared fixtures."""
 
+from pathlib import Path
+
 import pytest
 
 from heli_hil.config import Config, load_config
+
+VCAN0 = Path("/sys/class/net/vcan0")
+NO_VCAN0 = (
+    "no vcan0 here (this kernel has no AF_CAN or no vcan0 was made): with HELI_KERNEL_VM=1 "
+    "./run.sh test runs these in a qemu guest with a real kernel (tools/kernel_vm.py)"
+)
 
 
 def pytest_collection_modifyitems(items):
     """Tests in xdist_group("realtime") also get the `realtime` marker, so that
     `./run.sh test` can run them alone (-m realtime) after the rest ran in parallel: on
-    2 vCPUs a busy neighbour process stalls them by tens of milliseconds."""
+    2 vCPUs a busy neighbour process stalls them by tens of milliseconds. The
+    `kernel_can` tests share the one vcan0, so they run alone too, and skip without it."""
     for item in items:
         group = item.get_closest_marker("xdist_group")
         if group is not None and group.args[:1] == ("realtime",):
             item.add_marker(pytest.mark.realtime)
+        if item.get_closest_marker("kernel_can") is not None:
+            item.add_marker(pytest.mark.realtime)
+            if not VCAN0.exists():
+                item.add_marker(pytest.mark.skip(reason=NO_VCAN0))
 
 
 @pytest.fixture(scope="session")

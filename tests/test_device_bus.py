@@ -285,21 +285,6 @@ def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
     assert not Path(dev.control).exists()
 
 
-VCAN = Path("/sys/class/net/vcan0")
-
-
-@pytest.mark.skipif(not VCAN.exists(), reason="no vcan0 here (AF_CAN unsupported on this machine)")
-def test_socketcan_vcan0_serves_encoder_frames(tmp_path):
-    dev = DeviceProcess("vcan0", tmp_path)
-    client = Client("vcan0")
-    try:
-        frames = client.frames(P.ENC, 50)
-        assert np.all(np.diff([f["sample_counter"] for f in frames]) >= 1)
-    finally:
-        client.close()
-        dev.stop()
-
-
 def test_config_rad_per_count_is_quanser(cfg):
     rig = cfg.rig.io()
     assert rig.pitch_encoder.rad_per_count == pytest.approx(2 * math.pi / 4096)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from heli_hil.controllers.filters import DerivativeFilter
+from heli_hil.controllers.filters import DerivativeFilter, tustin
 
 W, Z, DT = 20 * math.pi, 0.85, 0.005
 
@@ -53,3 +53,18 @@ def test_first_sample_starts_at_rest_and_reset_forgets():
         f.update(0.5)
     f.reset()
     assert f.update(2.0) == pytest.approx((0.0, 0.0), abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("omega", "zeta", "dt"), [(W, Z, DT), (5.0, 0.3, 0.001), (80.0, 1.2, 0.02)]
+)
+def test_tustin_is_scipys_bilinear_cont2discrete(omega, zeta, dt):
+    from scipy.signal import cont2discrete
+
+    a = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
+    b = np.array([[0.0], [omega * omega]])
+    c, d = a.copy(), b.copy()
+    ours = tustin(a, b, c, d, dt)
+    theirs = cont2discrete((a, b, c, d), dt, method="bilinear")[:4]
+    for mine, ref in zip(ours, theirs, strict=True):
+        assert np.allclose(mine, ref, rtol=1e-12, atol=1e-12)

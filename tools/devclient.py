@@ -23,7 +23,9 @@ from heli_hil import protocol as P
 from heli_hil.bus import is_own_echo, open_bus
 from heli_hil.device_sim.runner import control_request
 
-READY_TIMEOUT_S = 20.0  # generous: a cold interpreter start on a loaded 2-core machine
+# generous: a cold interpreter start on a loaded 2-core machine; an emulated kernel
+# (tools/kernel_vm.py) starts Python some 20 times slower and sets its own
+READY_TIMEOUT_S = float(os.environ.get("HELI_READY_TIMEOUT_S", "20"))
 PR_SET_PDEATHSIG = 1
 _groups = itertools.count(10)
 

@@ -233,7 +233,7 @@ class CanBackend(Backend):
     # -- Backend ------------------------------------------------------------------------
     def open(self) -> None:
         try:
-            self.bus = open_bus(self.spec)
+            self.bus = open_bus(self.spec, P.DEVICE_TX | P.SERVICE_TX)
         except BusError as exc:  # a --bus that names no usable bus: the user's to fix
             raise BackendRefused(str(exc)) from None
         self._wait_for(
