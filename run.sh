@@ -35,12 +35,28 @@ case "$cmd" in
     demo)  exec "$VENV/bin/heli-demo" "$@" ;;
     paper) exec "$VENV/bin/heli-experiment" paper --out results/paper "$@" ;;
     test)  # the rest in parallel, then the timing-sensitive tests alone (tests/conftest.py);
-           # exit 5 is "no test selected" in one phase
+           # exit 5 is "no test selected" in one phase. With HELI_KERNEL_VM=1 and no vcan0
+           # here, the kernel_can tests run in a qemu guest (tools/kernel_vm.py) beside the
+           # parallel phase: never beside the realtime one (an emulator's load stalls it)
+           guest=; rc3=0
+           if [ "${HELI_KERNEL_VM:-0}" = 1 ] && [ ! -e /sys/class/net/vcan0 ]; then
+               vmlog=$(mktemp)
+               echo "run.sh: kernel_can tests in a qemu guest, beside the parallel phase"
+               "$VENV/bin/heli-kernel-vm" --timeout 1200 -- "$VENV/bin/python" -m pytest \
+                   -p no:cacheprovider --color=no -q -m kernel_can tests/test_socketcan.py \
+                   >"$vmlog" 2>&1 &
+               guest=$!
+           fi
            rc=0; "$VENV/bin/python" -m pytest -n 2 -m "not realtime" "$@" || rc=$?
            [ "$rc" -ne 5 ] || rc=0
+           if [ -n "$guest" ]; then
+               wait "$guest" || rc3=$?
+               echo "run.sh: kernel_can tests in the qemu guest (exit $rc3):"
+               grep -v '^\s*$' "$vmlog" | tail -n 60; rm -f "$vmlog"
+           fi
            rc2=0; "$VENV/bin/python" -m pytest -m realtime "$@" || rc2=$?
            [ "$rc2" -ne 5 ] || rc2=0
-           [ "$rc" -eq 0 ] && [ "$rc2" -eq 0 ] ;;
+           [ "$rc" -eq 0 ] && [ "$rc2" -eq 0 ] && [ "$rc3" -eq 0 ] ;;
     bench) exec "$VENV/bin/python" -m heli_hil.tools.bench_sim "$@" ;;
     *) echo "usage: ./run.sh [demo|paper|test|bench] [args...]" >&2; exit 2 ;;
 esac

@@ -118,6 +118,15 @@ class ControlServer:
             self.path.unlink()
 
 
+# what a CAN controller reports for a form error on the bus (<linux/can/error.h>):
+# class CAN_ERR_PROT | CAN_ERR_BUSERROR, data[2] CAN_ERR_PROT_FORM. The kernel hands an
+# error frame only to sockets that asked for one of its classes, so the class is not 0.
+BUS_ERROR_FRAME = can.Message(
+    is_error_frame=True, arbitration_id=0x008 | 0x080, is_extended_id=False,
+    data=bytes([0, 0, 0x02, 0, 0, 0, 0, 0]),
+)  # fmt: skip
+
+
 def control_request(path: Path, request: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
     """Send one request to a running device's control socket and return its answer."""
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
@@ -298,7 +307,7 @@ class Runner:
                 self._hb += 1
                 next_hb += hb_dt
             if (e := dev.faults.bus("error_frames", now)) and now >= next_err:
-                self._send(can.Message(is_error_frame=True, arbitration_id=0, data=b""), now)
+                self._send(BUS_ERROR_FRAME, now)
                 next_err = now + 1.0 / e.rate_hz
             while self._tx and self._tx[0][0] <= now:
                 self._send(heapq.heappop(self._tx)[2], now)

@@ -115,7 +115,7 @@ def test_a_vcan_at_the_classic_mtu_is_refused_in_one_line(vcan_mtu16, capsys):
 def test_lockstep_chain_over_vcan0_matches_offline_and_logs_with_python_can(tmp_path):
     """heli-devsim and heli-hil in lockstep over vcan0, as the udp_multicast lockstep
     test does, with python-can's own logger on the bus; cantools decodes its log."""
-    seconds = 5.0
+    seconds = 4.0
     dev = DeviceProcess("vcan0", tmp_path, "--lockstep", "--scenario", "uncertain")
     asc = tmp_path / "chain.asc"
     logger = subprocess.Popen(

@@ -98,6 +98,16 @@ def _apt_lists_ready() -> None:
         _run(["apt-get", "update", "-qq"], "apt package lists")
 
 
+def _apt(cmd: Sequence[str], what: str, cwd: Path | None = None) -> str:
+    """An apt-get call, once more after `apt-get update` if it fails (stale lists name
+    package versions the mirror no longer has)."""
+    try:
+        return _run(cmd, what, cwd)
+    except VmError:
+        _run(["apt-get", "update", "-qq"], "apt package lists")
+        return _run(cmd, what, cwd)
+
+
 def qemu() -> str:
     """qemu-system-x86_64, installed with apt-get when missing and allowed (root)."""
     found = shutil.which("qemu-system-x86_64")
@@ -106,7 +116,8 @@ def qemu() -> str:
     if os.geteuid() != 0 or shutil.which("apt-get") is None:
         raise VmError("qemu-system-x86_64 is missing: install qemu-system-x86 (Debian/Ubuntu)")
     _apt_lists_ready()
-    _run(["apt-get", "install", "-y", "-qq", "--no-install-recommends", "qemu-system-x86"],
+    os.environ.setdefault("DEBIAN_FRONTEND", "noninteractive")
+    _apt(["apt-get", "install", "-y", "-qq", "--no-install-recommends", "qemu-system-x86"],
          "installing qemu")  # fmt: skip
     return shutil.which("qemu-system-x86_64") or "qemu-system-x86_64"
 
@@ -115,7 +126,7 @@ def _download(package: str, into: Path) -> Path:
     """Unpack the .deb of `package` (apt-get download, dpkg -x) into `into`."""
     with tempfile.TemporaryDirectory() as tmp:
         os.chmod(tmp, 0o755)  # apt's sandbox user writes the file
-        _run(["apt-get", "download", "-qq", package], f"downloading {package}", cwd=Path(tmp))
+        _apt(["apt-get", "download", "-qq", package], f"downloading {package}", cwd=Path(tmp))
         (deb,) = Path(tmp).glob("*.deb")
         _run(["dpkg", "-x", str(deb), str(into)], f"unpacking {package}")
     return into
