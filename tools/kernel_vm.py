@@ -138,8 +138,7 @@ def newest_kernel_package() -> str:
     versions = [(m.group(1), n) for n in names if (m := KERNEL_PACKAGE.match(n))]
     if not versions:
         raise VmError("no linux-image-*-amd64-unsigned package in apt's lists")
-    key = lambda v: tuple(int(x) for x in re.split(r"[.-]", v[0]))  # noqa: E731
-    return max(versions, key=key)[1]
+    return max(versions, key=lambda v: tuple(int(x) for x in re.split(r"[.-]", v[0])))[1]
 
 
 def assets(cache: Path) -> tuple[Path, Path]:
