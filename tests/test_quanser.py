@@ -87,9 +87,22 @@ def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_pat
     assert abs(j_hil - j_sim) <= 0.2 * j_sim, (j_hil, j_sim)
 
 
-def test_sigkill_lets_the_board_watchdog_set_zero_volts(board):
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "60")
-    wait_until(lambda: flying(board), "never flew")
+def wait_flying(board: FakeBoardProcess, proc: subprocess.Popen) -> None:
+    """Until the service flies on the board; its own words if it ended before that."""
+    wait_until(lambda: flying(board) or proc.poll() is not None, "never flew")
+    if proc.poll() is not None:
+        out, err = proc.communicate()
+        pytest.fail(f"the service ended before it flew: {out} {err}")
+
+
+def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, tmp_path):
+    """The board's watchdog at its default (50 ms) is under test; the service's freshness
+    limit is the tolerant one, so that a VM stall before the kill does not end the run
+    (seen on a fresh-clone CI run)."""
+    fresh = tmp_path / "freshness.yaml"
+    fresh.write_text("service: {stale_limit_s: 0.2}\n")
+    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", str(fresh))
+    wait_flying(board, proc)
     killed_at = board.ask("inspect")["time_s"]  # on the board's clock, just before the kill
     proc.kill()
     proc.wait(timeout=10)
@@ -114,7 +127,7 @@ def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
     cfg = tmp_path / "long_watchdog.yaml"
     cfg.write_text("quanser: {watchdog_s: 1.0}\nservice: {stale_limit_s: 1.0}\n")
     proc = heli_hil(board, "--controller", "ipd", "--duration", "30", "--config", str(cfg))
-    wait_until(lambda: flying(board), "never flew")
+    wait_flying(board, proc)
     os.kill(proc.pid, signal.SIGSTOP)
     wait_until(lambda: board.ask("inspect")["overflowed"], "the buffer never overflowed")
     os.kill(proc.pid, signal.SIGCONT)
