@@ -5,6 +5,7 @@ fly the learned compensator, and refuse what must not be trained on."""
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -13,6 +14,7 @@ from heli_hil.tools.mfdc_data import load_training_data
 from tests.harness import DeviceProcess, fresh_bus_spec, hil, wait_until
 
 REFS = ("circle", "square", "harmonic")
+TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
 
 
 def fly(netns, tmp_path, *args: str) -> tuple[int, str]:
@@ -113,9 +115,14 @@ def test_a_collection_stopped_by_sigterm_keeps_its_data_and_cannot_train(device,
     are in the file, and the trainer says the window is not covered."""
     dev, _ = device
     data = tmp_path / "cut.csv"
-    svc = hil(dev.bus, "--probe", "--log", str(data), "--no-telemetry")
+    # at the tolerant freshness limit: a VM stall before the signal ended this run early on
+    # a fresh-clone CI run; the signal, not the timing, is under test
+    svc = hil(dev.bus, "--probe", "--log", str(data), "--no-telemetry", "--config", TOLERANT)
     # 3 s of commands: lifted off the stop (before that the pitch error is rightly constant)
-    wait_until(lambda: (s := dev.ask("status"))["enabled"] and s["rx_count"] > 600, "no flight")
+    wait_until(lambda: svc.poll() is not None or ((s := dev.ask("status"))["enabled"]
+               and s["rx_count"] > 600), "no flight")  # fmt: skip
+    if svc.poll() is not None:
+        pytest.fail(f"the collection ended before the signal: {svc.communicate()}")
     svc.send_signal(signal.SIGTERM)
     out, err = svc.communicate(timeout=60)
     assert svc.returncode in (0, 1), err  # SAFE, or a FAULT of the loaded VM: both honest
