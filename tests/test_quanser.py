@@ -95,13 +95,18 @@ def wait_flying(board: FakeBoardProcess, proc: subprocess.Popen) -> None:
         pytest.fail(f"the service ended before it flew: {out} {err}")
 
 
-def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, tmp_path):
-    """The board's watchdog at its default (50 ms) is under test; the service's freshness
-    limit is the tolerant one, so that a VM stall before the kill does not end the run
-    (seen on a fresh-clone CI run)."""
-    fresh = tmp_path / "freshness.yaml"
-    fresh.write_text("service: {stale_limit_s: 0.2}\n")
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", str(fresh))
+@pytest.fixture
+def freshness(tmp_path) -> str:
+    """A config with the tolerant freshness limit only (0.2 s): for tests of the board's
+    watchdog and of the ways out, which a VM stall of the service must not end early
+    (seen on fresh-clone CI runs); the board's 50 ms watchdog stays at its default."""
+    path = tmp_path / "freshness.yaml"
+    path.write_text("service: {stale_limit_s: 0.2}\n")
+    return str(path)
+
+
+def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, freshness):
+    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", freshness)
     wait_flying(board, proc)
     killed_at = board.ask("inspect")["time_s"]  # on the board's clock, just before the kill
     proc.kill()
@@ -139,10 +144,11 @@ def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
 
 @pytest.mark.device_args("--no-expiration-state")
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
-def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, ending):
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "3" if ending == "end" else "60")
+def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, ending, freshness):
+    seconds = "3" if ending == "end" else "60"
+    proc = heli_hil(board, "--controller", "ipd", "--duration", seconds, "--config", freshness)
     if ending == "sigterm":
-        wait_until(lambda: flying(board), "never flew")
+        wait_flying(board, proc)
         proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0 and "SAFE" in out, (out, err)
