@@ -10,7 +10,8 @@ Every bus is opened for CAN FD; a SocketCAN interface must have the CAN FD MTU (
 udp_multicast also delivers a bus's own frames back to it; `is_own_echo` recognises
 them, since every frame id of the protocol has one sender. An endpoint may pass
 receive filters (`receive=` ids): on SocketCAN the kernel drops other frames before they
-wake the reader, elsewhere python-can drops them; error frames always arrive.
+wake the reader and error frames still arrive; elsewhere python-can drops every frame
+the filters do not pass, error frames included.
 """
 
 from __future__ import annotations
@@ -108,8 +109,8 @@ def _own_group_only(bus: can.BusABC) -> None:
 
 
 def open_bus(spec: str, receive: Iterable[int] | None = None) -> can.BusABC:
-    """Open the bus `spec` for CAN FD, hearing only the ids `receive` if given (and
-    error frames); a BusError says what to do when it fails."""
+    """Open the bus `spec` for CAN FD, hearing only the ids `receive` if given (see
+    the module's docstring for error frames); a BusError says what to do when it fails."""
     kwargs = parse_spec(spec)
     if kwargs.get("interface") == "socketcan":
         _check_mtu(str(kwargs["channel"]))

@@ -26,6 +26,7 @@ from heli_hil.commandline import (
     add_config_argument,
     add_rig_argument,
     config_from,
+    path_flag,
     positive,
 )
 from heli_hil.config import Config, ConfigError
@@ -96,7 +97,7 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
     return {
         "supervision.envelope": True if args.probe is not None else None,
         ("run.duration_s" if args.probe is None else "mfdc.collect.duration_s"): args.duration,
-        "controllers.ipd_mfdc.weights": args.weights and str(args.weights.resolve()),
+        "controllers.ipd_mfdc.weights": path_flag(args.weights),
         "run.period_s": args.period,
         "service.rig": args.rig,
         "telemetry.enabled": False if args.no_telemetry else None,

@@ -48,6 +48,12 @@ def positive(text: str) -> float:
     return value
 
 
+def path_flag(path: Path | None) -> str | None:
+    """A path flag as a config value: absolute, so that it means the caller's folder and
+    not the folder of the config file it overrides."""
+    return None if path is None else str(path.resolve())
+
+
 def add_rig_argument(p: argparse.ArgumentParser, **kw: Any) -> None:
     p.add_argument("--rig", help="rig name in telemetry keys (default: service.rig)", **kw)
 

@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, positive
+from heli_hil.commandline import Parser, add_config_argument, config_from, path_flag, positive
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
@@ -370,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = config_from(args.config, {
             "experiment.start": args.start, "experiment.direction": args.direction,
             "run.duration_s": args.duration,
-            "controllers.ipd_mfdc.weights": args.weights and str(args.weights.resolve()),
+            "controllers.ipd_mfdc.weights": path_flag(args.weights),
         })  # fmt: skip
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
