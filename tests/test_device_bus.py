@@ -17,6 +17,14 @@ pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at
 
 
 def enable(client: Client) -> None:
+    """Open the session and enable a real-time device (both confirmed by status)."""
+    client.open_session()
+    client.enable()
+
+
+def enable_lockstep(client: Client) -> None:
+    """Open the session and enable a lockstep device, which answers with its first
+    sample (the caller reads it)."""
     client.open_session()
     client.request(P.Request.ENABLE)
 
@@ -26,7 +34,7 @@ def test_encoder_counts_match_the_plant(device):
     """Lockstep, nominal: the counts are the plant's angles through Quanser's encoders."""
     _dev, client = device
     cfg = load_config()
-    enable(client)
+    enable_lockstep(client)
     first = client.frames(P.ENC, 1)[0]
     assert (first["pitch_counts"], first["yaw_counts"]) == (0, 0)  # zeroed at the rest pose
     plant = Plant.from_config(cfg, ScenarioConfig())
@@ -71,8 +79,7 @@ def reach_10_v(client: Client) -> dict:
         )
         if not st["watchdog_expired"]:
             return st
-        client.request(P.Request.CLEAR)
-        client.status_where(lambda s: not s["watchdog_expired"])
+        client.request_until(P.Request.CLEAR, lambda s: not s["watchdog_expired"])
         enable(client)
     raise AssertionError("the watchdog expired under three setups in a row")
 
@@ -90,8 +97,7 @@ def test_watchdog_trips_latches_and_clears(device):
     client.command(2.0, 0.5)  # refused while expired
     st = client.status_where(lambda s: s["rejected_count"] > rejected)
     assert st["watchdog_expired"] and st["pitch_motor_v"] == 0.0
-    client.request(P.Request.CLEAR)
-    client.status_where(lambda s: not s["watchdog_expired"])
+    client.request_until(P.Request.CLEAR, lambda s: not s["watchdog_expired"])
     enable(client)
     st = reach_10_v(client)  # cleared: it drives again
     assert not st["watchdog_expired"] and st["pitch_motor_v"] == pytest.approx(10.0)
@@ -122,7 +128,7 @@ def test_unsupported_fault_is_refused_and_nothing_changes(device):
 def _lockstep_stream(dev, client, steps, fault=None, board=(3.0, 1.5)):
     if fault is not None:
         assert dev.ask("fault", fault=fault)["ok"]
-    enable(client)
+    enable_lockstep(client)
     out = [client.frames(P.ENC, 1)[0]]
     for _ in range(steps):
         client.command(*board)

@@ -58,7 +58,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
     client = Client(spec)
     try:
         client.open_session()
-        client.request(P.Request.ENABLE)
+        client.enable()
         arrivals: list[tuple[float, int]] = []  # (monotonic arrival, device time us)
         sent: dict[int, float] = {}
         t_end = time.monotonic() + seconds

@@ -161,10 +161,37 @@ class Client:
             )
         )
 
+    def request_until(
+        self, req: P.Request, pred: Any, retry_s: float = 0.1, timeout: float = 10.0
+    ) -> dict[str, Any]:
+        """Send `req`, again every `retry_s` as the service does, until a status frame
+        satisfies pred; returns that status. A frame can be lost on a UDP bus (a full
+        receive queue drops it), so a request is not taken as delivered."""
+        deadline = time.monotonic() + timeout
+        st: dict[str, Any] | None = None
+        while time.monotonic() < deadline:
+            self.request(req)
+            wait_until = min(deadline, time.monotonic() + retry_s)
+            while (left := wait_until - time.monotonic()) > 0:
+                msg = self.bus.recv(timeout=left)
+                if msg is None or msg.is_error_frame or msg.arbitration_id != P.STATUS:
+                    continue
+                st = P.decode(msg, P.DEVICE_TX)
+                if pred(st):
+                    return st
+        raise TimeoutError(f"no status answered {req.name} (last status: {st})")
+
     def open_session(self, timeout: float = 10.0) -> dict[str, Any]:
         """OPEN this client's session; returns the status that confirms it."""
-        self.request(P.Request.OPEN)
-        return self.status_where(lambda s: s["session"] == self.session, timeout)
+        return self.request_until(
+            P.Request.OPEN, lambda s: s["session"] == self.session, timeout=timeout
+        )
+
+    def enable(self) -> dict[str, Any]:
+        """ENABLE a real-time device whose session is open; returns the status that
+        confirms it. Not for lockstep, where the device answers ENABLE with its first
+        sample and a repeated ENABLE would sample again."""
+        return self.request_until(P.Request.ENABLE, lambda s: bool(s["enabled"]))
 
     def command(self, pitch_board_v: float, yaw_board_v: float) -> None:
         self.bus.send(
@@ -209,6 +236,7 @@ class Client:
         satisfies pred; returns that status."""
         deadline = time.monotonic() + timeout
         next_tx = time.monotonic()
+        st: dict[str, Any] | None = None
         while time.monotonic() < deadline:
             if time.monotonic() >= next_tx:
                 self.command(*board)
@@ -219,7 +247,7 @@ class Client:
             st = P.decode(msg, P.DEVICE_TX)
             if pred(st):
                 return st
-        raise TimeoutError("no status frame matched while commanding")
+        raise TimeoutError(f"no status frame matched while commanding (last status: {st})")
 
     def drain(self) -> None:
         while self.bus.recv(timeout=0.0) is not None:
