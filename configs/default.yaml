@@ -179,6 +179,7 @@ supervision:             # health checks below every controller (docs/faults.md)
   frozen: true
   frozen_s: [0.2, 0.2]   # a channel exactly constant this long (pitch, yaw) ...
   frozen_volts: [3.0, 3.0]    # ... while its own volts swing this much; healthy flights: < 1.9 V
+  frozen_chance: 1.0e-9  # ... or constant longer than the channel's own noise makes this likely (0: off)
   rest_margin_deg: 5.0   # ... with the pitch this far off its rest stop (resting or lifting: constant is right)
   actuator: true
   actuator_tolerance_v: 0.25       # reported applied volts vs commanded: this ...

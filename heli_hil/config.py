@@ -392,6 +392,7 @@ class SupervisionConfig(_Strict):
     frozen: bool
     frozen_s: PosPair
     frozen_volts: PosPair
+    frozen_chance: Annotated[float, Field(ge=0.0, lt=1.0)]
     rest_margin_deg: NonNeg
     actuator: bool
     actuator_tolerance_v: NonNeg

@@ -104,20 +104,23 @@ class Guard:
         self.max_age_s = 0.0  # the oldest sample flown on
         self.last = (0.0, 0.0)
 
-    def check_sample(self, counter: int, age_s: float) -> None:
+    def check_sample(self, counter: int, age_s: float) -> bool:
         """Ride through a sample that is not new (hold the last value, counted) while
         its age, measured from when the device took it, is within the limit; past the
-        limit SafetyFault. The limit is in seconds: the same at 200 Hz and 1 kHz."""
+        limit SafetyFault. The limit is in seconds: the same at 200 Hz and 1 kHz.
+        True when the sample is new."""
         if age_s > self._max_age:
             raise SafetyFault(
                 f"stale encoder sample: {age_s * 1e3:.1f} ms old (limit "
                 f"{self._max_age * 1e3:.0f} ms)"
             )
-        if counter == self._last_counter:
+        new = counter != self._last_counter
+        if not new:
             self.holds += 1
         self._last_counter = counter
         if age_s > self.max_age_s:
             self.max_age_s = age_s
+        return new
 
     def command(self, u: tuple[float, float]) -> tuple[float, float]:
         """The voltages to apply for controller output `u`."""

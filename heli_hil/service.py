@@ -222,10 +222,9 @@ class Service:
                     deadline = t0 + k * period
                     wake = sleep_until(deadline, spin)
                     sample = backend.read_sample()
-                if not self.lockstep:
-                    guard.check_sample(sample.counter, sample.age_s)
+                new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
-                health.check(t, sample.angles, u, backend.status())
+                health.check(t, sample.angles, u, backend.status(), new=new)
                 r = ref.sample(t)
                 u_cmd = ctrl.step(t, sample.angles, r, u)
                 u = guard.command(u_cmd)

@@ -7,9 +7,14 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 - `device` (always on): the rig reports its watchdog expired or its amplifiers disabled.
 - `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
 - `jump`: a sample that moved more than the rig can move since the last one.
-- `frozen`: a channel that reads exactly constant for `frozen_s` while its own volts
-  swing by `frozen_volts` (per axis), with the pitch more than `rest_margin_deg` off its
-  rest stop (a resting or lifting arm is rightly constant).
+- `frozen`: a channel that reads exactly constant, with the pitch more than
+  `rest_margin_deg` off its rest stop (a resting or lifting arm is rightly constant),
+  either for `frozen_s` while its own volts swing by `frozen_volts` (per axis), or for
+  longer than its own noise allows: where the last NOISE_SAMPLES readings repeated with
+  chance p, a run of n repeats has chance p^n, a fault below `frozen_chance`. That
+  holds for a channel whose changes are noise, not motion: only where at least
+  NOISE_REVERSALS of its latest changes reversed the one before (noise reverses two
+  in three; a quantised moving arm hardly ever), otherwise it is left to the volts.
 - `actuator`: the volts the rig reports applying against what was commanded by the
   command that report reflects, on every report.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
@@ -24,7 +29,8 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
@@ -42,16 +48,35 @@ class HealthFault(SafetyFault):
         self.check, self.figures = check, figures
 
 
+NOISE_SAMPLES = 400  # the latest samples (2 s at 5 ms) a channel's repeat chance is taken over
+NOISE_REVERSALS = 0.4  # share of its latest changes that reversed: a channel's changes are noise
+
+
 @dataclass
 class _Axis:
     last_y: float | None = None
     last_t: float = 0.0
     same_since: float = 0.0  # time the reading became constant
     volts: tuple[float, float] = (math.inf, -math.inf)  # range of own volts since then
+    repeats: deque[bool] = field(default_factory=lambda: deque(maxlen=NOISE_SAMPLES))
+    reversals: deque[bool] = field(default_factory=lambda: deque(maxlen=NOISE_SAMPLES))
+    rising: bool = True  # the direction of the latest change
+    log_p: float = 0.0  # log of the repeat chance when the reading became constant
+    run: int = 0  # repeats since
     sat_since: float | None = None
     sat_sign: float = 0.0  # the direction pushed
     sat_from: float = 0.0  # the reading when saturation began
     sat_best: float = 0.0  # the furthest it got in the direction pushed
+
+
+def _log_repeat_chance(ax: _Axis) -> float:
+    """log of the chance that a noisy reading repeats, from a full window of samples
+    (Laplace's rule); 0 (certainty) until the window is full, or where the channel's
+    changes are not noise."""
+    repeats, rev = ax.repeats, ax.reversals
+    if len(repeats) < NOISE_SAMPLES or len(rev) < 50 or sum(rev) < NOISE_REVERSALS * len(rev):
+        return 0.0
+    return math.log((sum(repeats) + 1) / (len(repeats) + 2))
 
 
 class HealthMonitor:
@@ -73,6 +98,7 @@ class HealthMonitor:
         self._jump_margin = cfg.si("jump_margin_deg")
         self._still = cfg.si("still_deg")
         self._rest_margin = cfg.si("rest_margin_deg")
+        self._log_chance = math.log(cfg.frozen_chance) if cfg.frozen_chance > 0 else -math.inf
         self._pitch = rest_pitch  # the newest pitch reading
         e = self._margin = cfg.si("envelope_margin_deg")
         self._envelope = (pitch_stops[0] + e, pitch_stops[1] - e)
@@ -93,9 +119,11 @@ class HealthMonitor:
         y: tuple[float, float],
         u: tuple[float, float],
         report: BackendStatus,
+        new: bool = True,
     ) -> None:
         """One cycle at time t (s): measured y (rad), the volts u in force while it was
-        taken, and the rig's newest self-report."""
+        taken, and the rig's newest self-report. A held sample (`new` false: the rig sent
+        nothing since) says nothing about the sensors, so their checks skip it."""
         if report.watchdog_expired or not report.enabled:
             what = "watchdog expired" if report.watchdog_expired else "amplifiers disabled"
             raise HealthFault("device", f"{what} under the loop", {})
@@ -109,7 +137,8 @@ class HealthMonitor:
         if c.envelope:
             self._in_envelope(y[0], u)
         for i, ax in enumerate(self._axes):
-            self._sensor(i, ax, t, y[i], u[i])
+            if new:
+                self._sensor(i, ax, t, y[i], u[i])
         if c.actuator and report.serial != self._report_serial:
             self._report_serial = report.serial
             if report.commanded_volts is not None:
@@ -144,11 +173,22 @@ class HealthMonitor:
                     "jump", f"{name} moved {deg:.2f} deg in {dt * 1e3:.0f} ms",
                     {f"{name}_step_deg": deg, "dt_s": dt},
                 )  # fmt: skip
-        if ax.last_y is None or y != ax.last_y:
+        changed = ax.last_y is None or y != ax.last_y
+        if changed:
+            if ax.last_y is not None:
+                rising = y > ax.last_y
+                ax.reversals.append(rising != ax.rising)
+                ax.rising = rising
             ax.same_since, ax.last_t = t, t
             ax.volts = (math.inf, -math.inf)
+            ax.log_p, ax.run = _log_repeat_chance(ax), 0
+        else:
+            ax.run += 1
         ax.last_y = y
-        if c.frozen and abs(self._pitch - self._rest) >= self._rest_margin:
+        if abs(self._pitch - self._rest) < self._rest_margin:
+            ax.run = 0  # on the rest stop a constant reading is right: no run counts
+        elif c.frozen:
+            ax.repeats.append(not changed)
             lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
             ax.volts = (lo, hi)
             span = t - ax.same_since
@@ -156,6 +196,13 @@ class HealthMonitor:
                 raise HealthFault(
                     "frozen", f"{name} reads constant for {span:.2f} s while its volts swing "
                     f"{hi - lo:.1f} V", {f"{name}_constant_s": span, "volts_swing": hi - lo},
+                )  # fmt: skip
+            if ax.run * ax.log_p < self._log_chance:
+                p = math.exp(ax.log_p)
+                raise HealthFault(
+                    "frozen", f"{name} reads constant for {span:.3f} s ({ax.run} repeats) where "
+                    f"its noise repeats a reading with p = {p:.2f}",
+                    {f"{name}_constant_s": span, f"{name}_repeat_chance": p},
                 )  # fmt: skip
         if c.saturated_still:
             self._saturation(i, ax, t, y, u)

@@ -28,10 +28,10 @@ def test_slew_rate_limits_each_step():
 
 def test_a_late_sample_is_held_and_counted_then_faults_past_the_limit():
     g = guard()  # 40 ms, whatever the period
-    g.check_sample(1, 0.001)
-    g.check_sample(1, 0.006)  # no new sample this cycle: hold the last one
-    g.check_sample(1, 0.039)
-    g.check_sample(2, 0.002)
+    assert g.check_sample(1, 0.001)  # new
+    assert not g.check_sample(1, 0.006)  # no new sample this cycle: hold the last one
+    assert not g.check_sample(1, 0.039)
+    assert g.check_sample(2, 0.002)
     assert g.holds == 2 and g.max_age_s == 0.039
     with pytest.raises(SafetyFault, match=r"stale encoder sample: 41\.0 ms old \(limit 40 ms\)"):
         g.check_sample(2, 0.041)

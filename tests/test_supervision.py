@@ -48,6 +48,42 @@ def test_a_frozen_channel_trips_only_off_the_rest_stop_and_with_effort():
     fly(monitor(), [(-10.0, 0.0)] * n, [(12.0, 0.0)] * n)  # a steady hover: fine
 
 
+def _noisy(n, seed=5):
+    """A hovering pitch (-10 deg) read through a 4096-count encoder with 0.12 deg of
+    noise, as the uncertain scenario gives: it repeats a reading about one time in five."""
+    import numpy as np
+
+    count = 360.0 / 4096
+    noise = np.random.default_rng(seed).normal(0.0, 0.12, n)
+    return [(round((-10.0 + e) / count) * count, 0.0) for e in noise]
+
+
+def test_a_noisy_channel_that_stops_changing_trips_within_its_noise():
+    m, n = monitor(), 500  # 2.5 s: a full window of the channel's noise first
+    ys = _noisy(n)
+    fly(m, ys, [(12.0, 0.0)] * n)  # healthy: noise alone never repeats that long
+    with pytest.raises(HealthFault, match=r"frozen: pitch reads constant .* repeats\) where its "
+                       r"noise repeats a reading with p = 0\.\d\d") as exc:  # fmt: skip
+        for k in range(40):  # stuck: trips in 12-13 repeats at p ~ 0.18 (1e-9)
+            m.check((n + k) * DT, (math.radians(ys[-1][0]), 0.0), (12.0, 0.0),
+                    BackendStatus(enabled=True))  # fmt: skip
+    assert k < 20 and exc.value.figures["pitch_repeat_chance"] < 0.3
+    held = monitor()
+    fly(held, ys, [(12.0, 0.0)] * n)
+    for k in range(40):  # the same reading held by the service (nothing new): not a run
+        held.check((n + k) * DT, (math.radians(ys[-1][0]), 0.0), (12.0, 0.0),
+                   BackendStatus(enabled=True), new=False)  # fmt: skip
+
+
+def test_a_noiseless_arm_that_slows_down_is_not_frozen():
+    """A quantised arm moving a count per sample repeats rarely, then stops: its changes
+    were motion, not noise, so a long constant reading is right."""
+    n = 500
+    count = 360.0 / 4096
+    ys = [(-30.0 + count * k, 0.0) for k in range(n)] + [(-30.0 + count * n, 0.0)] * 200
+    fly(monitor(), ys, [(12.0, 0.0)] * len(ys))
+
+
 def envelope_monitor():
     return HealthMonitor.from_config(load_config(overrides={"supervision": {"envelope": True}}))
 
