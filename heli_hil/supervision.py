@@ -6,7 +6,8 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 
 - `device` (always on): the rig reports its watchdog expired or its amplifiers disabled.
 - `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
-- `jump`: a sample that moved more than the rig can move since the last one.
+- `jump`: a sample that moved more than the rig can move since the last new sample (a
+  reading that stood still has no speed to jump with).
 - `frozen`: a channel that reads exactly constant, with the pitch more than
   `rest_margin_deg` off its rest stop (a resting or lifting arm is rightly constant),
   either for `frozen_s` while its own volts swing by `frozen_volts` (per axis), or for
@@ -55,7 +56,7 @@ NOISE_REVERSALS = 0.4  # share of its latest changes that reversed: a channel's 
 @dataclass
 class _Axis:
     last_y: float | None = None
-    last_t: float = 0.0
+    last_t: float = 0.0  # time of the latest new sample
     same_since: float = 0.0  # time the reading became constant
     volts: tuple[float, float] = (math.inf, -math.inf)  # range of own volts since then
     repeats: deque[bool] = field(default_factory=lambda: deque(maxlen=NOISE_SAMPLES))
@@ -179,12 +180,12 @@ class HealthMonitor:
                 rising = y > ax.last_y
                 ax.reversals.append(rising != ax.rising)
                 ax.rising = rising
-            ax.same_since, ax.last_t = t, t
+            ax.same_since = t
             ax.volts = (math.inf, -math.inf)
             ax.log_p, ax.run = _log_repeat_chance(ax), 0
         else:
             ax.run += 1
-        ax.last_y = y
+        ax.last_y, ax.last_t = y, t
         if abs(self._pitch - self._rest) < self._rest_margin:
             ax.run = 0  # on the rest stop a constant reading is right: no run counts
         elif c.frozen:

@@ -37,6 +37,9 @@ def test_a_jump_the_rig_cannot_make_trips_and_noise_does_not():
     fly(monitor(), [(0.0, 0.0), (0.8, -0.8), (0.0, 0.0)], [(0.0, 0.0)] * 3)  # noise: fine
     with pytest.raises(HealthFault, match=r"jump: yaw moved 10\.00 deg in 5 ms"):
         fly(monitor(), [(0.0, 0.0), (0.0, 10.0)], [(0.0, 0.0)] * 2)
+    # a reading that stood still 0.2 s has no speed to jump 8.8 deg with in one period
+    with pytest.raises(HealthFault, match=r"jump: yaw moved 8\.80 deg in 5 ms"):
+        fly(monitor(), [(-10.0, 0.0)] * 40 + [(-10.0, 8.8)], [(12.0, 0.0)] * 41)
 
 
 def test_a_frozen_channel_trips_only_off_the_rest_stop_and_with_effort():
