@@ -110,13 +110,14 @@ def test_probe_mistakes_are_one_line_and_fly_nothing(tmp_path, monkeypatch, caps
 
 
 @pytest.mark.xdist_group("realtime")
+@pytest.mark.device_args("--config", TOLERANT)  # a 50 ms stall tripped the device's watchdog on CI
 def test_a_collection_stopped_by_sigterm_keeps_its_data_and_cannot_train(device, tmp_path):
     """Ctrl-C / SIGTERM mid-collection (real time): 0 V and disarmed, the cycles flown
     are in the file, and the trainer says the window is not covered."""
     dev, _ = device
     data = tmp_path / "cut.csv"
-    # at the tolerant freshness limit: a VM stall before the signal ended this run early on
-    # a fresh-clone CI run; the signal, not the timing, is under test
+    # at the tolerant freshness and watchdog limits: VM stalls before the signal ended this
+    # run early on fresh-clone CI runs; the signal, not the timing, is under test
     svc = hil(dev.bus, "--probe", "--log", str(data), "--no-telemetry", "--config", TOLERANT)
     # 3 s of commands: lifted off the stop (before that the pitch error is rightly constant)
     wait_until(lambda: svc.poll() is not None or ((s := dev.ask("status"))["enabled"]

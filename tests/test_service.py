@@ -125,9 +125,11 @@ def _running(dev):
     return st["enabled"] and st["rx_count"] > 100
 
 
+@pytest.mark.device_args("--config", TOLERANT)  # the signal is under test, not VM stalls
 def test_sigterm_mid_run_leaves_the_amplifier_at_zero_and_disarmed(device):
     dev, _ = device
-    svc = hil(dev.bus, "--controller", "lqr", "--duration", "60", "--no-telemetry")
+    svc = hil(dev.bus, "--controller", "lqr", "--duration", "60", "--no-telemetry",
+              "--config", TOLERANT)  # fmt: skip
     wait_until(lambda: _running(dev), "service never got going")
     svc.send_signal(signal.SIGTERM)
     out, err = svc.communicate(timeout=30)
@@ -201,9 +203,13 @@ def assert_device_safe(dev):
     assert st["motor_v"] == [0.0, 0.0]
 
 
+ROOMY = {"service": {"stale_limit_s": 0.2}}  # tolerant.yaml's, where timing is not the subject
+
+
+@pytest.mark.device_args("--config", TOLERANT)
 def test_nan_output_faults_and_makes_safe(device):
     dev, _ = device
-    res = in_process(dev, NaNAfter(make_controller("lqr", load_config()), 100))
+    res = in_process(dev, NaNAfter(make_controller("lqr", load_config()), 100), ROOMY)
     assert res.state is State.FAULT and "not finite" in res.fault
     assert len(res.log["t"]) == 100  # the NaN never reached the amplifier
     assert_device_safe(dev)
@@ -249,11 +255,13 @@ def test_a_60_ms_device_gap_faults(device):
     assert_device_safe(dev)
 
 
+@pytest.mark.device_args("--config", TOLERANT)
 def test_clamps_bound_every_applied_voltage(device):
     dev, _ = device
     # 8 V cannot lift the arm: pinned at its clamp, which supervision rightly calls a
     # fault (saturated_still); this test is about the clamp alone
-    over = {"safety": {"max_motor_volts": [8.0, 3.0]}, "supervision": {"saturated_still": False}}
+    over = {"safety": {"max_motor_volts": [8.0, 3.0]}, "supervision": {"saturated_still": False},
+            **ROOMY}  # fmt: skip
     res = in_process(dev, make_controller("lqr", load_config()), over, seconds=3.0)
     assert res.state is State.SAFE
     assert np.abs(res.log["u_cmd_theta"]).max() > 8.0  # it asked for more ...
