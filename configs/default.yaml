@@ -187,6 +187,11 @@ supervision:             # health checks below every controller (docs/faults.md)
   saturated_still: true
   saturated_s: 0.5       # at the clamp this long (healthy flights: 35 ms at most) ...
   still_deg: 2.0         # ... having moved less than this the way it is pushed (noise at a stop: 0.6 deg)
+  residual: false        # the plant-level residual of eq. (10) less eq. (2)'s nominal model (docs/faults.md) ...
+  residual_limit: [10.0, 6.0]   # ... a step of its fast mean from its slow one this big, rad/s^2 (pitch, yaw) ...
+  residual_fast_s: 0.05  # ... the fast mean's time constant
+  residual_slow_s: 2.0   # ... the slow one's (and how long off the stops before it counts)
+  residual_hold_s: 0.05  # ... held this long
   envelope: false        # after lift-off, end the run near a stop or at a clamp (heli-hil --probe turns it on)
   envelope_margin_deg: 5.0    # "near": the pitch this close to a stop
 
@@ -199,6 +204,7 @@ quanser:                 # heli-hil --backend quanser: a Quanser HIL board (docs
   buffer_s: 0.1          # task buffer (the vendor's examples: 0.1 s); falling further behind is a fault
   rest_check_s: 0.3      # before arming, the arm must lie still this long ...
   rest_tolerance_deg: 1.0     # ... its pitch spanning no more than this (encoder noise of the uncertain scenario: ~0.8 deg)
+  monitor: null          # a voltage monitor, if wired: {channels: [AI_pitch, AI_yaw], gain: AI volts per motor volt}; the actuator check then runs
 
 telemetry:               # Zenoh (docs/telemetry.md)
   enabled: true

@@ -30,13 +30,14 @@ def tustin(
 
 
 class DerivativeFilter:
-    """Filtered first and second derivative of one sampled signal, eqs. (6)-(7)."""
+    """Filtered first and second derivative of one sampled signal, eqs. (6)-(7), and the
+    low-passed signal itself (`value`)."""
 
     def __init__(self, omega: float, zeta: float, dt: float):
         a = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
         b = np.array([[0.0], [omega * omega]])
-        c = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega]])
-        d = np.array([[0.0], [omega * omega]])
+        c = np.array([[0.0, 1.0], [-omega * omega, -2.0 * zeta * omega], [1.0, 0.0]])
+        d = np.array([[0.0], [omega * omega], [0.0]])
         ad, bd, cd, dd = tustin(a, b, c, d, dt)
         self._a = tuple(map(float, ad.ravel()))
         self._b = tuple(map(float, bd.ravel()))
@@ -47,6 +48,7 @@ class DerivativeFilter:
         self._x0 = 0.0
         self._x1 = 0.0
         self._primed = False
+        self.value = 0.0  # y_f = H y at the latest step (eq. 6's low-passed signal)
 
     def reset(self) -> None:
         """Forget the past; the next sample starts the filter at rest on its value."""
@@ -61,6 +63,7 @@ class DerivativeFilter:
         a, b, c, d = self._a, self._b, self._c, self._d
         dy = c[0] * x0 + c[1] * x1 + d[0] * y
         ddy = c[2] * x0 + c[3] * x1 + d[1] * y
+        self.value = c[4] * x0 + c[5] * x1 + d[2] * y
         self._x0 = a[0] * x0 + a[1] * x1 + b[0] * y
         self._x1 = a[2] * x0 + a[3] * x1 + b[1] * y
         return dy, ddy

@@ -104,6 +104,11 @@ class SimBoard:
                 )
         self.outputs = (float(volts[0]), float(volts[1]))
 
+    def read_monitor(self, now: float) -> tuple[float, float]:
+        """The applied motor volts, as a voltage monitor on the analog inputs reads them."""
+        self._live(now)
+        return self.applied(now)
+
     def read_encoder(self, now: float) -> tuple[int, int]:
         self._live(now)
         return self.hw.counts(now)

@@ -368,6 +368,13 @@ class ServiceConfig(_Strict):
     realtime: RealtimeConfig
 
 
+class MonitorConfig(_Strict):
+    """A voltage monitor: each amplifier's output, divided down, into an analog input."""
+
+    channels: tuple[NonNegInt, NonNegInt]  # analog inputs of the pitch, yaw amplifier outputs
+    gain: Pos  # analog-input volts per motor volt (0.2 for a 5:1 divider: 24 V reads 4.8 V)
+
+
 class QuanserConfig(_Strict):
     """`--backend quanser`: the board and its wiring (docs/hardware.md)."""
 
@@ -379,6 +386,7 @@ class QuanserConfig(_Strict):
     buffer_s: Pos
     rest_check_s: NonNeg
     rest_tolerance_deg: Pos
+    monitor: MonitorConfig | None = None
 
 
 class SupervisionConfig(_Strict):
@@ -400,6 +408,11 @@ class SupervisionConfig(_Strict):
     saturated_still: bool
     saturated_s: Pos
     still_deg: Pos
+    residual: bool
+    residual_limit: PosPair
+    residual_fast_s: Pos
+    residual_slow_s: Pos
+    residual_hold_s: NonNeg
     envelope: bool
     envelope_margin_deg: NonNeg
 

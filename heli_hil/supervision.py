@@ -20,6 +20,14 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   command that report reflects, on every report.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
   `still_deg` in the direction it is pushed (stalled, or moving against full voltage).
+- `residual` (off unless asked for): the plant-level residual. The iPD's estimate of
+  the unknown dynamics, F-hat = y'' - alpha u (eq. 10), less what eq. (2) explains with
+  the nominal model: r = y'' - f(x) - G(theta) u, with y', y'' from the differentiators
+  of eqs. (6)-(7) and u through their low-pass. What is left is Delta f and the model's
+  error; a sudden, sustained step in it (its `residual_fast_s` mean leaving its
+  `residual_slow_s` mean by more than `residual_limit`, rad/s^2, for `residual_hold_s`)
+  is a fault no other check sees without a volt monitor: an amplifier that stopped
+  driving. Off the stops only (contact is a force the model does not have).
 - `envelope` (off unless asked for; on while collecting MFDDC data, `heli-hil --probe`):
   once the arm has lifted off its rest stop (its pitch twice `envelope_margin_deg` from
   both stops), the pitch within `envelope_margin_deg` of a stop, or a channel at its
@@ -35,6 +43,8 @@ from dataclasses import dataclass, field
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
+from heli_hil.controllers.filters import DerivativeFilter
+from heli_hil.model import HeliParams, drift, input_gains
 from heli_hil.safety import SafetyFault
 from heli_hil.units import rad2deg
 
@@ -80,6 +90,39 @@ def _log_repeat_chance(ax: _Axis) -> float:
     return math.log((sum(repeats) + 1) / (len(repeats) + 2))
 
 
+class _Residual:
+    """The `residual` check's state: the differentiators of eqs. (6)-(7) on both angles
+    and both volts, and a fast and a slow mean of r per axis."""
+
+    def __init__(self, cfg: Config):
+        f, dt = cfg.derivative_filter, cfg.run.period_s
+        self._y = [DerivativeFilter(f.omega_cf, f.zeta, dt) for _ in AXES]
+        self._u = [DerivativeFilter(f.omega_cf, f.zeta, dt) for _ in AXES]
+        s = cfg.supervision
+        self._fast = dt / s.residual_fast_s
+        self._slow = dt / s.residual_slow_s
+        self._params: HeliParams = cfg.rig.params.to_params()
+        self.fast: list[float] | None = None  # the means of r (pitch, yaw), rad/s^2
+        self.slow = [0.0, 0.0]
+        self.since: list[float | None] = [None, None]  # when a departure began
+
+    def update(self, y: tuple[float, float], u: tuple[float, float]) -> list[float]:
+        """One sample; returns |fast - slow| per axis (rad/s^2)."""
+        (dth, ddth), (dps, ddps) = (f.update(v) for f, v in zip(self._y, y, strict=True))
+        for f, v in zip(self._u, u, strict=True):
+            f.update(v)
+        up, uy = (f.value for f in self._u)
+        f1, f2 = drift(self._params, y[0], dth, dps)
+        g11, g12, g21, g22 = input_gains(self._params, y[0])
+        r = (ddth - f1 - g11 * up - g12 * uy, ddps - f2 - g21 * up - g22 * uy)
+        if self.fast is None:
+            self.fast, self.slow = list(r), list(r)
+        for i in range(2):
+            self.fast[i] += self._fast * (r[i] - self.fast[i])
+            self.slow[i] += self._slow * (r[i] - self.slow[i])
+        return [abs(a - b) for a, b in zip(self.fast, self.slow, strict=True)]
+
+
 class HealthMonitor:
     """The checks of docs/faults.md, each on or off and with its thresholds from
     `supervision` in the config."""
@@ -90,15 +133,18 @@ class HealthMonitor:
         clamps: tuple[float, float],
         pitch_stops: tuple[float, float],
         rest_pitch: float,
+        residual: _Residual | None = None,
     ):
-        self.cfg, self.clamps = cfg, clamps
+        self.cfg, self.clamps, self._residual = cfg, clamps, residual
         m = cfg.si("pitch_margin_deg")
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
         self._rest = rest_pitch
         self._rates = cfg.si("max_rate_deg_s")
         self._jump_margin = cfg.si("jump_margin_deg")
         self._still = cfg.si("still_deg")
-        self._rest_margin = cfg.si("rest_margin_deg")
+        self._rest_margin = r = cfg.si("rest_margin_deg")
+        self._off_stops = (pitch_stops[0] + r, pitch_stops[1] - r)
+        self._off_since: float | None = None  # when the pitch last left the stops' margin
         self._log_chance = math.log(cfg.frozen_chance) if cfg.frozen_chance > 0 else -math.inf
         self._pitch = rest_pitch  # the newest pitch reading
         e = self._margin = cfg.si("envelope_margin_deg")
@@ -112,6 +158,7 @@ class HealthMonitor:
         return cls(
             cfg.supervision, cfg.safety.max_motor_volts, cfg.rig.si("pitch_stops_deg"),
             cfg.rig.si("rest_pose_deg")[0],
+            _Residual(cfg) if cfg.supervision.residual else None,
         )  # fmt: skip
 
     def check(
@@ -140,10 +187,39 @@ class HealthMonitor:
         for i, ax in enumerate(self._axes):
             if new:
                 self._sensor(i, ax, t, y[i], u[i])
+        if self._residual is not None and new:
+            self._plant(self._residual, t, y, u)
         if c.actuator and report.serial != self._report_serial:
             self._report_serial = report.serial
             if report.commanded_volts is not None:
                 self._actuator(report.commanded_volts, report.motor_volts)
+
+    def _plant(
+        self, res: _Residual, t: float, y: tuple[float, float], u: tuple[float, float]
+    ) -> None:
+        """The `residual` check, once the pitch has been off the stops `residual_slow_s`
+        (until then the slow mean follows the fast one: contact is no baseline)."""
+        c = self.cfg
+        gaps = res.update(y, u)
+        lo, hi = self._off_stops
+        if not lo <= y[0] <= hi:
+            self._off_since = None
+        elif self._off_since is None:
+            self._off_since = t
+        if self._off_since is None or t - self._off_since < c.residual_slow_s:
+            res.slow = list(res.fast or res.slow)
+            res.since = [None, None]
+            return
+        for i, name in enumerate(AXES):
+            if gaps[i] <= c.residual_limit[i]:
+                res.since[i] = None
+                continue
+            start = res.since[i] = t if res.since[i] is None else res.since[i]
+            if t - start >= c.residual_hold_s:
+                raise HealthFault(
+                    "residual", f"{name}'s unexplained acceleration stepped by {gaps[i]:.1f} "
+                    f"rad/s^2 for {t - start:.2f} s", {f"{name}_residual_step": gaps[i]},
+                )  # fmt: skip
 
     def _in_envelope(self, pitch: float, u: tuple[float, float]) -> None:
         lo, hi = self._envelope

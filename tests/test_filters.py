@@ -31,6 +31,14 @@ def test_parabola_curvature_exact_and_slope_lags_by_filter_delay():
     assert dy[-1] == pytest.approx(2 * c * (t_end - 2 * Z / W), rel=1e-4)
 
 
+def test_value_is_the_low_passed_signal():
+    """`value` is H y (eq. 6's y_f): a ramp comes out late by 2 zeta / omega."""
+    f = DerivativeFilter(W, Z, DT)
+    for k in range(600):
+        f.update(0.3 * k * DT)
+    assert f.value == pytest.approx(0.3 * (599 * DT - 2 * Z / W), rel=1e-4)
+
+
 @pytest.mark.parametrize("freq_hz", [0.2, 1.0, 3.0])
 def test_sine_matches_continuous_filter_response(freq_hz):
     w = 2 * math.pi * freq_hz

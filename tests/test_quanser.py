@@ -157,6 +157,22 @@ def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, end
     assert not st["watchdog_expired"]
 
 
+MONITOR = str(Path(__file__).parent / "data" / "monitor.yaml")
+
+
+@pytest.mark.device_args("--config", MONITOR)
+def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
+    """With `quanser.monitor` wired, the backend reads the applied volts every cycle and
+    the `actuator` check holds them against the command, as on the CAN rig."""
+    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", MONITOR)
+    wait_flying(board, proc)
+    assert board.ask("fault", fault={"target": "amplifier.pitch", "kind": "dead"})["ok"]
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, (out, err)
+    assert "FAULT (actuator: pitch amplifier applies 0.00 V for" in out, out
+    assert_board_left_safe(board)
+
+
 def test_a_moving_arm_is_not_armed(board):
     """Encoders are zeroed at the rest pose: a pitch that moves is refused, nothing armed."""
     drift = {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 200.0}
@@ -222,6 +238,14 @@ def test_the_fake_refuses_io_after_expiry_until_cleared(board):
             card.write_analog(array.array("I", [0, 5]), 2, volts)  # no channel 5 on a Q2
         with pytest.raises(HILError, match="outside"):
             card.write_analog(ch, 2, array.array("d", [12.0, 0.0]))  # beyond the DAC
+        monitor = array.array("d", [9.0, 9.0])
+        card.read_analog(ch, 2, monitor)  # no monitor wired (the default): 0 V
+        assert list(monitor) == [0.0, 0.0]
+        with pytest.raises(HILError, match="does not exist") as exc:
+            card.read_analog(array.array("I", [2]), 1, monitor)  # a Q2 has inputs 0 and 1
+        assert exc.value.error_code == -121  # QERR_INVALID_ANALOG_INPUT_CHANNEL
+        with pytest.raises(HILError, match="float64"):
+            card.read_analog(ch, 2, array.array("i", [0, 0]))
         card.close()
         with pytest.raises(HILError, match="not open"):
             card.write_analog(ch, 2, volts)

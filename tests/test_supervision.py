@@ -87,6 +87,36 @@ def test_a_noiseless_arm_that_slows_down_is_not_frozen():
     fly(monitor(), ys, [(12.0, 0.0)] * len(ys))
 
 
+def _hover(fault_at: float | None, seconds: float = 5.0) -> float | None:
+    """A PD hover at -10 deg on the nominal plant with the `residual` check on; from
+    `fault_at` the pitch amplifier drives 0 V whatever is commanded. The time it
+    tripped, or None."""
+    from heli_hil.config import ScenarioConfig
+    from heli_hil.device_sim.plant import Plant
+
+    cfg = load_config(overrides={"supervision": {"residual": True}})
+    p, plant = cfg.rig.params.to_params(), Plant.from_config(cfg, ScenarioConfig())
+    plant.state = (math.radians(-10.0), 0.0, 0.0, 0.0)
+    m, u = HealthMonitor.from_config(cfg), (0.0, 0.0)
+    for k in range(round(seconds / DT)):
+        th, ps, dth, dps = plant.state
+        try:
+            m.check(k * DT, (th, ps), u, BackendStatus(enabled=True))
+        except HealthFault as exc:
+            assert exc.check == "residual" and "pitch's unexplained acceleration" in str(exc)
+            return k * DT
+        u = (p.gravity_voltage(th) + 20.0 * (math.radians(-10.0) - th) - 3.0 * dth, -2.0 * dps)
+        dead = fault_at is not None and k * DT >= fault_at
+        plant.advance((0.0 if dead else u[0], u[1]), DT, 5, (0.0, 0.0))
+    return None
+
+
+def test_the_plant_residual_sees_a_dead_amplifier_and_not_a_hover():
+    assert _hover(None) is None
+    tripped = _hover(3.0)
+    assert tripped is not None and 3.0 < tripped <= 3.2  # about 12 V of thrust gone
+
+
 def envelope_monitor():
     return HealthMonitor.from_config(load_config(overrides={"supervision": {"envelope": True}}))
 

@@ -20,6 +20,7 @@ FAKE_SDK_PATH = Path(__file__).resolve().parent  # holds the fake `quanser` pack
 QERR_FUNCTION_NOT_SUPPORTED = 94
 QERR_INVALID_TASK_HANDLE = 105
 QERR_BOARD_NOT_FOUND = 108
+QERR_INVALID_ANALOG_INPUT_CHANNEL = 121
 QERR_BOARD_IN_USE = 109
 QERR_BUFFER_OVERFLOW = 111
 QERR_INVALID_BOARD_HANDLE = 113
@@ -32,7 +33,7 @@ QERR_INVALID_ARGUMENT = 1  # a wrongly typed or short array
 QERR_WATCHDOG_EXPIRED = 2  # I/O after the watchdog expired, until watchdog_clear
 QERR_TASK_NOT_STARTED = 3  # a read from a task that was not started
 
-BOARDS = {  # board type: (encoder inputs, analog outputs, can set an expiration state)
+BOARDS = {  # board type: (encoder inputs, analog in- and outputs, can set an expiration state)
     "q2_usb": (2, 2, True),
     "q8_usb": (8, 8, True),
 }

@@ -4,7 +4,8 @@ request per line). It lives on when its client is killed, as a board does: its
 watchdog then sets the expiration state on time.
 
 Wiring as on the 2-DOF helicopter: encoder channel 0 pitch, 1 yaw; analog output 0 the
-pitch amplifier, 1 the yaw amplifier (other channels of a Q8 read 0 and drive nothing).
+pitch amplifier, 1 the yaw amplifier (other channels of a Q8 read 0 and drive nothing);
+analog inputs read 0 V unless `quanser.monitor` wires the amplifier outputs to them.
 Besides the card's own calls, any connection may `inspect` the board, inject a `fault`
 (device_sim.faults) or `stop` it, without opening the card.
 """
@@ -68,6 +69,7 @@ class FakeBoardServer:
             cfg, scenario=scenario, seed=seed, expiration_state_supported=supported
         )
         self.name = f"{board_type}:{identifier}"
+        self.monitor = cfg.quanser.monitor  # what is wired to the analog inputs
         self.path: Path = fq.socket_path(board_type, identifier)
         with contextlib.suppress(FileNotFoundError):
             self.path.unlink()
@@ -153,6 +155,16 @@ class FakeBoardServer:
             self._release()
         sock.close()
 
+    def _analog_input(self, channel: int, applied: tuple[float, float]) -> float:
+        """What analog input `channel` reads: an amplifier's output through the voltage
+        monitor where `quanser.monitor` wires one (clipped to the +-10 V input range),
+        else 0 V."""
+        m = self.monitor
+        if m is None or channel not in m.channels:
+            return 0.0
+        volts = applied[m.channels.index(channel)] * m.gain
+        return max(-10.0, min(10.0, volts))
+
     def _release(self) -> None:
         self._holder, self._pending = None, None
         self._tasks.clear()
@@ -190,6 +202,9 @@ class FakeBoardServer:
         if op == "read_encoder":
             counts = self._by_channel(b.read_encoder(now), self.n_enc)
             return {"ok": True, "counts": [counts[c] for c in req["channels"]]}
+        if op == "read_analog":
+            applied = b.read_monitor(now)
+            return {"ok": True, "volts": [self._analog_input(c, applied) for c in req["channels"]]}
         if op == "write_analog":
             b.write_analog(now, self._outputs(req["channels"], req["volts"]))
             return {"ok": True}

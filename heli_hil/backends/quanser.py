@@ -66,6 +66,9 @@ class QuanserBackend(Backend):
         self._ao = array.array("I", q.analog_channels)
         self._counts = array.array("i", [0, 0])
         self._volts = array.array("d", [0.0, 0.0])
+        self._monitor = q.monitor
+        self._ai = array.array("I", q.monitor.channels if q.monitor else (0, 0))
+        self._ai_volts = array.array("d", [0.0, 0.0])
         self._report = BackendStatus()
         self._last_volts: tuple[float, float] = (0.0, 0.0)
 
@@ -172,11 +175,25 @@ class QuanserBackend(Backend):
                 f"{self.name}: the board's watchdog expired (no reload for "
                 f"{self.q.watchdog_s * 1e3:g} ms)"
             )
+        if self._monitor is not None:
+            self._read_monitor()
         now = time.monotonic()
         self._k += 1
         taken = self._clock.host_time(self._k * self.period, now)
         angles = self.rig.angles(self._counts[0], self._counts[1])
         return Sample(angles, self._k, max(0.0, now - taken))
+
+    def _read_monitor(self) -> None:
+        """The applied motor volts from the voltage monitor, read right after the sample
+        and before this cycle's write: they reflect the command written last cycle."""
+        try:
+            self.card.read_analog(self._ai, 2, self._ai_volts)
+        except self.hw.HILError as exc:
+            raise self._err("reading the voltage monitor failed", exc) from None
+        g = self._monitor.gain  # type: ignore[union-attr]
+        r = self._report
+        r.motor_volts = (self._ai_volts[0] / g, self._ai_volts[1] / g)
+        r.commanded_volts = self._last_volts
 
     def _write_board(self, motor_volts: tuple[float, float]) -> None:
         b = self.rig.board_volts(motor_volts)
@@ -231,7 +248,8 @@ class QuanserBackend(Backend):
         r = self._report
         r.serial = self._k
         r.enabled = self._armed
-        r.commanded_volts = None  # the UPM reports no applied volts to the board
+        if self._monitor is None:
+            r.commanded_volts = None  # the UPM reports no applied volts to the board
         r.heartbeat_age_s = 0.0
         return r
 

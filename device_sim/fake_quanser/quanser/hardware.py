@@ -15,6 +15,7 @@ import numpy as np
 
 from heli_hil.device_sim.fake_quanser import (
     QERR_BOARD_NOT_FOUND,
+    QERR_INVALID_ANALOG_INPUT_CHANNEL,
     QERR_INVALID_ANALOG_OUTPUT_CHANNEL,
     QERR_INVALID_ARGUMENT,
     QERR_INVALID_BOARD_HANDLE,
@@ -70,6 +71,14 @@ def _out_ints(buf: Any, n: int) -> None:
     )
     if not ok or len(buf) < n:
         raise HILError(QERR_INVALID_ARGUMENT, f"the buffer must be an int32 array of {n}")
+
+
+def _out_doubles(buf: Any, n: int) -> None:
+    ok = (isinstance(buf, array.array) and buf.typecode == "d") or (
+        isinstance(buf, np.ndarray) and buf.dtype == np.float64
+    )
+    if not ok or len(buf) < n:
+        raise HILError(QERR_INVALID_ARGUMENT, f"the buffer must be a float64 array of {n}")
 
 
 class HIL:
@@ -148,6 +157,13 @@ class HIL:
         _out_ints(buffer, num_channels)
         counts = self._call("read_encoder", channels=ch)["counts"]
         for i, v in enumerate(counts):
+            buffer[i] = v
+
+    def read_analog(self, channels: Any, num_channels: int, buffer: Any) -> None:
+        ch = self._channels(channels, num_channels, self._ao, QERR_INVALID_ANALOG_INPUT_CHANNEL)
+        _out_doubles(buffer, num_channels)
+        volts = self._call("read_analog", channels=ch)["volts"]
+        for i, v in enumerate(volts):
             buffer[i] = v
 
     def write_analog(self, channels: Any, num_channels: int, buffer: Any) -> None:

@@ -1,0 +1,7 @@
+# A Quanser board with a voltage monitor wired (docs/hardware.md): the amplifier outputs
+# through 5:1 dividers into analog inputs 0 and 1. Tolerant freshness (VM stalls): the
+# actuator check, not the timing, is under test.
+quanser:
+  monitor: {channels: [0, 1], gain: 0.2}
+service:
+  stale_limit_s: 0.2
