@@ -173,6 +173,17 @@ def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
     assert_board_left_safe(board)
 
 
+def test_a_monitor_on_a_channel_the_board_lacks_is_one_line_and_flies_nothing(board, tmp_path):
+    cfg = tmp_path / "bad_monitor.yaml"
+    cfg.write_text("quanser: {monitor: {channels: [0, 5], gain: 0.2}}\n")
+    proc = heli_hil(board, "--controller", "ipd", "--duration", "5", "--config", str(cfg))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0, (out, err)
+    assert "voltage monitor" in out + err and "channel 5 does not exist" in out + err
+    st = assert_board_left_safe(board)
+    assert st["samples_served"] == 0  # never flew
+
+
 def test_a_moving_arm_is_not_armed(board):
     """Encoders are zeroed at the rest pose: a pitch that moves is refused, nothing armed."""
     drift = {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 200.0}

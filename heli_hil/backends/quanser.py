@@ -114,6 +114,8 @@ class QuanserBackend(Backend):
                 notes.append("cleared the board's latched watchdog (--clear-watchdog)")
             self._touched = True
             self._write_board((0.0, 0.0))
+            if self._monitor is not None:
+                self._check_monitor()
             self._check_rest()
             card.set_encoder_counts(self._enc, 2, array.array("i", [0, 0]))
             try:
@@ -137,6 +139,17 @@ class QuanserBackend(Backend):
             raise self._err("cannot arm", exc) from None
         self._armed = True
         return notes
+
+    def _check_monitor(self) -> None:
+        """BackendRefused unless the voltage monitor reads 0 V with 0 V written (its
+        channels or gain are wrong otherwise, and every cycle would fault)."""
+        self._read_monitor()
+        read = self._report.motor_volts
+        if max(map(abs, read)) > 0.25:
+            raise BackendRefused(
+                f"{self.name}: the voltage monitor reads {read[0]:.2f} V / {read[1]:.2f} V "
+                "with 0 V written: check quanser.monitor (channels, gain) against the wiring"
+            )
 
     def _check_rest(self) -> None:
         """BackendRefused unless the pitch lies still on its stop for
