@@ -167,19 +167,27 @@ class Client:
         """Send `req`, again every `retry_s` as the service does, until a status frame
         satisfies pred; returns that status. A frame can be lost on a UDP bus (a full
         receive queue drops it), so a request is not taken as delivered."""
+        return self._sending_until(lambda: self.request(req), retry_s, pred, timeout,
+                                   f"no status answered {req.name}")  # fmt: skip
+
+    def _sending_until(
+        self, send: Any, every: float, pred: Any, timeout: float, failure: str
+    ) -> dict[str, Any]:
+        """Call send() every `every` s until a status frame satisfies pred; returns it."""
         deadline = time.monotonic() + timeout
+        next_tx = time.monotonic()
         st: dict[str, Any] | None = None
         while time.monotonic() < deadline:
-            self.request(req)
-            wait_until = min(deadline, time.monotonic() + retry_s)
-            while (left := wait_until - time.monotonic()) > 0:
-                msg = self.bus.recv(timeout=left)
-                if msg is None or msg.is_error_frame or msg.arbitration_id != P.STATUS:
-                    continue
-                st = P.decode(msg, P.DEVICE_TX)
-                if pred(st):
-                    return st
-        raise TimeoutError(f"no status answered {req.name} (last status: {st})")
+            if time.monotonic() >= next_tx:
+                send()
+                next_tx += every
+            msg = self.bus.recv(timeout=max(0.0, min(next_tx, deadline) - time.monotonic()))
+            if msg is None or msg.is_error_frame or msg.arbitration_id != P.STATUS:
+                continue
+            st = P.decode(msg, P.DEVICE_TX)
+            if pred(st):
+                return st
+        raise TimeoutError(f"{failure} (last status: {st})")
 
     def open_session(self, timeout: float = 10.0) -> dict[str, Any]:
         """OPEN this client's session; returns the status that confirms it."""
@@ -234,20 +242,8 @@ class Client:
     ) -> dict[str, Any]:
         """Command `board` every `period` s, as a service does, until a status frame
         satisfies pred; returns that status."""
-        deadline = time.monotonic() + timeout
-        next_tx = time.monotonic()
-        st: dict[str, Any] | None = None
-        while time.monotonic() < deadline:
-            if time.monotonic() >= next_tx:
-                self.command(*board)
-                next_tx += period
-            msg = self.bus.recv(timeout=max(0.0, next_tx - time.monotonic()))
-            if msg is None or msg.is_error_frame or msg.arbitration_id != P.STATUS:
-                continue
-            st = P.decode(msg, P.DEVICE_TX)
-            if pred(st):
-                return st
-        raise TimeoutError(f"no status frame matched while commanding (last status: {st})")
+        return self._sending_until(lambda: self.command(*board), period, pred, timeout,
+                                   "no status frame matched while commanding")  # fmt: skip
 
     def drain(self) -> None:
         while self.bus.recv(timeout=0.0) is not None:

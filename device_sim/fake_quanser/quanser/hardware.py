@@ -73,14 +73,6 @@ def _out_ints(buf: Any, n: int) -> None:
         raise HILError(QERR_INVALID_ARGUMENT, f"the buffer must be an int32 array of {n}")
 
 
-def _out_doubles(buf: Any, n: int) -> None:
-    ok = (isinstance(buf, array.array) and buf.typecode == "d") or (
-        isinstance(buf, np.ndarray) and buf.dtype == np.float64
-    )
-    if not ok or len(buf) < n:
-        raise HILError(QERR_INVALID_ARGUMENT, f"the buffer must be a float64 array of {n}")
-
-
 class HIL:
     INFINITE = -1
 
@@ -161,7 +153,7 @@ class HIL:
 
     def read_analog(self, channels: Any, num_channels: int, buffer: Any) -> None:
         ch = self._channels(channels, num_channels, self._ao, QERR_INVALID_ANALOG_INPUT_CHANNEL)
-        _out_doubles(buffer, num_channels)
+        _doubles(buffer, num_channels, "buffer")  # a float64 array long enough to fill
         volts = self._call("read_analog", channels=ch)["volts"]
         for i, v in enumerate(volts):
             buffer[i] = v
