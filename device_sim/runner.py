@@ -70,6 +70,11 @@ class SendDelay:
         return self._lat + float(j)
 
 
+# how long a control request waits for the device loop to answer: 5 s, or longer where
+# HELI_READY_TIMEOUT_S says the machine is slow (the emulated kernel-CAN guest sets 600)
+ANSWER_TIMEOUT_S = max(5.0, float(os.environ.get("HELI_READY_TIMEOUT_S", "5")))
+
+
 class ControlServer:
     """JSON-lines requests on a Unix socket, answered by the device loop's thread."""
 
@@ -106,7 +111,7 @@ class ControlServer:
                 reply: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
                 self.requests.put((req, reply))
                 try:
-                    answer = reply.get(timeout=5.0)
+                    answer = reply.get(timeout=ANSWER_TIMEOUT_S)
                 except queue.Empty:
                     answer = {"ok": False, "error": "device did not answer"}
                 with contextlib.suppress(OSError):

@@ -63,14 +63,31 @@ NOISE_SAMPLES = 400  # the latest samples (2 s at 5 ms) a channel's repeat chanc
 NOISE_REVERSALS = 0.4  # share of its latest changes that reversed: a channel's changes are noise
 
 
+class _Window:
+    """The latest `size` yes/no outcomes and how many were yes, kept as they come."""
+
+    def __init__(self, size: int):
+        self._items: deque[bool] = deque(maxlen=size)
+        self.yes = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def push(self, outcome: bool) -> None:
+        if len(self._items) == self._items.maxlen:
+            self.yes -= self._items[0]
+        self._items.append(outcome)
+        self.yes += outcome
+
+
 @dataclass
 class _Axis:
     last_y: float | None = None
     last_t: float = 0.0  # time of the latest new sample
     same_since: float = 0.0  # time the reading became constant
     volts: tuple[float, float] = (math.inf, -math.inf)  # range of own volts since then
-    repeats: deque[bool] = field(default_factory=lambda: deque(maxlen=NOISE_SAMPLES))
-    reversals: deque[bool] = field(default_factory=lambda: deque(maxlen=NOISE_SAMPLES))
+    repeats: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))  # per sample
+    reversals: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))  # per change
     rising: bool = True  # the direction of the latest change
     log_p: float = 0.0  # log of the repeat chance when the reading became constant
     run: int = 0  # repeats since
@@ -85,9 +102,9 @@ def _log_repeat_chance(ax: _Axis) -> float:
     (Laplace's rule); 0 (certainty) until the window is full, or where the channel's
     changes are not noise."""
     repeats, rev = ax.repeats, ax.reversals
-    if len(repeats) < NOISE_SAMPLES or len(rev) < 50 or sum(rev) < NOISE_REVERSALS * len(rev):
+    if len(repeats) < NOISE_SAMPLES or len(rev) < 50 or rev.yes < NOISE_REVERSALS * len(rev):
         return 0.0
-    return math.log((sum(repeats) + 1) / (len(repeats) + 2))
+    return math.log((repeats.yes + 1) / (len(repeats) + 2))
 
 
 class _Residual:
@@ -105,6 +122,7 @@ class _Residual:
         self.fast: list[float] | None = None  # the means of r (pitch, yaw), rad/s^2
         self.slow = [0.0, 0.0]
         self.since: list[float | None] = [None, None]  # when a departure began
+        self.off_since: float | None = None  # when the pitch last left the stops' margin
 
     def update(self, y: tuple[float, float], u: tuple[float, float]) -> list[float]:
         """One sample; returns |fast - slow| per axis (rad/s^2)."""
@@ -144,7 +162,6 @@ class HealthMonitor:
         self._still = cfg.si("still_deg")
         self._rest_margin = r = cfg.si("rest_margin_deg")
         self._off_stops = (pitch_stops[0] + r, pitch_stops[1] - r)
-        self._off_since: float | None = None  # when the pitch last left the stops' margin
         self._log_chance = math.log(cfg.frozen_chance) if cfg.frozen_chance > 0 else -math.inf
         self._pitch = rest_pitch  # the newest pitch reading
         e = self._margin = cfg.si("envelope_margin_deg")
@@ -203,12 +220,12 @@ class HealthMonitor:
         gaps = res.update(y, u)
         lo, hi = self._off_stops
         if not lo <= y[0] <= hi:
-            self._off_since = None
-        elif self._off_since is None:
-            self._off_since = t
-        if self._off_since is None or t - self._off_since < c.residual_slow_s:
-            res.slow = list(res.fast or res.slow)
-            res.since = [None, None]
+            res.off_since = None
+        elif res.off_since is None:
+            res.off_since = t
+        if res.off_since is None or t - res.off_since < c.residual_slow_s:
+            res.slow[:] = res.fast or res.slow
+            res.since[:] = [None, None]
             return
         for i, name in enumerate(AXES):
             if gaps[i] <= c.residual_limit[i]:
@@ -254,7 +271,7 @@ class HealthMonitor:
         if changed:
             if ax.last_y is not None:
                 rising = y > ax.last_y
-                ax.reversals.append(rising != ax.rising)
+                ax.reversals.push(rising != ax.rising)
                 ax.rising = rising
             ax.same_since = t
             ax.volts = (math.inf, -math.inf)
@@ -265,7 +282,7 @@ class HealthMonitor:
         if abs(self._pitch - self._rest) < self._rest_margin:
             ax.run = 0  # on the rest stop a constant reading is right: no run counts
         elif c.frozen:
-            ax.repeats.append(not changed)
+            ax.repeats.push(not changed)
             lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
             ax.volts = (lo, hi)
             span = t - ax.same_since
