@@ -5,9 +5,15 @@ service as a process."""
 import subprocess
 import sys
 import time
+from pathlib import Path
 
+import numpy as np
+
+from heli_hil.config import load_config
+from heli_hil.metrics import j_iae
 from heli_hil.tools.devclient import Client, DeviceProcess, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import network_namespace
+from heli_hil.tools.simulate import simulate
 
 __all__ = [
     "WAIT_S",
@@ -15,6 +21,7 @@ __all__ = [
     "DeviceProcess",
     "fresh_bus_spec",
     "hil",
+    "jiae_against_offline",
     "network_namespace",
     "wait_until",
 ]
@@ -40,3 +47,21 @@ def wait_until(pred, what: str, timeout: float = WAIT_S):
             return value
         time.sleep(0.02)
     raise TimeoutError(what)
+
+
+def jiae_against_offline(
+    log: Path, controller: str, reference: str, scenario: str
+) -> tuple[float, float, int]:
+    """J_IAE of a flight's CSV log, J_IAE of the offline simulation of the same cycles,
+    and how many cycles the flight missed. A cycle missing from the log's k column (the
+    loop overran on this VM) holds its volts offline too, so the comparison is of the
+    chain (transport, backend, service, controller), not of the machine's timing."""
+    t = np.genfromtxt(log, delimiter=",", names=True)
+    k = t["k"].astype(int)
+    skipped = set(range(int(k[-1]) + 1)) - set(k.tolist())
+    run = simulate(load_config(), controller, reference, scenario,
+                   duration=float(t["t"][-1]), skipped=skipped)  # fmt: skip
+    d = run.data
+    j_sim = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    j_hil = j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
+    return j_hil, j_sim, len(skipped)

@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 
 from heli_hil.config import load_config
-from heli_hil.metrics import j_iae
 from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
-from heli_hil.tools.simulate import simulate
-from tests.harness import wait_until
+from tests.harness import jiae_against_offline, wait_until
 from tests.rigs import fresh_board_spec
 
 TOLERANT = Path(__file__).parent / "data" / "tolerant.yaml"
@@ -68,8 +66,10 @@ def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
 @pytest.mark.device_args("--scenario", "uncertain")
 def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_path):
     """The issue's bar: ipd_mfdc on the circle for 80 s, paced by the fake board's clock,
-    J_IAE within 20 % of the offline simulation; the board left at 0 V, its task deleted,
-    watchdog stopped and card closed. (Tolerant limits: this VM stalls up to 150 ms.)"""
+    J_IAE within 20 % of the offline simulation of the same cycles (a cycle this VM
+    made the loop miss holds its volts offline too); the board left at 0 V, its task
+    deleted, watchdog stopped and card closed. (Tolerant limits: this VM stalls up to
+    260 ms.)"""
     log = tmp_path / "run.csv"
     proc = heli_hil(board, "--controller", "ipd_mfdc", "--reference", "circle",
                     "--duration", "80", "--config", str(TOLERANT), "--log", str(log))  # fmt: skip
@@ -80,11 +80,8 @@ def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_pat
     cycles = len(t["t"])
     assert st["samples_served"] >= cycles  # every cycle ran on a sample of the board's clock
     assert np.all(np.diff(t["t"]) > 0) and abs(t["t"][-1] - 80.0) < 0.01
-    j_hil = j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
-    run = simulate(load_config(), "ipd_mfdc", "circle", "uncertain", duration=80.0)
-    d = run.data
-    j_sim = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
-    assert abs(j_hil - j_sim) <= 0.2 * j_sim, (j_hil, j_sim)
+    j_hil, j_sim, missed = jiae_against_offline(log, "ipd_mfdc", "circle", "uncertain")
+    assert abs(j_hil - j_sim) <= 0.2 * j_sim, (j_hil, j_sim, f"{missed} cycles missed")
 
 
 def wait_flying(board: FakeBoardProcess, proc: subprocess.Popen) -> None:

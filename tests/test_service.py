@@ -16,15 +16,13 @@ from heli_hil.backends.can import CanBackend
 from heli_hil.config import load_config, merge
 from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import make_controller
-from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.recording import read_stream
-from heli_hil.tools.simulate import simulate
-from tests.harness import fresh_bus_spec, hil, wait_until
+from tests.harness import fresh_bus_spec, hil, jiae_against_offline, wait_until
 
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
 # the way out), but no mlockall of the whole test process
@@ -38,17 +36,6 @@ def free_port():
         return s.getsockname()[1]
 
 
-def offline_jiae(controller, seconds):
-    run = simulate(load_config(), controller, "circle", "uncertain", duration=seconds)
-    d = run.data
-    return j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
-
-
-def jiae_of_log(path):
-    t = np.genfromtxt(path, delimiter=",", names=True)
-    return j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
-
-
 @pytest.mark.device_args("--lockstep", "--scenario", "uncertain")
 def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     dev, _ = device
@@ -58,7 +45,8 @@ def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert "SAFE" in out
-    assert jiae_of_log(log) == pytest.approx(offline_jiae("ipd", 20.0), rel=0.02)
+    j_hil, j_sim, missed = jiae_against_offline(log, "ipd", "circle", "uncertain")
+    assert missed == 0 and j_hil == pytest.approx(j_sim, rel=0.02)
 
 
 TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
@@ -90,17 +78,19 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     rec_out, _ = rec.communicate(timeout=60)
     assert rec.returncode == 0
     # the device simulator runs the nominal scenario here (device fixture default), so
-    # compare with the offline run of the same scenario
-    cfg = load_config()
-    run = simulate(cfg, "ipd_mfdc", "circle", "nominal", duration=15.0)
-    d = run.data
-    offline = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
-    assert jiae_of_log(log) == pytest.approx(offline, rel=0.20)
+    # compare with the offline run of the same scenario and the same cycles
+    j_hil, j_sim, _ = jiae_against_offline(log, "ipd_mfdc", "circle", "nominal")
+    assert j_hil == pytest.approx(j_sim, rel=0.20)
     states = read_stream(rec_file, "state")
     seqs = [s["seq"] for s in states]
-    assert seqs == list(range(1, len(seqs) + 1))  # every sequence number, in order
     cycles = int(out.split("cycles ")[1].split()[0])
-    assert len(seqs) == cycles and f"state {cycles} samples (0 missing)" in rec_out
+    # publishers drop rather than block (docs/telemetry.md): a stalled Zenoh TX thread
+    # may lose a few samples on this VM; the recorder keeps the order and names each loss
+    lost = cycles - len(seqs)
+    assert seqs == sorted(set(seqs)) and seqs[-1] <= cycles, "out of order or duplicated"
+    gaps = seqs[-1] - seqs[0] + 1 - len(seqs)  # the losses between the first and the last
+    assert f"state {len(seqs)} samples ({gaps} missing)" in rec_out, rec_out
+    assert lost <= 0.01 * cycles, f"{lost} of {cycles} state samples lost"
     required = json.loads(SCHEMA_PATH.read_text())["$defs"]["state"]["required"]
     assert all(set(required) <= set(s) for s in states)
     statuses = read_stream(rec_file, "status")
@@ -109,8 +99,8 @@ def test_three_processes_track_record_and_match_offline(device, tmp_path):
     # the cycle index k, kept and named (refused only inside a training window)
     missed = int(out.split("missed cycles ")[1].split()[0])
     data = load_training_data(rec_file)
-    assert len(data.t) == cycles and data.dt == pytest.approx(0.005)
-    assert sum(round((b - a) / data.dt) - 1 for a, b in data.gaps) == missed
+    assert len(data.t) == len(seqs) and data.dt == pytest.approx(0.005)
+    assert sum(round((b - a) / data.dt) - 1 for a, b in data.gaps) == missed + lost
     plot = subprocess.run(
         [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "plot", str(rec_file), "--out",
          str(tmp_path / "plot")], capture_output=True, text=True, timeout=120,

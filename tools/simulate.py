@@ -3,7 +3,7 @@ one control period at a time, deterministic under a seed."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -66,6 +66,7 @@ def simulate(
     progress: Callable[[float], None] | None = None,
     supervise: bool = False,
     settle_s: float = 0.0,
+    skipped: Collection[int] = (),
 ) -> SimResult:
     """Run `controller` on `reference` in `scenario` from rest and return the series;
     both may be given by name or as ready objects. With `settle_s` the loop first holds
@@ -101,6 +102,9 @@ def simulate(
     for k in range(-n_settle, n + 1):
         t = k * dt
         df1, df2, n1, n2 = streams.next()
+        if k in skipped:  # a cycle the loop missed: the volts held, nothing recorded
+            plant.advance(u, dt, substeps, (df1, df2))
+            continue
         th, ps = plant.state[0], plant.state[1]
         # sensor noise acts before the counter: the encoder resolves the noisy angle
         y = rig.angles(*rig.counts(th + n1, ps + n2))
