@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -18,6 +19,8 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
 from heli_hil.tools.simulate import simulate
+
+TOLERANT = Path(__file__).parent / "data" / "tolerant.yaml"
 
 
 def fly(cfg, backend, controller, seconds, lockstep):
@@ -56,10 +59,12 @@ def test_an_amplifier_fault_is_detected_in_process():
 
 @pytest.mark.xdist_group("realtime")
 def test_heli_hil_backend_sim_flies_in_real_time_on_the_boards_clock():
+    """At the tolerant limits: the board's clock pacing the loop is under test, not its
+    50 ms watchdog against this VM's stalls (one expired it on a fresh-clone CI run)."""
     proc = subprocess.run(
         [sys.executable, "-m", "heli_hil", "--backend", "sim", "--controller", "ipd",
-         "--duration", "3", "--no-telemetry"],
+         "--duration", "3", "--no-telemetry", "--config", str(TOLERANT)],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "SAFE" in proc.stdout and "cycles" in proc.stdout
