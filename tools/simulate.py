@@ -73,7 +73,9 @@ def simulate(
     the reference's start point that long, unrecorded (t < 0), so the recorded run
     starts on the reference. With `supervise` the service's health checks
     (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
-    device's 10 Hz, and a trip raises HealthFault."""
+    device's 10 Hz, and a trip raises HealthFault. The cycles k in `skipped` do not
+    run: their volts are held and nothing is recorded, as when a real-time loop misses
+    cycles (compare a HIL log with the cycles its k column lacks)."""
     ctrl = (
         make_controller(canonical_name(controller), cfg)
         if isinstance(controller, str)
