@@ -79,3 +79,19 @@ def test_uncertainty_hurts_model_based_more_than_model_free(cfg):
         return unc / nom
 
     assert loss("ipd") < loss("lqr") and loss("ipd") < loss("oflc")
+
+
+def test_skipped_cycles_hold_their_volts_and_are_not_recorded(cfg):
+    """`skipped` replays a real-time loop's missed cycles offline: no step, no row, the
+    last volts held over the gap (what the rig did while the loop was late)."""
+    fly = {"duration": 2.0, "settle_s": 10.0}  # off the stop: the held volts move the arm
+    full = simulate(cfg, "ipd", "circle", "uncertain", **fly)
+    gap = range(200, 220)  # 100 ms missed at t = 1 s
+    run = simulate(cfg, "ipd", "circle", "uncertain", **fly, skipped=gap)
+    k = np.rint(run.t / cfg.run.period_s).astype(int)
+    assert len(run.t) == len(full.t) - len(gap) and not set(gap) & set(k.tolist())
+    before = {n: run.data[n][k < 200] for n in ("theta_meas", "u_theta")}
+    assert all(np.array_equal(v, full.data[n][: len(v)]) for n, v in before.items())
+    # the arm flew on under the held volts: the first sample after the gap differs
+    after = int(np.searchsorted(k, 220))
+    assert run.data["theta"][after] != full.data["theta"][220]
