@@ -142,6 +142,7 @@ device:                  # heli-devsim: the rig on the bus (docs/protocol.md, do
   session_lease_s: 1.5          # a session silent this long may be replaced by a new OPEN
   device_id: null               # 1-65535 in STATUS and HEARTBEAT; null: random per start
   max_substep_s: 0.001          # physics step bound when integrating real held intervals
+  encoder_index_deg: [-20.0, -10.0]  # where each encoder's index pulse fires, once a revolution (HELI_ENC latches the count there)
   timing:
     latency_s: 0.0              # sample-to-send delay added on top of the OS
     jitter: none                # none | normal | uniform | exponential
@@ -187,6 +188,8 @@ supervision:             # health checks below every controller (docs/faults.md)
   saturated_still: true
   saturated_s: 0.5       # at the clamp this long (healthy flights: 35 ms at most) ...
   still_deg: 2.0         # ... having moved less than this the way it is pushed (noise at a stop: 0.6 deg)
+  index: true            # where the rig latches its encoders' index pulses: each pulse of a run must read where the first did ...
+  index_tolerance_deg: 0.5    # ... within this (a healthy latch is exact to a count: 0.09 deg pitch, 0.04 deg yaw)
   residual: false        # the plant-level residual of eq. (10) less eq. (2)'s nominal model (docs/faults.md) ...
   residual_limit: [10.0, 6.0]   # ... a step of its fast mean from its slow one this big, rad/s^2 (pitch, yaw) ...
   residual_fast_s: 0.05  # ... the fast mean's time constant

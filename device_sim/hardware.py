@@ -35,6 +35,7 @@ class Hardware:
         self._dist = (0.0, 0.0)
         self._next_dist_t = 0.0
         self._history: deque[tuple[float, int, int]] = deque()
+        self.index = EncoderIndex(cfg)
 
     def motor_volts(self, board: tuple[float, float]) -> tuple[float, float]:
         """What the amplifiers drive for board volts (gain, saturation)."""
@@ -70,12 +71,13 @@ class Hardware:
         if now >= self._next_dist_t - 1e-12:  # Delta f is held for one control period
             self._dist = (df1, df2)
             self._next_dist_t += self.period
-        pc, yc = self._raw(n1, n2)
-        pc, yc = pc - self.zero[0], yc - self.zero[1]
+        raw = self._raw(n1, n2)
+        pc, yc = raw[0] - self.zero[0], raw[1] - self.zero[1]
         self._remember(now, pc, yc)
         f = self.faults
         pc = f.encoder("pitch", pc, now, lambda t: self._recall(t)[0])
         yc = f.encoder("yaw", yc, now, lambda t: self._recall(t)[1])
+        self.index.update(raw, (pc, yc))
         return pc, yc
 
     def _remember(self, now: float, pc: int, yc: int) -> None:
@@ -89,3 +91,32 @@ class Hardware:
         i = bisect.bisect_right([e[0] for e in h], t + 1e-9) - 1  # t lands on a sample
         e = h[max(i, 0)]
         return e[1], e[2]
+
+
+class EncoderIndex:
+    """Each encoder's index pulse: once a revolution, where the shaft passes
+    `device.encoder_index_deg`, the counter's reading is latched (as a quadrature
+    decoder's index latch does) and an event count moves on. A healthy counter latches
+    the same count at every pass; one that drifted, slipped or froze does not."""
+
+    def __init__(self, cfg: Config):
+        rig = cfg.rig.io()
+        self.raw = rig.counts(*cfg.device.si("encoder_index_deg"))
+        self.cpr = (rig.pitch_encoder.counts_per_rev, rig.yaw_encoder.counts_per_rev)
+        self.events = [0, 0]  # 1-255 cycling; 0: no pulse yet
+        self.latched = [0, 0]
+        self._phase: list[int | None] = [None, None]
+
+    def update(self, raw: tuple[int, int], reported: tuple[int, int]) -> None:
+        """After a sample: `raw` what the shaft's position is in counts, `reported`
+        what the counter reads."""
+        for i in (0, 1):
+            phase, prev = raw[i] - self.raw[i], self._phase[i]
+            self._phase[i] = phase
+            if prev is None:
+                continue
+            b_prev, b_now = prev // self.cpr[i], phase // self.cpr[i]
+            if b_prev != b_now:  # passed the index (phase a multiple of the revolution)
+                edge = max(b_prev, b_now) * self.cpr[i]
+                self.latched[i] = reported[i] - (phase - edge)  # the reading at the edge
+                self.events[i] = self.events[i] % 255 + 1

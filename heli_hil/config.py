@@ -344,6 +344,7 @@ class DeviceConfig(_Strict):
     session_lease_s: Pos
     device_id: Annotated[int, Field(ge=1, le=65535)] | None
     max_substep_s: Pos
+    encoder_index_deg: Pair
     timing: TimingConfig
     faults: list[dict[str, Any]]
     realtime: RealtimeConfig
@@ -408,6 +409,8 @@ class SupervisionConfig(_Strict):
     saturated_still: bool
     saturated_s: Pos
     still_deg: Pos
+    index: bool
+    index_tolerance_deg: Pos
     residual: bool
     residual_limit: PosPair
     residual_fast_s: Pos

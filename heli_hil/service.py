@@ -224,7 +224,7 @@ class Service:
                     sample = backend.read_sample()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
-                health.check(t, sample.angles, u, backend.status(), new=new)
+                health.check(t, sample.angles, u, backend.status(), new=new, index=sample.index)
                 r = ref.sample(t)
                 u_cmd = ctrl.step(t, sample.angles, r, u)
                 u = guard.command(u_cmd)

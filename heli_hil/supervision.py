@@ -18,6 +18,11 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   in three; a quantised moving arm hardly ever), otherwise it is left to the volts.
 - `actuator`: the volts the rig reports applying against what was commanded by the
   command that report reflects, on every report.
+- `index`: where the rig latches its encoders' index pulses (the CAN device does), the
+  shaft passes the same angle once a revolution, so every pulse of a run must read
+  (modulo a revolution) what the first pulse of the run read, within
+  `index_tolerance_deg`: a counter that drifted, slipped or froze does not. It needs
+  the flight to pass the index; it is the one check that sees a slow encoder drift.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
   `still_deg` in the direction it is pushed (stalled, or moving against full voltage).
 - `residual` (off unless asked for): the plant-level residual. The iPD's estimate of
@@ -41,7 +46,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from heli_hil.backends.base import BackendStatus
+from heli_hil.backends.base import BackendStatus, IndexLatch
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.controllers.filters import DerivativeFilter
 from heli_hil.model import HeliParams, drift, input_gains
@@ -169,6 +174,9 @@ class HealthMonitor:
         self._lifted = False
         self._axes = (_Axis(), _Axis())
         self._report_serial = -1
+        self._index_seen: list[int | None] = [None, None]  # pulse count last seen
+        self._index_first: list[float | None] = [None, None]  # the run's first latch
+        self._index_tolerance = cfg.si("index_tolerance_deg")
 
     @classmethod
     def from_config(cls, cfg: Config) -> HealthMonitor:
@@ -185,10 +193,12 @@ class HealthMonitor:
         u: tuple[float, float],
         report: BackendStatus,
         new: bool = True,
+        index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
     ) -> None:
         """One cycle at time t (s): measured y (rad), the volts u in force while it was
-        taken, and the rig's newest self-report. A held sample (`new` false: the rig sent
-        nothing since) says nothing about the sensors, so their checks skip it."""
+        taken, the rig's newest self-report, and the sample's index latches. A held
+        sample (`new` false: the rig sent nothing since) says nothing about the sensors,
+        so their checks skip it."""
         if report.watchdog_expired or not report.enabled:
             what = "watchdog expired" if report.watchdog_expired else "amplifiers disabled"
             raise HealthFault("device", f"{what} under the loop", {})
@@ -204,6 +214,8 @@ class HealthMonitor:
         for i, ax in enumerate(self._axes):
             if new:
                 self._sensor(i, ax, t, y[i], u[i])
+        if c.index and new:
+            self._index(index)
         if self._residual is not None and new:
             self._plant(self._residual, t, y, u)
         if c.actuator and report.serial != self._report_serial:
@@ -236,6 +248,27 @@ class HealthMonitor:
                 raise HealthFault(
                     "residual", f"{name}'s unexplained acceleration stepped by {gaps[i]:.1f} "
                     f"rad/s^2 for {t - start:.2f} s", {f"{name}_residual_step": gaps[i]},
+                )  # fmt: skip
+
+    def _index(self, index: tuple[IndexLatch | None, IndexLatch | None]) -> None:
+        """The `index` check: a pulse before this run's first sample (another session,
+        another zero) is no reference; the run's first pulse is, and each later one must
+        read the same angle modulo a revolution."""
+        for i, latch in enumerate(index):
+            events, angle = latch if latch is not None else (0, 0.0)
+            seen, self._index_seen[i] = self._index_seen[i], events
+            if seen is None or events == seen:
+                continue
+            first = self._index_first[i]
+            if first is None:
+                self._index_first[i] = angle
+                continue
+            off = math.remainder(angle - first, 2.0 * math.pi)
+            if abs(off) > self._index_tolerance:
+                deg = rad2deg(off)
+                raise HealthFault(
+                    "index", f"{AXES[i]} reads its index pulse {deg:+.2f} deg from where "
+                    "it read it first this run", {f"{AXES[i]}_index_off_deg": deg},
                 )  # fmt: skip
 
     def _in_envelope(self, pitch: float, u: tuple[float, float]) -> None:

@@ -21,11 +21,12 @@ def test_command_round_trip_and_strict_range():
         P.encode(P.CMD, {**v, "session": 0})
 
 
-def test_encoder_frame_is_fd_with_32_bit_counts():
+def test_encoder_frame_is_fd_with_32_bit_counts_and_index_latches():
     v = {"pitch_counts": -(2**31), "yaw_counts": 2**31 - 1, "sample_counter": 2**32 - 1,
-         "device_time_us": 5}  # fmt: skip
+         "device_time_us": 5, "pitch_index_counts": 4095, "yaw_index_counts": 0,
+         "pitch_index_events": 255, "yaw_index_events": 1}  # fmt: skip
     msg = P.encode(P.ENC, v)
-    assert msg.is_fd and len(msg.data) == 16
+    assert msg.is_fd and len(msg.data) == 24
     assert P.decode(msg, P.DEVICE_TX) == v
 
 

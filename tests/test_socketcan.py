@@ -81,7 +81,9 @@ def test_kernel_receive_timestamps_and_the_protocol_filters():
     try:
         assert service._is_filtered  # python-can left the filtering to the kernel
         sender.send(can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False))
-        signals = {"pitch_counts": 1, "yaw_counts": 2, "sample_counter": 3, "device_time_us": 4}
+        signals = {"pitch_counts": 1, "yaw_counts": 2, "sample_counter": 3, "device_time_us": 4,
+                   "pitch_index_counts": 0, "yaw_index_counts": 0, "pitch_index_events": 0,
+                   "yaw_index_events": 0}  # fmt: skip
         enc = P.encode(P.ENC, signals)
         sent = time.time()
         sender.send(enc)

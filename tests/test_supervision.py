@@ -16,8 +16,8 @@ from tests.harness import hil
 DT = 0.005
 
 
-def monitor():
-    return HealthMonitor.from_config(load_config())
+def monitor(**supervision):
+    return HealthMonitor.from_config(load_config(overrides={"supervision": supervision}))
 
 
 def fly(m, ys, us, report=None):
@@ -174,6 +174,49 @@ def test_no_false_alarm_in_a_healthy_80_s_flight(controller, reference, scenario
     assert len(run.t) == 16001
 
 
+def index_pass(m, index, y=(0.0, 0.0)):
+    m.check(0.0, y, (0.0, 0.0), BackendStatus(enabled=True), index=index)
+
+
+def test_every_index_pulse_of_a_run_reads_where_its_first_did():
+    m = monitor()
+    index_pass(m, ((9, 0.3), None))  # a latch from before this run: no reference
+    index_pass(m, ((10, 1.0), (1, -0.2)))  # the run's first pulses: the references
+    index_pass(m, ((11, 1.0 + 2 * math.pi), (2, -0.2 + math.radians(0.4))))  # a turn on
+    with pytest.raises(HealthFault, match=r"index: yaw reads its index pulse \+0\.60 deg") as e:
+        index_pass(m, ((11, 1.0), (3, -0.2 + math.radians(0.6))))
+    assert e.value.figures["yaw_index_off_deg"] == pytest.approx(0.6)
+    off = monitor(index=False)
+    for n, a in enumerate((0.0, 0.0, 1.0)):
+        index_pass(off, ((n + 1, a), None))  # the check off: nothing trips
+
+
+def test_the_simulated_encoders_latch_their_index_pulse_as_a_decoder_does():
+    """Each pass of `device.encoder_index_deg`, either way, latches the same reading on a
+    healthy counter (exactly: the count at the edge); a drifting counter latches another."""
+    from heli_hil.device_sim.faults import parse_fault
+    from heli_hil.device_sim.hardware import Hardware
+
+    hw = Hardware(load_config(), scenario="uncertain")
+    hw.zero_encoders()
+    idx = hw.index
+    latches = []
+    for k in range(3000):  # yaw swept 0 -> -40 -> 0 deg and back, noise included
+        psi = math.radians(-20.0 - 20.0 * math.cos(2 * math.pi * k / 1500))
+        hw.plant.state = (hw.plant.state[0], psi, 0.0, 0.0)
+        hw.counts(k * 0.001)
+        if idx.events[1] and (not latches or latches[-1][0] != idx.events[1]):
+            latches.append((idx.events[1], idx.latched[1]))
+    assert len(latches) >= 4 and len({c for _, c in latches}) == 1, latches
+    hw.faults.add(parse_fault({"target": "encoder.yaw", "kind": "drift"}), 3.0)
+    events = idx.events[1]
+    for k in range(3000, 4500):
+        psi = math.radians(-20.0 - 20.0 * math.cos(2 * math.pi * k / 1500))
+        hw.plant.state = (hw.plant.state[0], psi, 0.0, 0.0)
+        hw.counts(k * 0.001)
+    assert idx.events[1] != events and idx.latched[1] != latches[0][1]
+
+
 @pytest.mark.xdist_group("realtime")
 @pytest.mark.parametrize(
     ("fault", "check"),
@@ -181,8 +224,9 @@ def test_no_false_alarm_in_a_healthy_80_s_flight(controller, reference, scenario
         ({"target": "encoder.pitch", "kind": "off"}, "jump"),
         ({"target": "encoder.pitch", "kind": "stuck"}, "frozen"),
         ({"target": "amplifier.yaw", "kind": "dead"}, "actuator"),
+        ({"target": "encoder.yaw", "kind": "drift"}, "index"),  # the next index pass, ~5.2 s
     ],
-    ids=["pitch-off", "pitch-stuck", "yaw-amplifier-dead"],
+    ids=["pitch-off", "pitch-stuck", "yaw-amplifier-dead", "yaw-drift"],
 )
 def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fault, check):
     from tests.harness import DeviceProcess, fresh_bus_spec

@@ -22,14 +22,19 @@ class BackendRefused(BackendError):
     period, rates): refused before anything is armed."""
 
 
+IndexLatch = tuple[int, float]  # (pulses seen, cycling 1-255; the angle latched, rad)
+
+
 @dataclass(frozen=True, slots=True)
 class Sample:
     """The newest encoder sample: angles in rad, its counter, and its age in s (from
-    when the rig took it, on the host clock)."""
+    when the rig took it, on the host clock); per encoder its index latch where the rig
+    reports one (None: no index channel, or no pulse yet)."""
 
     angles: tuple[float, float]
     counter: int
     age_s: float
+    index: tuple[IndexLatch | None, IndexLatch | None] = (None, None)
 
 
 @dataclass

@@ -20,7 +20,14 @@ from typing import Any
 import can
 
 from heli_hil import protocol as P
-from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.base import (
+    Backend,
+    BackendError,
+    BackendRefused,
+    BackendStatus,
+    IndexLatch,
+    Sample,
+)
 from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
@@ -57,6 +64,7 @@ class CanBackend(Backend):
         self._seq = 0
         self._sent: deque[bytes] = deque(maxlen=SENT_KEPT)
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
+        self._index_raw = (0, 0, 0, 0)  # pulses and latched counts, pitch then yaw
         self._enc_t = 0.0  # host time the newest sample was taken (lockstep: arrived)
         self._clock = ClockMap()
         self._device_us = Unwrap(P.COUNTER_MODULO)
@@ -112,6 +120,10 @@ class CanBackend(Backend):
             ):
                 return  # a duplicate or a sample older than the newest: not newer news
             self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), counter)
+            self._index_raw = (
+                int(v["pitch_index_events"]), int(v["pitch_index_counts"]),
+                int(v["yaw_index_events"]), int(v["yaw_index_counts"]),
+            )  # fmt: skip
             self._enc_t = now if self.lockstep else taken
             return
         self._check_device(int(v["device_id"]))
@@ -341,7 +353,14 @@ class CanBackend(Backend):
         pc, yc, counter = self._enc
         self._consumed = counter
         age = max(0.0, time.monotonic() - self._enc_t)
-        return Sample(self.rig.angles(pc, yc), counter, age)
+        return Sample(self.rig.angles(pc, yc), counter, age, self._latches())
+
+    def _latches(self) -> tuple[IndexLatch | None, IndexLatch | None]:
+        """The newest sample's index latches as angles (None: no pulse seen yet)."""
+        pe, pc, ye, yc = self._index_raw
+        pitch = (pe, self.rig.pitch_encoder.angle(pc)) if pe else None
+        yaw = (ye, self.rig.yaw_encoder.angle(yc)) if ye else None
+        return pitch, yaw
 
     def write(self, motor_volts: tuple[float, float]) -> None:
         bp, by = self.rig.board_volts(motor_volts)
