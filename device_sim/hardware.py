@@ -14,6 +14,7 @@ from heli_hil.config import Config
 from heli_hil.device_sim.faults import FaultSet
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
+from heli_hil.rig import IndexLatch
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
 
@@ -100,7 +101,7 @@ class EncoderIndex:
     the same count at every pass; one that drifted, slipped or froze does not."""
 
     def __init__(self, cfg: Config):
-        rig = cfg.rig.io()
+        self.rig = rig = cfg.rig.io()
         self.raw = rig.counts(*cfg.device.si("encoder_index_deg"))
         self.cpr = (rig.pitch_encoder.counts_per_rev, rig.yaw_encoder.counts_per_rev)
         self.events = [0, 0]  # 1-255 cycling; 0: no pulse yet
@@ -120,3 +121,9 @@ class EncoderIndex:
                 edge = max(b_prev, b_now) * self.cpr[i]
                 self.latched[i] = reported[i] - (phase - edge)  # the reading at the edge
                 self.events[i] = self.events[i] % 255 + 1
+
+    def latches(self) -> tuple[IndexLatch | None, IndexLatch | None]:
+        """The latches as a backend reports them (counts modulo a revolution, as
+        HELI_ENC carries them), in rad."""
+        counts = (self.latched[0] % self.cpr[0], self.latched[1] % self.cpr[1])
+        return self.rig.index_latches((self.events[0], self.events[1]), counts)

@@ -8,6 +8,8 @@ and the service backends.
 import math
 from dataclasses import dataclass
 
+IndexLatch = tuple[int, float]  # an encoder's index latch: (pulses seen, 1-255 cycling; rad)
+
 
 @dataclass(frozen=True, slots=True)
 class EncoderSpec:
@@ -73,6 +75,18 @@ class RigIO:
             self.pitch_encoder.counts(theta - self.rest_pose[0]),
             self.yaw_encoder.counts(psi - self.rest_pose[1]),
         )
+
+    def index_latches(
+        self, events: tuple[int, int], counts: tuple[int, int]
+    ) -> tuple[IndexLatch | None, IndexLatch | None]:
+        """Each encoder's index latch as (pulses seen, the angle it latched, rad); None
+        for an encoder whose pulse count is 0 (no pulse yet)."""
+        encoders = (self.pitch_encoder, self.yaw_encoder)
+        p, y = (
+            (e, enc.angle(c)) if e else None
+            for e, c, enc in zip(events, counts, encoders, strict=True)
+        )
+        return p, y
 
     def angles(self, pitch_counts: int, yaw_counts: int) -> tuple[float, float]:
         """The angles (rad) that encoder readings stand for."""

@@ -46,10 +46,11 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from heli_hil.backends.base import BackendStatus, IndexLatch
+from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.controllers.filters import DerivativeFilter
 from heli_hil.model import HeliParams, drift, input_gains
+from heli_hil.rig import IndexLatch
 from heli_hil.safety import SafetyFault
 from heli_hil.units import rad2deg
 

@@ -14,6 +14,7 @@ from heli_hil.config import Config
 from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import canonical_name, make_controller
 from heli_hil.csvio import write_columns
+from heli_hil.device_sim.hardware import EncoderIndex
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.metrics import j_iae
@@ -73,9 +74,10 @@ def simulate(
     the reference's start point that long, unrecorded (t < 0), so the recorded run
     starts on the reference. With `supervise` the service's health checks
     (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
-    device's 10 Hz, and a trip raises HealthFault. The cycles k in `skipped` do not
-    run: their volts are held and nothing is recorded, as when a real-time loop misses
-    cycles (compare a HIL log with the cycles its k column lacks)."""
+    device's 10 Hz and its encoders' index latches, and a trip raises HealthFault.
+    The cycles k in `skipped` do not run: their volts are held and nothing is
+    recorded, as when a real-time loop misses cycles (compare a HIL log with the
+    cycles its k column lacks)."""
     ctrl = (
         make_controller(canonical_name(controller), cfg)
         if isinstance(controller, str)
@@ -99,6 +101,7 @@ def simulate(
     u = (0.0, 0.0)
     report_every = max(1, n // 100)
     health = HealthMonitor.from_config(cfg) if supervise else None
+    index = EncoderIndex(cfg)  # the simulated encoders' index pulses, for `index`
     status_every = max(1, round(0.1 / dt))
     report = BackendStatus()
     for k in range(-n_settle, n + 1):
@@ -109,11 +112,13 @@ def simulate(
             continue
         th, ps = plant.state[0], plant.state[1]
         # sensor noise acts before the counter: the encoder resolves the noisy angle
-        y = rig.angles(*rig.counts(th + n1, ps + n2))
+        counts = rig.counts(th + n1, ps + n2)
+        y = rig.angles(*counts)
         if health is not None:
             if k % status_every == 0:
                 report = BackendStatus(k, u, enabled=True, motor_volts=plant.saturate(u))
-            health.check(t, y, u, report)
+            index.update(counts, counts)  # the counters read zero at the rest pose
+            health.check(t, y, u, report, index=index.latches())
         r = ref.sample(t) if k >= 0 else hold
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)

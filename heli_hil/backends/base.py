@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from heli_hil.errors import HeliError
+from heli_hil.rig import IndexLatch
 
 
 class BackendError(HeliError, RuntimeError):
@@ -20,9 +21,6 @@ class BackendError(HeliError, RuntimeError):
 class BackendRefused(BackendError):
     """The rig does not match what this run was asked to do (a user mistake: mode,
     period, rates): refused before anything is armed."""
-
-
-IndexLatch = tuple[int, float]  # (pulses seen, cycling 1-255; the angle latched, rad)
 
 
 @dataclass(frozen=True, slots=True)

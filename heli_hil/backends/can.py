@@ -20,14 +20,7 @@ from typing import Any
 import can
 
 from heli_hil import protocol as P
-from heli_hil.backends.base import (
-    Backend,
-    BackendError,
-    BackendRefused,
-    BackendStatus,
-    IndexLatch,
-    Sample,
-)
+from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
 from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
@@ -353,14 +346,9 @@ class CanBackend(Backend):
         pc, yc, counter = self._enc
         self._consumed = counter
         age = max(0.0, time.monotonic() - self._enc_t)
-        return Sample(self.rig.angles(pc, yc), counter, age, self._latches())
-
-    def _latches(self) -> tuple[IndexLatch | None, IndexLatch | None]:
-        """The newest sample's index latches as angles (None: no pulse seen yet)."""
-        pe, pc, ye, yc = self._index_raw
-        pitch = (pe, self.rig.pitch_encoder.angle(pc)) if pe else None
-        yaw = (ye, self.rig.yaw_encoder.angle(yc)) if ye else None
-        return pitch, yaw
+        pe, pic, ye, yic = self._index_raw
+        index = self.rig.index_latches((pe, ye), (pic, yic))
+        return Sample(self.rig.angles(pc, yc), counter, age, index)
 
     def write(self, motor_volts: tuple[float, float]) -> None:
         bp, by = self.rig.board_volts(motor_volts)
