@@ -194,7 +194,7 @@ class Device:
         self.advance(now)
         pc, yc = self.hw.counts(now)
         self.sample_counter = (self.sample_counter + 1) % U32
-        index = self.hw.index
+        events, latched = self.hw.index.wire()
         return P.encode(
             P.ENC,
             {
@@ -202,10 +202,10 @@ class Device:
                 "yaw_counts": _i32(yc),
                 "sample_counter": self.sample_counter,
                 "device_time_us": round(now * 1e6) % U32,
-                "pitch_index_counts": index.latched[0] % index.cpr[0],
-                "yaw_index_counts": index.latched[1] % index.cpr[1],
-                "pitch_index_events": index.events[0],
-                "yaw_index_events": index.events[1],
+                "pitch_index_counts": latched[0],
+                "yaw_index_counts": latched[1],
+                "pitch_index_events": events[0],
+                "yaw_index_events": events[1],
             },
         )
 

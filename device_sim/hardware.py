@@ -122,8 +122,12 @@ class EncoderIndex:
                 self.latched[i] = reported[i] - (phase - edge)  # the reading at the edge
                 self.events[i] = self.events[i] % 255 + 1
 
-    def latches(self) -> tuple[IndexLatch | None, IndexLatch | None]:
-        """The latches as a backend reports them (counts modulo a revolution, as
-        HELI_ENC carries them), in rad."""
+    def wire(self) -> tuple[tuple[int, int], tuple[int, int]]:
+        """(pulses seen, latched counts modulo a revolution) per encoder, as HELI_ENC
+        carries them."""
         counts = (self.latched[0] % self.cpr[0], self.latched[1] % self.cpr[1])
-        return self.rig.index_latches((self.events[0], self.events[1]), counts)
+        return (self.events[0], self.events[1]), counts
+
+    def latches(self) -> tuple[IndexLatch | None, IndexLatch | None]:
+        """The latches as a backend reports them, in rad."""
+        return self.rig.index_latches(*self.wire())
