@@ -49,7 +49,7 @@ class _Strict(BaseModel):
         else:
             raise ValueError(f"{name} is not a field in degrees")
         if isinstance(value, tuple | list):
-            return tuple(convert(v) for v in value)
+            return tuple(None if v is None else convert(v) for v in value)
         return convert(value)
 
 
@@ -410,6 +410,7 @@ class SupervisionConfig(_Strict):
     saturated_s: Pos
     still_deg: Pos
     index: bool
+    index_deg: tuple[float | None, float | None]
     index_tolerance_deg: Pos
     residual: bool
     residual_limit: PosPair

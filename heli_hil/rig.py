@@ -79,12 +79,12 @@ class RigIO:
     def index_latches(
         self, events: tuple[int, int], counts: tuple[int, int]
     ) -> tuple[IndexLatch | None, IndexLatch | None]:
-        """Each encoder's index latch as (pulses seen, the angle it latched, rad); None
-        for an encoder whose pulse count is 0 (no pulse yet)."""
+        """Each encoder's index latch as (pulses seen, the angle it latched, rad, modulo a
+        revolution); None for an encoder whose pulse count is 0 (no pulse yet)."""
         encoders = (self.pitch_encoder, self.yaw_encoder)
         p, y = (
-            (e, enc.angle(c)) if e else None
-            for e, c, enc in zip(events, counts, encoders, strict=True)
+            (e, rest + enc.angle(c)) if e else None
+            for e, c, enc, rest in zip(events, counts, encoders, self.rest_pose, strict=True)
         )
         return p, y
 

@@ -20,9 +20,10 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   command that report reflects, on every report.
 - `index`: where the rig latches its encoders' index pulses (the CAN device does), the
   shaft passes the same angle once a revolution, so every pulse of a run must read
-  (modulo a revolution) what the first pulse of the run read, within
-  `index_tolerance_deg`: a counter that drifted, slipped or froze does not. It needs
-  the flight to pass the index; it is the one check that sees a slow encoder drift.
+  (modulo a revolution) the rig's index angle `index_deg`, or for an axis without one
+  what its first pulse of the run read, within `index_tolerance_deg`: a counter that
+  drifted, slipped, froze or started off its zero does not. It needs the flight to
+  pass the index; it is the one check that sees a slow encoder drift.
 - `saturated_still`: a channel at its clamp for `saturated_s` that has not moved
   `still_deg` in the direction it is pushed (stalled, or moving against full voltage).
 - `residual` (off unless asked for): the plant-level residual. The iPD's estimate of
@@ -176,7 +177,9 @@ class HealthMonitor:
         self._axes = (_Axis(), _Axis())
         self._report_serial = -1
         self._index_seen: list[int | None] = [None, None]  # pulse count last seen
-        self._index_first: list[float | None] = [None, None]  # the run's first latch
+        # where each index must read: the rig's, or (None) the run's first latch
+        self._index_ref: list[float | None] = list(cfg.si("index_deg"))
+        self._index_learnt = [ref is None for ref in self._index_ref]
         self._index_tolerance = cfg.si("index_tolerance_deg")
 
     @classmethod
@@ -252,24 +255,29 @@ class HealthMonitor:
                 )  # fmt: skip
 
     def _index(self, index: tuple[IndexLatch | None, IndexLatch | None]) -> None:
-        """The `index` check: a pulse before this run's first sample (another session,
-        another zero) is no reference; the run's first pulse is, and each later one must
-        read the same angle modulo a revolution."""
+        """The `index` check: a pulse before this run's first sample (another session)
+        is not read; every later one must read the rig's index angle (`index_deg`), or
+        where an axis has none, the angle its first pulse of this run read, modulo a
+        revolution."""
         for i, latch in enumerate(index):
             events, angle = latch if latch is not None else (0, 0.0)
             seen, self._index_seen[i] = self._index_seen[i], events
             if seen is None or events == seen:
                 continue
-            first = self._index_first[i]
-            if first is None:
-                self._index_first[i] = angle
+            ref = self._index_ref[i]
+            if ref is None:
+                self._index_ref[i] = angle
                 continue
-            off = math.remainder(angle - first, 2.0 * math.pi)
+            off = math.remainder(angle - ref, 2.0 * math.pi)
             if abs(off) > self._index_tolerance:
                 deg = rad2deg(off)
+                where = (
+                    "where it read it first this run" if self._index_learnt[i]
+                    else "the rig's index (supervision.index_deg)"
+                )  # fmt: skip
                 raise HealthFault(
-                    "index", f"{AXES[i]} reads its index pulse {deg:+.2f} deg from where "
-                    "it read it first this run", {f"{AXES[i]}_index_off_deg": deg},
+                    "index", f"{AXES[i]} reads its index pulse {deg:+.2f} deg from {where}",
+                    {f"{AXES[i]}_index_off_deg": deg},
                 )  # fmt: skip
 
     def _in_envelope(self, pitch: float, u: tuple[float, float]) -> None:

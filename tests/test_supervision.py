@@ -179,16 +179,38 @@ def index_pass(m, index, y=(0.0, 0.0)):
 
 
 def test_every_index_pulse_of_a_run_reads_where_its_first_did():
-    m = monitor()
+    m = monitor(index_deg=[None, None])  # no rig index angles: each run's first pulse
     index_pass(m, ((9, 0.3), None))  # a latch from before this run: no reference
     index_pass(m, ((10, 1.0), (1, -0.2)))  # the run's first pulses: the references
     index_pass(m, ((11, 1.0 + 2 * math.pi), (2, -0.2 + math.radians(0.4))))  # a turn on
     with pytest.raises(HealthFault, match=r"index: yaw reads its index pulse \+0\.60 deg") as e:
         index_pass(m, ((11, 1.0), (3, -0.2 + math.radians(0.6))))
+    assert "first this run" in str(e.value)
     assert e.value.figures["yaw_index_off_deg"] == pytest.approx(0.6)
     off = monitor(index=False)
     for n, a in enumerate((0.0, 0.0, 1.0)):
         index_pass(off, ((n + 1, a), None))  # the check off: nothing trips
+
+
+def test_an_index_pulse_must_read_the_rigs_index_angle_from_the_first_pass():
+    """With the rig's index angles known (the default), the run's first pulse is checked
+    too: a counter that started off its zero, or drifted from the start, is caught at
+    its first pass; an axis set to null learns its reference from that pass."""
+    pitch, yaw = (math.radians(a) for a in load_config().supervision.index_deg)
+    m = monitor()
+    index_pass(m, ((7, 1.0), (7, 2.0)))  # before this run: not read
+    index_pass(m, ((8, pitch - 2 * math.pi + math.radians(0.3)), (8, yaw)))  # within 0.5 deg
+    with pytest.raises(HealthFault, match=r"pitch reads its index pulse -4\.40 deg from the rig"):
+        index_pass(m, ((9, pitch - math.radians(4.4)), (8, yaw)))
+    first = monitor()
+    index_pass(first, ((0, 0.0), (0, 0.0)))  # no pulse yet
+    with pytest.raises(HealthFault, match=r"yaw reads its index pulse \+3\.00 deg from the rig"):
+        index_pass(first, ((0, 0.0), (1, yaw + math.radians(3.0))))  # the very first pass
+    mixed = monitor(index_deg=[math.degrees(pitch), None])
+    index_pass(mixed, ((0, 0.0), (0, 0.0)))
+    index_pass(mixed, ((1, pitch), (1, yaw + math.radians(3.0))))  # yaw: its reference
+    with pytest.raises(HealthFault, match=r"yaw reads its index pulse -3\.00 deg from where"):
+        index_pass(mixed, ((1, pitch), (2, yaw)))
 
 
 def test_the_simulated_encoders_latch_their_index_pulse_as_a_decoder_does():
@@ -217,7 +239,6 @@ def test_the_simulated_encoders_latch_their_index_pulse_as_a_decoder_does():
     assert idx.events[1] != events and idx.latched[1] != latches[0][1]
 
 
-@pytest.mark.xdist_group("realtime")
 @pytest.mark.parametrize(
     ("fault", "check"),
     [
@@ -225,14 +246,15 @@ def test_the_simulated_encoders_latch_their_index_pulse_as_a_decoder_does():
         ({"target": "encoder.pitch", "kind": "stuck"}, "frozen"),
         ({"target": "amplifier.yaw", "kind": "dead"}, "actuator"),
         ({"target": "encoder.yaw", "kind": "drift"}, "index"),  # the next index pass, ~5.2 s
+        ({"target": "encoder.pitch", "kind": "drift", "at_s": 0.0}, "index"),  # at lift-off
     ],
-    ids=["pitch-off", "pitch-stuck", "yaw-amplifier-dead", "yaw-drift"],
+    ids=["pitch-off", "pitch-stuck", "yaw-amplifier-dead", "yaw-drift", "pitch-drift-from-start"],
 )
 def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fault, check):
     from tests.harness import DeviceProcess, fresh_bus_spec
 
     bus = fresh_bus_spec()
-    spec = json.dumps({**fault, "at_s": 3.0})
+    spec = json.dumps({"at_s": 3.0, **fault})
     dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "uncertain", "--fault", spec)
     try:
         proc = hil(bus, "--controller", "ipd_mfdc", "--lockstep", "--duration", "6",
@@ -246,7 +268,6 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
 
 
-@pytest.mark.xdist_group("realtime")
 def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
     """A plain Zenoh subscriber sees the FAULT with the check's name and figures."""
     import socket
