@@ -63,12 +63,14 @@ def strict_rig(kind, request, tmp_path, sdk):
     r.close()
 
 
+@pytest.mark.untimed
 def test_the_three_backends_are_registered_by_name():
     assert backend_names()[:3] == ["can", "quanser", "sim"]
     with pytest.raises(BackendRefused, match=r"unknown backend 'nope' .*can, quanser, sim"):
         make_backend("nope", load_config(), None, lockstep=False)
 
 
+@pytest.mark.untimed
 def test_open_without_a_rig_is_a_clear_error(rig):
     backend = rig.nowhere()
     if backend is None:

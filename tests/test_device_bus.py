@@ -29,6 +29,7 @@ def enable_lockstep(client: Client) -> None:
     client.request(P.Request.ENABLE)
 
 
+@pytest.mark.untimed
 @LOCKSTEP
 def test_encoder_counts_match_the_plant(device):
     """Lockstep, nominal: the counts are the plant's angles through Quanser's encoders."""
@@ -118,6 +119,7 @@ def test_commands_before_enable_and_stale_sequence_are_rejected(device):
     assert st["last_seq"] == accepted  # the stale frame changed nothing
 
 
+@pytest.mark.untimed
 def test_unsupported_fault_is_refused_and_nothing_changes(device):
     dev, _ = device
     answer = dev.ask("fault", fault={"target": "encoder.pitch", "kind": "melt"})
@@ -157,6 +159,7 @@ def twin(netns, tmp_path):
 STEPS = 300  # 1.5 s of device time
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("fault", "check"),
     [
@@ -277,6 +280,7 @@ def test_bus_delay_shifts_arrival_against_device_clock(device):
     assert abs((after - before) - 0.03) < 0.01
 
 
+@pytest.mark.untimed
 def test_lockstep_is_bit_identical_under_one_seed(twin):
     a = _lockstep_stream(*twin(), 400)
     b = _lockstep_stream(*twin(), 400)
@@ -284,6 +288,7 @@ def test_lockstep_is_bit_identical_under_one_seed(twin):
     assert np.ptp(a[:, 0]) > 10  # it did move
 
 
+@pytest.mark.untimed
 def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
     dev = DeviceProcess(fresh_bus_spec(), tmp_path)
     assert dev.alive()
@@ -291,12 +296,14 @@ def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
     assert not Path(dev.control).exists()
 
 
+@pytest.mark.untimed
 def test_config_rad_per_count_is_quanser(cfg):
     rig = cfg.rig.io()
     assert rig.pitch_encoder.rad_per_count == pytest.approx(2 * math.pi / 4096)
     assert rig.angles(-1, 1)[0] - rig.angles(0, 0)[0] == pytest.approx(2 * math.pi / 4096)
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -315,6 +322,7 @@ def test_bad_device_cli_input_is_one_line(args, message):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.untimed
 def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
     import tempfile
 

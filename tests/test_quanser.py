@@ -54,6 +54,7 @@ def flying(board: FakeBoardProcess) -> bool:
     return st["task_running"] and st["samples_served"] > 100 and st["motor_v"] != [0.0, 0.0]
 
 
+@pytest.mark.untimed
 def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = heli_hil(None, "--controller", "ipd", "--duration", "1", env=env)
@@ -170,6 +171,7 @@ def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
     assert_board_left_safe(board)
 
 
+@pytest.mark.untimed
 def test_a_monitor_on_a_channel_the_board_lacks_is_one_line_and_flies_nothing(board, tmp_path):
     cfg = tmp_path / "bad_monitor.yaml"
     cfg.write_text("quanser: {monitor: {channels: [0, 5], gain: 0.2}}\n")
@@ -193,6 +195,7 @@ def test_a_moving_arm_is_not_armed(board):
     assert st["outputs_v"] == [0.0, 0.0] and not st["watchdog_running"] and st["tasks"] == 0
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -209,6 +212,7 @@ def test_bad_quanser_invocations_are_one_line_exit_2(args, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.untimed
 def test_no_board_is_a_clear_fault(board):
     board.stop()
     proc = heli_hil(board, "--controller", "ipd", "--duration", "1")

@@ -36,6 +36,7 @@ def free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep", "--scenario", "uncertain")
 def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     dev, _ = device
@@ -142,6 +143,7 @@ def test_sigkill_lets_the_device_watchdog_zero_the_outputs(device):
     assert st["trip_latency_s"] <= 0.050 + 0.002
 
 
+@pytest.mark.untimed
 def test_no_heartbeat_no_start(netns):
     proc = hil(fresh_bus_spec(), "--controller", "ipd", "--no-telemetry")
     out, err = proc.communicate(timeout=60)
@@ -259,6 +261,7 @@ def test_clamps_bound_every_applied_voltage(device):
     assert np.abs(res.log["u_psi"]).max() <= 3.0
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -281,6 +284,7 @@ def test_bad_cli_input_is_one_line(args, message):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -297,6 +301,7 @@ def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep")
 def test_a_refused_run_flies_nothing_and_keeps_the_old_log(device, tmp_path):
     """A run the device refuses (here: lockstep device, real-time service) leaves an

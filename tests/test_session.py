@@ -164,6 +164,7 @@ def test_two_devices_on_one_bus_are_a_fault(device, tmp_path):
     assert not dev.ask("status")["enabled"]
 
 
+@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep")
 @pytest.mark.parametrize(
     ("args", "message"),
