@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 from collections.abc import Sequence
@@ -127,8 +128,20 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
             f"  stale-sample holds {res.holds} (oldest sample flown on: "
             f"{res.max_age_s * 1e3:.1f} ms; limit {cfg.service.stale_limit_s * 1e3:.0f} ms)",
         ]
+        lines += index_lines(res.index_reads)
     lines += [f"  note: {n}" for n in res.notes]
     return lines
+
+
+def index_lines(reads: tuple[list[float], list[float]]) -> list[str]:
+    """Where the encoders' index pulses read this run: what `supervision.index_deg` of a
+    rig is (docs/faults.md)."""
+    axes = []
+    for name, r in zip(("pitch", "yaw"), reads, strict=True):
+        if r:  # about the first read, so that a spread across +-180 deg stays one range
+            a = [r[0] + math.remainder(x - r[0], 2.0 * math.pi) for x in r]
+            axes.append(f"{name} {len(r)} at {rad2deg(min(a)):.2f} to {rad2deg(max(a)):.2f} deg")
+    return [f"  index pulses read: {', '.join(axes)}"] if axes else []
 
 
 def open_log(path: Path) -> OutputFile:

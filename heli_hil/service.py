@@ -65,6 +65,7 @@ class RunResult:
     max_age_s: float = 0.0  # the oldest sample flown on
     detection: HealthFault | None = None  # the health check that tripped, if one did
     safe_after_s: float | None = None  # from the trip to 0 V and disabled, confirmed
+    index_reads: tuple[list[float], list[float]] = ([], [])  # index pulses read, rad
 
     @property
     def exit_code(self) -> int:
@@ -183,6 +184,7 @@ class Service:
             self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal,
             g.holds, g.max_age_s, self.detection,
             safe_after if self.sup.state is State.FAULT and self.cycles else None,
+            self.health.index_reads,
         )  # fmt: skip
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:

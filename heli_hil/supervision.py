@@ -180,6 +180,7 @@ class HealthMonitor:
         # where each index must read: the rig's, or (None) the run's first latch
         self._index_ref: list[float | None] = list(cfg.si("index_deg"))
         self._index_learnt = [ref is None for ref in self._index_ref]
+        self.index_reads: tuple[list[float], list[float]] = ([], [])  # this run's pulses, rad
         self._index_tolerance = cfg.si("index_tolerance_deg")
 
     @classmethod
@@ -264,6 +265,7 @@ class HealthMonitor:
             seen, self._index_seen[i] = self._index_seen[i], events
             if seen is None or events == seen:
                 continue
+            self.index_reads[i].append(math.remainder(angle, 2.0 * math.pi))
             ref = self._index_ref[i]
             if ref is None:
                 self._index_ref[i] = angle

@@ -4,6 +4,7 @@ healthy flight; and through the service over a real bus, in lockstep."""
 import itertools
 import json
 import math
+import re
 
 import pytest
 
@@ -213,6 +214,17 @@ def test_an_index_pulse_must_read_the_rigs_index_angle_from_the_first_pass():
         index_pass(mixed, ((1, pitch), (2, yaw)))
 
 
+def test_the_run_summary_says_where_the_index_pulses_read():
+    from heli_hil.cli import index_lines
+
+    assert index_lines(([], [])) == []
+    near_180 = [math.radians(179.9), math.radians(-179.95)]  # one place, either side
+    (line,) = index_lines(([math.radians(-20.0)] * 3, near_180))
+    assert line == (
+        "  index pulses read: pitch 3 at -20.00 to -20.00 deg, yaw 2 at 179.90 to 180.05 deg"
+    )
+
+
 def test_the_simulated_encoders_latch_their_index_pulse_as_a_decoder_does():
     """Each pass of `device.encoder_index_deg`, either way, latches the same reading on a
     healthy counter (exactly: the count at the edge); a drifting counter latches another."""
@@ -265,6 +277,8 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
         dev.stop()
     assert proc.returncode == 1, out + err
     assert f"FAULT ({check}:" in out
+    if check == "index":  # the summary says where the pulses read (the index_deg to set)
+        assert re.search(r"index pulses read: pitch \d+ at -?\d+\.\d\d to", out), out
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
 
 
