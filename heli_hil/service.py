@@ -65,7 +65,8 @@ class RunResult:
     max_age_s: float = 0.0  # the oldest sample flown on
     detection: HealthFault | None = None  # the health check that tripped, if one did
     safe_after_s: float | None = None  # from the trip to 0 V and disabled, confirmed
-    index_reads: tuple[list[float], list[float]] = ([], [])  # index pulses read, rad
+    # the index pulses this run read (rad; pitch, yaw)
+    index_reads: tuple[list[float], list[float]] = field(default_factory=lambda: ([], []))
 
     @property
     def exit_code(self) -> int:
