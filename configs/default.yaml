@@ -182,6 +182,8 @@ supervision:             # health checks below every controller (docs/faults.md)
   frozen_volts: [3.0, 3.0]    # ... while its own volts swing this much; healthy flights: < 1.9 V
   frozen_chance: 1.0e-9  # ... or constant longer than the channel's own noise makes this likely (0: off)
   rest_margin_deg: 5.0   # ... with the pitch this far off its rest stop (resting or lifting: constant is right)
+  coast: true            # a noiseless channel moving steadily that stops dead sooner than its volts could stop it ...
+  coast_margin: [8.0, 2.0]    # ... with this much braking (rad/s^2, pitch, yaw) beyond eq. (2)'s nominal model allowed
   actuator: true
   actuator_tolerance_v: 0.25       # reported applied volts vs commanded: this ...
   actuator_tolerance_rel: 0.02     # ... plus 2 % of the command (the wire resolves 10 mV)

@@ -409,6 +409,8 @@ class SupervisionConfig(_Strict):
     saturated_still: bool
     saturated_s: Pos
     still_deg: Pos
+    coast: bool
+    coast_margin: PosPair
     index: bool
     index_deg: tuple[float | None, float | None]
     index_tolerance_deg: Pos

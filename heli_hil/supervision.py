@@ -16,6 +16,13 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   holds for a channel whose changes are noise, not motion: only where at least
   NOISE_REVERSALS of its latest changes reversed the one before (noise reverses two
   in three; a quantised moving arm hardly ever), otherwise it is left to the volts.
+- `coast`: a noiseless channel that was moving steadily (its latest COAST_CHANGES
+  changes one way, at most COAST_REVERSALS turns in its latest COAST_WINDOW) and then
+  reads constant for longer than the arm could take to stop short of its next count:
+  under the braking eq. (2)'s nominal model gives for the volts applied since, plus
+  `coast_margin` (rad/s^2, per axis) for what the model does not know (gain errors,
+  disturbance, friction), at COAST_SPEED of the speed the changes show. Off the stops
+  only (a stop is a brake the model does not have).
 - `actuator`: the volts the rig reports applying against what was commanded by the
   command that report reflects, on every report.
 - `index`: where the rig latches its encoders' index pulses (the CAN device does), the
@@ -43,6 +50,7 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -68,6 +76,10 @@ class HealthFault(SafetyFault):
 
 NOISE_SAMPLES = 400  # the latest samples (2 s at 5 ms) a channel's repeat chance is taken over
 NOISE_REVERSALS = 0.4  # share of its latest changes that reversed: a channel's changes are noise
+COAST_CHANGES = 4  # changes one way that make a channel's speed (one count each, noiseless)
+COAST_WINDOW = 20  # ... among its latest this many changes, of which at most COAST_REVERSALS
+COAST_REVERSALS = 2  # reversed the one before (noise: two in three; a moving arm: at turns)
+COAST_SPEED = 0.7  # the speed the changes show, times this: a lower bound (5 ms sampling)
 
 
 class _Window:
@@ -98,10 +110,29 @@ class _Axis:
     rising: bool = True  # the direction of the latest change
     log_p: float = 0.0  # log of the repeat chance when the reading became constant
     run: int = 0  # repeats since
+    changes: deque[tuple[float, float]] = field(  # (t, reading) of its latest changes
+        default_factory=lambda: deque(maxlen=COAST_WINDOW + 1)
+    )
+    brake: float = 0.0  # the most braking the model gave since the latest change, rad/s^2
     sat_since: float | None = None
     sat_sign: float = 0.0  # the direction pushed
     sat_from: float = 0.0  # the reading when saturation began
     sat_best: float = 0.0  # the furthest it got in the direction pushed
+
+
+def _speed(ax: _Axis) -> float | None:
+    """The speed (rad/s) of a channel moving one way, from its latest changes; None for
+    one that is not: too few changes, a turn among them, or a channel whose changes
+    reverse (noise)."""
+    ch = ax.changes
+    if len(ch) <= COAST_WINDOW:
+        return None
+    rising = [b[1] > a[1] for a, b in itertools.pairwise(ch)]
+    turns = sum(a != b for a, b in itertools.pairwise(rising))
+    if turns > COAST_REVERSALS or len(set(rising[-COAST_CHANGES:])) > 1:
+        return None
+    (t0, y0), (t1, y1) = ch[-1 - COAST_CHANGES], ch[-1]
+    return (y1 - y0) / (t1 - t0)
 
 
 def _log_repeat_chance(ax: _Axis) -> float:
@@ -148,6 +179,26 @@ class _Residual:
         return [abs(a - b) for a, b in zip(self.fast, self.slow, strict=True)]
 
 
+class _Coast:
+    """The `coast` check's model: eq. (2)'s nominal accelerations for the volts applied,
+    and each channel's count size."""
+
+    def __init__(self, cfg: Config):
+        self.params: HeliParams = cfg.rig.params.to_params()
+        rig = cfg.rig.io()
+        self.count = (rig.pitch_encoder.rad_per_count, rig.yaw_encoder.rad_per_count)
+        self.margin = cfg.supervision.coast_margin
+        self.slack = 2.0 * cfg.run.period_s  # a change is seen up to a sample late, either end
+
+    def accel(
+        self, theta: float, v: tuple[float, float], u: tuple[float, float]
+    ) -> tuple[float, float]:
+        """(theta'', psi'') of eq. (2) with Delta f = 0, at speeds v (rad/s)."""
+        f1, f2 = drift(self.params, theta, v[0], v[1])
+        g11, g12, g21, g22 = input_gains(self.params, theta)
+        return f1 + g11 * u[0] + g12 * u[1], f2 + g21 * u[0] + g22 * u[1]
+
+
 class HealthMonitor:
     """The checks of docs/faults.md, each on or off and with its thresholds from
     `supervision` in the config."""
@@ -159,8 +210,9 @@ class HealthMonitor:
         pitch_stops: tuple[float, float],
         rest_pitch: float,
         residual: _Residual | None = None,
+        coast: _Coast | None = None,
     ):
-        self.cfg, self.clamps, self._residual = cfg, clamps, residual
+        self.cfg, self.clamps, self._residual, self._coast = cfg, clamps, residual, coast
         m = cfg.si("pitch_margin_deg")
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
         self._rest = rest_pitch
@@ -189,6 +241,7 @@ class HealthMonitor:
             cfg.supervision, cfg.safety.max_motor_volts, cfg.rig.si("pitch_stops_deg"),
             cfg.rig.si("rest_pose_deg")[0],
             _Residual(cfg) if cfg.supervision.residual else None,
+            _Coast(cfg) if cfg.supervision.coast else None,
         )  # fmt: skip
 
     def check(
@@ -219,6 +272,8 @@ class HealthMonitor:
         for i, ax in enumerate(self._axes):
             if new:
                 self._sensor(i, ax, t, y[i], u[i])
+        if self._coast is not None and new:
+            self._coasting(self._coast, t, y[0], u)
         if c.index and new:
             self._index(index)
         if self._residual is not None and new:
@@ -318,6 +373,7 @@ class HealthMonitor:
                 ax.reversals.push(rising != ax.rising)
                 ax.rising = rising
             ax.same_since = t
+            ax.changes.append((t, y))
             ax.volts = (math.inf, -math.inf)
             ax.log_p, ax.run = _log_repeat_chance(ax), 0
         else:
@@ -344,6 +400,33 @@ class HealthMonitor:
                 )  # fmt: skip
         if c.saturated_still:
             self._saturation(i, ax, t, y, u)
+
+    def _coasting(self, m: _Coast, t: float, pitch: float, u: tuple[float, float]) -> None:
+        """The `coast` check, after `_sensor` has taken this sample on both axes."""
+        lo, hi = self._off_stops
+        speeds = [_speed(ax) for ax in self._axes]
+        if not lo <= pitch <= hi:
+            return
+        accel = m.accel(pitch, tuple(v or 0.0 for v in speeds), u)
+        for i, ax in enumerate(self._axes):
+            v = speeds[i]
+            if v is None or ax.changes[-1][0] == t:  # not coasting, or it just changed
+                ax.brake = 0.0
+                continue
+            ax.brake = max(ax.brake, -accel[i] * math.copysign(1.0, v))  # against v
+            b, s, q = max(ax.brake, 0.0) + m.margin[i], COAST_SPEED * abs(v), m.count[i]
+            if s * s <= 2.0 * b * q:  # it could stop within a count: nothing to say
+                continue
+            must = (s - math.sqrt(s * s - 2.0 * b * q)) / b  # the next count by then
+            span = t - ax.changes[-1][0]
+            if span > must + m.slack:
+                name = AXES[i]
+                raise HealthFault(
+                    "coast", f"{name} stopped dead: constant for {span * 1e3:.0f} ms after "
+                    f"moving at {rad2deg(abs(v)):.1f} deg/s, where the volts could not stop it "
+                    f"within a count in {must * 1e3:.0f} ms",
+                    {f"{name}_constant_s": span, f"{name}_speed_deg_s": rad2deg(abs(v))},
+                )  # fmt: skip
 
     def _saturation(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
         sign = math.copysign(1.0, u)

@@ -175,6 +175,42 @@ def test_no_false_alarm_in_a_healthy_80_s_flight(controller, reference, scenario
     assert len(run.t) == 16001
 
 
+def coasting_yaw(stop_at: int | None = None, brake: float = 0.0, n: int = 120):
+    """A noiseless yaw reading moving at 6 deg/s (quantised to its counts) with the pitch
+    hovering, and volts that give eq. (2)'s nominal model a yaw acceleration of -brake
+    (rad/s^2); the true yaw slows at that rate, and from sample `stop_at` (if given) the
+    reading sticks. Samples in deg, volts: for `fly`."""
+    from heli_hil.model import drift, input_gains
+
+    cfg = load_config()
+    params, q = cfg.rig.params.to_params(), cfg.rig.io().yaw_encoder.rad_per_count
+    theta, v0, u_p = math.radians(-10.0), math.radians(6.0), 12.0
+    ys, us, psi, v = [], [], 0.0, v0
+    for k in range(n):
+        _, f2 = drift(params, theta, 0.0, v)
+        _, _, g21, g22 = input_gains(params, theta)
+        u_y = (-brake - f2 - g21 * u_p) / g22
+        stuck = stop_at is not None and k >= stop_at
+        reading = ys[-1][1] if stuck else math.degrees(round(math.radians(psi) / q) * q)
+        ys.append((-10.0, reading))
+        us.append((u_p, u_y))
+        psi += math.degrees(v) * DT
+        v = max(0.0, v - brake * DT)
+    return ys, us
+
+
+def test_a_moving_noiseless_channel_that_stops_dead_is_caught_by_coast():
+    ys, us = coasting_yaw()
+    fly(monitor(), ys, us)  # coasting on: nothing
+    fly(monitor(), *coasting_yaw(brake=8.0))  # braked to rest by its volts: nothing
+    ys, us = coasting_yaw(stop_at=60)
+    with pytest.raises(HealthFault, match=r"coast: yaw stopped dead") as e:
+        fly(monitor(), ys, us)
+    assert e.value.figures["yaw_constant_s"] <= 0.035  # 6 deg/s: a count every 7 ms
+    assert e.value.figures["yaw_speed_deg_s"] == pytest.approx(6.0, rel=0.2)
+    fly(monitor(coast=False, frozen=False), ys, us)  # the check off: nothing trips
+
+
 def index_pass(m, index, y=(0.0, 0.0)):
     m.check(0.0, y, (0.0, 0.0), BackendStatus(enabled=True), index=index)
 
