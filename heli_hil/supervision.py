@@ -50,7 +50,6 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -111,8 +110,11 @@ class _Axis:
     log_p: float = 0.0  # log of the repeat chance when the reading became constant
     run: int = 0  # repeats since
     changes: deque[tuple[float, float]] = field(  # (t, reading) of its latest changes
-        default_factory=lambda: deque(maxlen=COAST_WINDOW + 1)
+        default_factory=lambda: deque(maxlen=COAST_CHANGES + 1)
     )
+    turns: _Window = field(default_factory=lambda: _Window(COAST_WINDOW))  # per change
+    one_way: int = 0  # changes in a row the same way as the latest
+    speed: float | None = None  # rad/s, from its latest changes: `_speed`
     brake: float = 0.0  # the most braking the model gave since the latest change, rad/s^2
     sat_since: float | None = None
     sat_sign: float = 0.0  # the direction pushed
@@ -124,14 +126,10 @@ def _speed(ax: _Axis) -> float | None:
     """The speed (rad/s) of a channel moving one way, from its latest changes; None for
     one that is not: too few changes, a turn among them, or a channel whose changes
     reverse (noise)."""
-    ch = ax.changes
-    if len(ch) <= COAST_WINDOW:
+    turns = ax.turns
+    if len(turns) < COAST_WINDOW or turns.yes > COAST_REVERSALS or ax.one_way < COAST_CHANGES:
         return None
-    rising = [b[1] > a[1] for a, b in itertools.pairwise(ch)]
-    turns = sum(a != b for a, b in itertools.pairwise(rising))
-    if turns > COAST_REVERSALS or len(set(rising[-COAST_CHANGES:])) > 1:
-        return None
-    (t0, y0), (t1, y1) = ch[-1 - COAST_CHANGES], ch[-1]
+    (t0, y0), (t1, y1) = ax.changes[0], ax.changes[-1]
     return (y1 - y0) / (t1 - t0)
 
 
@@ -370,10 +368,14 @@ class HealthMonitor:
         if changed:
             if ax.last_y is not None:
                 rising = y > ax.last_y
-                ax.reversals.push(rising != ax.rising)
+                turn = rising != ax.rising
+                ax.reversals.push(turn)
+                ax.turns.push(turn)
+                ax.one_way = 1 if turn else ax.one_way + 1
                 ax.rising = rising
             ax.same_since = t
             ax.changes.append((t, y))
+            ax.speed = _speed(ax) if self._coast is not None else None
             ax.volts = (math.inf, -math.inf)
             ax.log_p, ax.run = _log_repeat_chance(ax), 0
         else:
@@ -404,8 +406,8 @@ class HealthMonitor:
     def _coasting(self, m: _Coast, t: float, pitch: float, u: tuple[float, float]) -> None:
         """The `coast` check, after `_sensor` has taken this sample on both axes."""
         lo, hi = self._off_stops
-        speeds = [_speed(ax) for ax in self._axes]
-        if not lo <= pitch <= hi:
+        speeds = [ax.speed for ax in self._axes]
+        if not lo <= pitch <= hi or speeds == [None, None]:
             return
         accel = m.accel(pitch, tuple(v or 0.0 for v in speeds), u)
         for i, ax in enumerate(self._axes):

@@ -85,7 +85,9 @@ def test_a_noiseless_arm_that_slows_down_is_not_frozen():
     n = 500
     count = 360.0 / 4096
     ys = [(-30.0 + count * k, 0.0) for k in range(n)] + [(-30.0 + count * n, 0.0)] * 200
-    fly(monitor(), ys, [(12.0, 0.0)] * len(ys))
+    fly(monitor(coast=False), ys, [(12.0, 0.0)] * len(ys))
+    with pytest.raises(HealthFault, match="coast: pitch stopped dead"):  # from 17.6 deg/s
+        fly(monitor(), ys, [(12.0, 0.0)] * len(ys))  # at once, on 12 V: coast's to judge
 
 
 def _hover(fault_at: float | None, seconds: float = 5.0) -> float | None:
