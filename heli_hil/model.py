@@ -59,6 +59,15 @@ def input_gains(p: HeliParams, theta: float) -> tuple[float, float, float, float
     return p.k_pp / l1, p.k_py / l1, p.k_yp / l2, p.k_yy / l2
 
 
+def accelerations(
+    p: HeliParams, theta: float, dtheta: float, dpsi: float, u: tuple[float, float]
+) -> tuple[float, float]:
+    """(theta'', psi'') of eq. (2) with the nominal model (Delta f = 0) for volts u."""
+    f1, f2 = drift(p, theta, dtheta, dpsi)
+    g11, g12, g21, g22 = input_gains(p, theta)
+    return f1 + g11 * u[0] + g12 * u[1], f2 + g21 * u[0] + g22 * u[1]
+
+
 def linearised_lqi(p: HeliParams) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) of the model linearised at theta = 0 with gravity fed forward, augmented
     with the integrals of theta and psi: state [theta, psi, theta', psi', int theta,

@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.controllers.filters import DerivativeFilter
-from heli_hil.model import HeliParams, drift, input_gains
+from heli_hil.model import HeliParams, accelerations
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import SafetyFault
 from heli_hil.units import rad2deg
@@ -165,10 +165,9 @@ class _Residual:
         (dth, ddth), (dps, ddps) = (f.update(v) for f, v in zip(self._y, y, strict=True))
         for f, v in zip(self._u, u, strict=True):
             f.update(v)
-        up, uy = (f.value for f in self._u)
-        f1, f2 = drift(self._params, y[0], dth, dps)
-        g11, g12, g21, g22 = input_gains(self._params, y[0])
-        r = (ddth - f1 - g11 * up - g12 * uy, ddps - f2 - g21 * up - g22 * uy)
+        u_lag = (self._u[0].value, self._u[1].value)  # u through the same low-pass
+        a1, a2 = accelerations(self._params, y[0], dth, dps, u_lag)
+        r = (ddth - a1, ddps - a2)
         if self.fast is None:
             self.fast, self.slow = list(r), list(r)
         for i in range(2):
@@ -178,8 +177,8 @@ class _Residual:
 
 
 class _Coast:
-    """The `coast` check's model: eq. (2)'s nominal accelerations for the volts applied,
-    and each channel's count size."""
+    """The `coast` check's figures: the nominal model (eq. 2), each channel's count
+    size, the margin and the sampling slack."""
 
     def __init__(self, cfg: Config):
         self.params: HeliParams = cfg.rig.params.to_params()
@@ -187,14 +186,6 @@ class _Coast:
         self.count = (rig.pitch_encoder.rad_per_count, rig.yaw_encoder.rad_per_count)
         self.margin = cfg.supervision.coast_margin
         self.slack = 2.0 * cfg.run.period_s  # a change is seen up to a sample late, either end
-
-    def accel(
-        self, theta: float, v: tuple[float, float], u: tuple[float, float]
-    ) -> tuple[float, float]:
-        """(theta'', psi'') of eq. (2) with Delta f = 0, at speeds v (rad/s)."""
-        f1, f2 = drift(self.params, theta, v[0], v[1])
-        g11, g12, g21, g22 = input_gains(self.params, theta)
-        return f1 + g11 * u[0] + g12 * u[1], f2 + g21 * u[0] + g22 * u[1]
 
 
 class HealthMonitor:
@@ -409,7 +400,7 @@ class HealthMonitor:
         speeds = [ax.speed for ax in self._axes]
         if not lo <= pitch <= hi or speeds == [None, None]:
             return
-        accel = m.accel(pitch, tuple(v or 0.0 for v in speeds), u)
+        accel = accelerations(m.params, pitch, speeds[0] or 0.0, speeds[1] or 0.0, u)
         for i, ax in enumerate(self._axes):
             v = speeds[i]
             if v is None or ax.changes[-1][0] == t:  # not coasting, or it just changed
