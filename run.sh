@@ -40,6 +40,8 @@ case "$cmd" in
            # parallel phase: never beside the realtime one (an emulator's load stalls it)
            guest=; rc3=0
            if [ "${HELI_KERNEL_VM:-0}" = 1 ] && [ ! -e /sys/class/net/vcan0 ]; then
+               # the guest writes no bytecode into the shared tree: compile it here, once
+               "$VENV/bin/python" -m compileall -q heli_hil controllers device_sim tools >/dev/null
                vmlog=$(mktemp)
                echo "run.sh: kernel_can tests in a qemu guest, beside the parallel phase"
                "$VENV/bin/heli-kernel-vm" --timeout 1200 -- "$VENV/bin/python" -m pytest \

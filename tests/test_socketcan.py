@@ -131,7 +131,7 @@ def test_lockstep_chain_over_vcan0_matches_offline_and_logs_with_python_can(tmp_
         proc = hil("vcan0", "--controller", "ipd_mfdc", "--lockstep", "--duration", str(seconds),
                    "--no-telemetry", "--log", str(log))  # fmt: skip
         out, err = proc.communicate(timeout=1200)
-        assert proc.returncode == 0, err
+        assert proc.returncode == 0, out + err
         assert "SAFE" in out
     finally:
         logger.send_signal(2)  # Ctrl-C: can.logger closes its file

@@ -65,6 +65,9 @@ ip link add dev vcan0 type vcan
 ip link set vcan0 mtu 72
 ip link set vcan0 up
 export TMPDIR={tmp} HOME={home} PATH={path} HELI_KERNEL_VM=guest HELI_READY_TIMEOUT_S=600
+# the guest writes no bytecode: a .pyc written into the shared tree over 9p (cache=loose)
+# can reach the host renamed but not yet filled ("marshal data too short")
+export PYTHONDONTWRITEBYTECODE=1
 cd {cwd}
 set +e
 {command}
