@@ -125,7 +125,10 @@ def test_watchdog_expiry_is_a_fault_latched_until_cleared(strict_rig):
     with rig.backend() as b:
         b.open()
         b.arm(clear_watchdog=False)
-        cycles(b, (1.5, 1.0), 20, period)
+        try:
+            cycles(b, (1.5, 1.0), 20, period)
+        except BackendError as exc:  # a stall of this VM outlasted the 50 ms watchdog: the
+            assert "watchdog" in str(exc)  # expiry came early, as it must; go on from there
         wait_until(lambda: rig.expired(), "the rig's watchdog never expired")  # a stall
         assert rig.outputs() == [0.0, 0.0]
         with pytest.raises(BackendError):
