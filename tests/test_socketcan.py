@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import cantools
@@ -26,6 +27,7 @@ from tests.harness import Client, DeviceProcess, hil, wait_until
 
 pytestmark = pytest.mark.kernel_can
 SLOW_S = READY_TIMEOUT_S  # a bound for the device's answers: an emulated guest is slow
+EMULATED = str(Path(__file__).parent / "data" / "emulated.yaml")  # host-clock limits of seconds
 ERROR_FRAMES = {"target": "bus", "kind": "error_frames", "rate_hz": 50.0}
 
 
@@ -118,7 +120,8 @@ def test_lockstep_chain_over_vcan0_matches_offline_and_logs_with_python_can(tmp_
     """heli-devsim and heli-hil in lockstep over vcan0, as the udp_multicast lockstep
     test does, with python-can's own logger on the bus; cantools decodes its log."""
     seconds = 4.0
-    dev = DeviceProcess("vcan0", tmp_path, "--lockstep", "--scenario", "uncertain")
+    dev = DeviceProcess("vcan0", tmp_path, "--lockstep", "--scenario", "uncertain",
+                        "--config", EMULATED)  # fmt: skip
     asc = tmp_path / "chain.asc"
     logger = subprocess.Popen(
         [sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", "vcan0", "--fd",
@@ -129,7 +132,7 @@ def test_lockstep_chain_over_vcan0_matches_offline_and_logs_with_python_can(tmp_
                    timeout=600)  # fmt: skip
         log = tmp_path / "run.csv"
         proc = hil("vcan0", "--controller", "ipd_mfdc", "--lockstep", "--duration", str(seconds),
-                   "--no-telemetry", "--log", str(log))  # fmt: skip
+                   "--no-telemetry", "--log", str(log), "--config", EMULATED)  # fmt: skip
         out, err = proc.communicate(timeout=1200)
         assert proc.returncode == 0, out + err
         assert "SAFE" in out

@@ -29,7 +29,7 @@ from heli_hil.rig import RigIO
 OPEN_TIMEOUT_S = 3.0  # rides out the lease of a session whose service died (1.5 s)
 ARM_TIMEOUT_S = 2.0
 RETRY_S = 0.1  # an unanswered request is sent again this often
-LOCKSTEP_TIMEOUT_S = 2.0
+LOCKSTEP_TIMEOUT_S = 2.0  # at least; twice the device's lockstep watchdog where longer
 FOREIGN_LIVE_S = 0.3  # another service's frame this recent: that service is running
 OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show meanwhile
 SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
@@ -336,7 +336,8 @@ class CanBackend(Backend):
         if self.lockstep:
             self._wait_for(
                 lambda: self._enc is not None and self._enc[2] != self._consumed,
-                LOCKSTEP_TIMEOUT_S, "no lockstep sample",
+                max(LOCKSTEP_TIMEOUT_S, 2e-3 * int(self._status.get("watchdog_ms", 0))),
+                "no lockstep sample",
             )  # fmt: skip
         else:
             self._drain()
