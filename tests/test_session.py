@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from tests.harness import DeviceProcess, hil, wait_until
 
 pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
 TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
+LONG_LIMITS = str(Path(__file__).parent / "data" / "emulated.yaml")  # host-clock limits of 30 s
 RUN = ("--controller", "ipd", "--no-telemetry", "--config", TOLERANT)
 
 
@@ -197,6 +199,25 @@ def test_lockstep_watchdog_runs_on_the_host_clock(device):
     st = wait_until(lambda: (s := dev.ask("status"))["watchdog_expired"] and s, "no trip")
     assert st["motor_v"] == [0.0, 0.0]
     assert 1.0 <= st["trip_latency_s"] < 1.5  # host seconds; 0.5 s margin for scheduling
+
+
+@pytest.mark.untimed
+@pytest.mark.device_args("--lockstep", "--config", LONG_LIMITS)
+def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
+    """Lockstep runs on no clock: a device stopped (SIGSTOP) for 3 s, past the service's
+    2 s floor but within the lockstep watchdog it reports (30 s here), is waited for,
+    and the flight ends SAFE."""
+    dev, _ = device
+    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--lockstep", "--duration", "60",
+               "--config", LONG_LIMITS)  # fmt: skip
+    wait_until(lambda: flying(dev), "service never got going")
+    os.kill(dev.proc.pid, signal.SIGSTOP)
+    time.sleep(3.0)  # the stall under test
+    os.kill(dev.proc.pid, signal.SIGCONT)
+    code, out, err = finish(proc, timeout=120)
+    assert code == 0 and "SAFE" in out, (out, err)
+    compute_max_us = int(out.split("compute p50/p99/max ")[1].split()[0].split("/")[2])
+    assert compute_max_us >= 2.9e6, out  # the stall came mid-flight
 
 
 def test_killed_demo_takes_its_device_with_it(netns):
