@@ -227,7 +227,11 @@ class Service:
                     sample = backend.read_sample()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
-                health.check(t, sample.angles, u, backend.status(), new=new, index=sample.index)
+                # the checks run on the time the sample was taken: a late frame was taken
+                # earlier than this cycle (in lockstep or on the rig's clock, it was not)
+                taken = t if self.lockstep or paced else time.monotonic() - t0 - sample.age_s
+                health.check(taken, sample.angles, u, backend.status(), new=new,
+                             index=sample.index)  # fmt: skip
                 r = ref.sample(t)
                 u_cmd = ctrl.step(t, sample.angles, r, u)
                 u = guard.command(u_cmd)

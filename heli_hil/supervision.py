@@ -242,8 +242,8 @@ class HealthMonitor:
         new: bool = True,
         index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
     ) -> None:
-        """One cycle at time t (s): measured y (rad), the volts u in force while it was
-        taken, the rig's newest self-report, and the sample's index latches. A held
+        """One cycle, at the time t (s) its sample was taken: measured y (rad), the volts
+        u in force, the rig's newest self-report, and the sample's index latches. A held
         sample (`new` false: the rig sent nothing since) says nothing about the sensors,
         so their checks skip it."""
         if report.watchdog_expired or not report.enabled:

@@ -5,6 +5,7 @@ import itertools
 import json
 import math
 import re
+from pathlib import Path
 
 import pytest
 
@@ -318,6 +319,31 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
     if check == "index":  # the summary says where the pulses read (the index_deg to set)
         assert re.search(r"index pulses read: pitch \d+ at -?\d+\.\d\d to", out), out
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+
+
+@pytest.mark.xdist_group("realtime")
+def test_a_link_that_delays_frames_is_no_sensor_fault_in_real_time(netns, tmp_path):
+    """A healthy noiseless rig whose frames are held back 20 ms at a time (bus delay, in
+    windows): the samples that follow a window were taken earlier than the cycle that
+    reads them, and the checks judge them on that time. On the cycle's time `coast`
+    saw a moving yaw 'stop dead' at the first window."""
+    from tests.harness import DeviceProcess, fresh_bus_spec
+
+    tolerant = str(Path(__file__).parent / "data" / "tolerant.yaml")
+    windows = [json.dumps({"target": "bus", "kind": "delay", "delay_s": 0.02,
+                           "at_s": 2.0 + 0.5 * j, "for_s": 0.15}) for j in range(24)]  # fmt: skip
+    faults = itertools.chain.from_iterable(("--fault", w) for w in windows)
+    bus = fresh_bus_spec()
+    dev = DeviceProcess(bus, tmp_path, "--config", tolerant, *faults)
+    try:
+        proc = hil(bus, "--controller", "ipd_mfdc", "--duration", "10", "--no-telemetry",
+                   "--config", tolerant)  # fmt: skip
+        out, err = proc.communicate(timeout=120)
+    finally:
+        dev.stop()
+    assert proc.returncode == 0 and "SAFE" in out, out + err
+    holds = int(re.search(r"stale-sample holds (\d+)", out).group(1))
+    assert holds >= 24, out  # the windows came while it flew
 
 
 def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
