@@ -95,11 +95,12 @@ def wait_flying(board: FakeBoardProcess, proc: subprocess.Popen) -> None:
 
 @pytest.fixture
 def freshness(tmp_path) -> str:
-    """A config with the tolerant freshness limit only (0.2 s): for tests of the board's
-    watchdog and of the ways out, which a VM stall of the service must not end early
-    (seen on fresh-clone CI runs); the board's 50 ms watchdog stays at its default."""
+    """A config with the tolerant freshness limit (0.2 s) and task buffer (0.5 s): for
+    tests of the board's watchdog and of the ways out, which a VM stall of the service
+    must not end early (both seen on fresh-clone CI runs: a stale sample, and a 0.1 s
+    buffer overflowed 24 cycles in); the board's 50 ms watchdog stays at its default."""
     path = tmp_path / "freshness.yaml"
-    path.write_text("service: {stale_limit_s: 0.2}\n")
+    path.write_text("service: {stale_limit_s: 0.2}\nquanser: {buffer_s: 0.5}\n")
     return str(path)
 
 
