@@ -220,6 +220,29 @@ def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
     assert compute_max_us >= 2.9e6, out  # the stall came mid-flight
 
 
+@pytest.mark.device_args("--config", TOLERANT)
+def test_a_device_taking_frames_late_within_its_watchdog_is_flown_on(device):
+    """A link that holds every frame back 150 ms for 0.4 s (bus delay): the device's
+    last accepted seq trails what was sent by 30 frames, but its watchdog (0.5 s here)
+    is fed all along; the service is no stricter and ends SAFE. On a fixed 100 ms
+    limit it faulted 'the device refuses this session's frames' (a CI flake, on a
+    device process starved of CPU)."""
+    dev, _ = device
+    proc = hil(dev.bus, *RUN, "--duration", "60")
+    wait_until(lambda: flying(dev), "service never got going")
+    late = {"target": "bus", "kind": "delay", "delay_s": 0.15, "at_s": 0.0, "for_s": 0.4}
+    assert dev.ask("fault", fault=late)["ok"]
+    after = wait_until(lambda: not (s := dev.ask("status"))["faults"] and s, "no end of delay")
+    st = wait_until(  # 100 commands more, or the service gave up
+        lambda: ((s := dev.ask("status"))["rx_count"] > after["rx_count"] + 100
+                 or not s["enabled"]) and s, "the device went quiet after the delay")  # fmt: skip
+    assert st["enabled"] and st["session"] == after["session"] != 0, finish(proc)
+    proc.send_signal(signal.SIGINT)
+    code, out, err = finish(proc)
+    assert code == 0 and ": SAFE" in out, (out, err)
+    assert_device_safe(dev)
+
+
 def test_killed_demo_takes_its_device_with_it(netns):
     """heli-demo's heli-devsim dies with its parent (PR_SET_PDEATHSIG), even on SIGKILL."""
     demo = subprocess.Popen(

@@ -11,6 +11,7 @@ sample answering the last command is waited for.
 from __future__ import annotations
 
 import contextlib
+import math
 import secrets
 import time
 from collections import deque
@@ -147,11 +148,19 @@ class CanBackend(Backend):
                 f"the device no longer serves this session (0x{self.session:04x}; it serves "
                 f"0x{int(st['session']):04x})"
             )
-        elif (lag := P.seq_lag(self._seq, int(st["last_seq"]))) > self.max_lag:
+        elif (lag := P.seq_lag(self._seq, int(st["last_seq"]))) > (limit := self._lag_limit(st)):
+            ms = self.period * 1e3
             self._problem = (
-                f"the device refuses this session's frames (last accepted seq "
-                f"{int(st['last_seq'])}, {lag} behind)"
+                f"the device is not taking this session's frames (last accepted seq "
+                f"{int(st['last_seq'])}, {lag} behind: {lag * ms:.0f} ms of frames, limit "
+                f"{limit * ms:.0f} ms)"
             )
+
+    def _lag_limit(self, st: Status) -> int:
+        """Frames the device's last accepted seq may trail what was sent: 100 ms of them,
+        or its watchdog's worth when that is longer (a device set to ride out stalls
+        gets as long here; one that took nothing for that long has tripped anyway)."""
+        return max(self.max_lag, math.ceil(int(st["watchdog_ms"]) * 1e-3 / self.period))
 
     def _drain(self, wait: float = 0.0) -> None:
         assert self.bus is not None
