@@ -64,14 +64,34 @@ def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
     assert len(lines) == 1 and "quanser.hardware" in lines[0] and "install" in lines[0], err
 
 
+MISSED_AT_MOST = 0.1  # of the cycles: a VM that stole more did not run the loop
+
+
 @pytest.mark.device_args("--scenario", "uncertain")
 def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_path):
     """The issue's bar: ipd_mfdc on the circle for 80 s, paced by the fake board's clock,
     J_IAE within 20 % of the offline simulation of the same cycles (a cycle this VM
     made the loop miss holds its volts offline too); the board left at 0 V, its task
     deleted, watchdog stopped and card closed. (Tolerant limits: this VM stalls up to
-    260 ms.)"""
-    log = tmp_path / "run.csv"
+    260 ms.) A flight that missed more than 10 % of its cycles (a CI run here missed
+    15 %, with both J_IAE twice their usual) says more of the VM than of the chain: it
+    is flown once more, and that flight is judged."""
+    for attempt in (1, 2):  # a fresh board each: the offline run starts from rest
+        fb = board if attempt == 1 else FakeBoardProcess(fresh_board_spec(), "--scenario",
+                                                         "uncertain")  # fmt: skip
+        try:
+            j_hil, j_sim, missed, cycles, out = _fly_80_s(fb, tmp_path / f"run{attempt}.csv")
+        finally:
+            if fb is not board:
+                fb.stop()
+        if missed <= MISSED_AT_MOST * (cycles + missed):
+            break
+    assert abs(j_hil - j_sim) <= 0.2 * j_sim, (j_hil, j_sim, f"flight {attempt}", out)
+
+
+def _fly_80_s(board: FakeBoardProcess, log: Path) -> tuple[float, float, int, int, str]:
+    """J_IAE flown and offline, cycles missed and run, and the summary, of one flight
+    that ended SAFE with the board left safe."""
     proc = heli_hil(board, "--controller", "ipd_mfdc", "--reference", "circle",
                     "--duration", "80", "--config", str(TOLERANT), "--log", str(log))  # fmt: skip
     out, err = proc.communicate(timeout=300)
@@ -82,7 +102,7 @@ def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_pat
     assert st["samples_served"] >= cycles  # every cycle ran on a sample of the board's clock
     assert np.all(np.diff(t["t"]) > 0) and abs(t["t"][-1] - 80.0) < 0.01
     j_hil, j_sim, missed = jiae_against_offline(log, "ipd_mfdc", "circle", "uncertain")
-    assert abs(j_hil - j_sim) <= 0.2 * j_sim, (j_hil, j_sim, f"{missed} cycles missed")
+    return j_hil, j_sim, missed, cycles, out
 
 
 def wait_flying(board: FakeBoardProcess, proc: subprocess.Popen) -> None:
