@@ -64,9 +64,12 @@ def error_frames_reach_a_plain_listener(device: DeviceProcess) -> None:
         answer = control_request(device.control, {"op": "fault", "fault": ERROR_FRAMES}, SLOW_S)
         assert answer["ok"], answer
 
-        def error_frame():
+        def error_frame():  # all that waits, not a frame per poll: the device's own
+            # frames outpace the polls and a full socket queue drops what comes next
             msg = listener.recv(timeout=1.0)
-            return msg is not None and msg.is_error_frame
+            while msg is not None and not msg.is_error_frame:
+                msg = listener.recv(timeout=0.0)
+            return msg is not None
 
         wait_until(error_frame, "an error frame on vcan0", timeout=120)
     finally:
