@@ -8,6 +8,8 @@ from hypothesis import strategies as st
 from heli_hil import protocol as P
 from heli_hil.bus import BusError, parse_spec
 from heli_hil.device_sim.faults import CampaignFault, FaultSet
+from heli_hil.protocol import codec
+from tests.test_device_fuzz import frames as fuzz_frames
 
 
 def test_command_round_trip_and_strict_range():
@@ -111,3 +113,92 @@ def test_endless_campaign_is_drawn_as_it_goes():
         f.any_live(k * 0.05)
     assert len(f._faults) < 100
     assert f.describe(1000.0) == f.describe(1000.0)  # and it still goes on
+
+
+# -- the generated codecs equal cantools, frame by frame ---------------------------------
+def _in_range(sig):
+    """Scaled values a signal may carry: its declared range, on its raw grid."""
+    lo = sig.minimum if sig.minimum is not None else -(2**31)
+    hi = sig.maximum if sig.maximum is not None else 2**31 - 1
+    raw_lo, raw_hi = round((lo - sig.offset) / sig.scale), round((hi - sig.offset) / sig.scale)
+    return st.integers(raw_lo, raw_hi).map(lambda r: sig.conversion.raw_to_scaled(r, False))
+
+
+@pytest.mark.parametrize("message", codec.DB.messages, ids=lambda m: m.name)
+@given(data=st.data())
+def test_generated_codec_equals_cantools_on_every_payload(message, data):
+    """Any payload of the frame's length (most of them out of range): decoded the same,
+    to the type of each value, and refused exactly when cantools' values break a range."""
+    payload = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    ref = message.decode(payload, decode_choices=False, scaling=True)
+    out_of_range = [
+        s.name for s in message.signals
+        if (s.minimum is not None and ref[s.name] < s.minimum - 1e-9)
+        or (s.maximum is not None and ref[s.name] > s.maximum + 1e-9)
+    ]  # fmt: skip
+    msg = raw(message.frame_id, payload, is_fd=message.is_fd)
+    accept = frozenset({message.frame_id})
+    if out_of_range:
+        with pytest.raises(P.FrameError, match=f"{out_of_range[0]} = "):  # the first, in order
+            P.decode(msg, accept)
+        return
+    got = P.decode(msg, accept)
+    assert got == ref
+    assert [type(v) for v in got.values()] == [type(ref[k]) for k in got]
+    assert P.encode(message.frame_id, got).data == message.encode(ref, strict=True)
+
+
+@pytest.mark.parametrize("message", codec.DB.messages, ids=lambda m: m.name)
+@given(data=st.data())
+def test_generated_encoder_equals_cantools_and_refuses_what_it_refuses(message, data):
+    """Values in range (and some just outside): the same bytes as cantools' strict
+    encode, and an EncodeError wherever cantools raises."""
+    values = {}
+    for s in message.signals:
+        values[s.name] = data.draw(
+            st.one_of(_in_range(s), st.floats(-1e6, 1e6), st.integers(-(2**33), 2**33))
+        )
+    try:
+        want = message.encode(values, strict=True)
+    except Exception:
+        with pytest.raises(P.EncodeError):
+            P.encode(message.frame_id, values)
+        return
+    assert bytes(P.encode(message.frame_id, values).data) == want
+
+
+def test_encode_names_a_missing_or_unknown_signal():
+    v = {"pitch_board_v": 1.0, "yaw_board_v": 0.0, "seq": 1, "session": 1}
+    with pytest.raises(P.EncodeError, match="missing \\['seq'\\]"):
+        P.encode(P.CMD, {k: x for k, x in v.items() if k != "seq"})
+    with pytest.raises(P.EncodeError, match="unknown \\['volts'\\]"):
+        P.encode(P.CMD, {**v, "volts": 3.0})
+
+
+def cantools_decode(msg, accept):
+    """What every frame decoded to before the codecs were generated: cantools, then the
+    checks the DBC cannot say (id, sender, length, declared ranges)."""
+    if msg.is_error_frame or msg.is_extended_id or msg.arbitration_id not in accept:
+        raise P.FrameError("refused")
+    m = codec.DB.get_message_by_frame_id(msg.arbitration_id)
+    if len(msg.data) != m.length:
+        raise P.FrameError("length")
+    values = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
+    for sig in m.signals:
+        v, lo, hi = values[sig.name], sig.minimum, sig.maximum
+        if (lo is not None and v < lo - 1e-9) or (hi is not None and v > hi + 1e-9):
+            raise P.FrameError("range")
+    return values
+
+
+@given(fuzz_frames)
+def test_generated_codec_equals_cantools_on_the_fuzz_tests_frames(msg):
+    """The hostile frames of test_device_fuzz, on both ends' accept sets."""
+    for accept in (P.SERVICE_TX, P.DEVICE_TX):
+        try:
+            want = cantools_decode(msg, accept)
+        except P.FrameError:
+            with pytest.raises(P.FrameError):
+                P.decode(msg, accept)
+            continue
+        assert P.decode(msg, accept) == want

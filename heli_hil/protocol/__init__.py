@@ -1,8 +1,9 @@
 """The CAN protocol between the service and the device: frames defined in heli.dbc,
-encoded and decoded by cantools. See docs/protocol.md."""
+read by cantools, encoded and decoded by codecs generated from it. See docs/protocol.md."""
 
 from heli_hil.protocol.codec import (
     CMD,
+    CODECS,
     COUNTER_MODULO,
     CTRL,
     DEVICE_TX,
@@ -11,17 +12,21 @@ from heli_hil.protocol.codec import (
     SEQ_MODULO,
     SERVICE_TX,
     STATUS,
+    EncodeError,
     FrameError,
     Request,
     SeqTracker,
     decode,
     encode,
+    message,
     seq_lag,
     seq_reached,
+    unpack,
 )
 
 __all__ = [
     "CMD",
+    "CODECS",
     "COUNTER_MODULO",
     "CTRL",
     "DEVICE_TX",
@@ -30,11 +35,14 @@ __all__ = [
     "SEQ_MODULO",
     "SERVICE_TX",
     "STATUS",
+    "EncodeError",
     "FrameError",
     "Request",
     "SeqTracker",
     "decode",
     "encode",
+    "message",
     "seq_lag",
     "seq_reached",
+    "unpack",
 ]

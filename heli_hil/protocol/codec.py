@@ -1,6 +1,8 @@
 """Encode and decode the frames of heli.dbc, and check what arrives.
 
-cantools packs and unpacks every frame; this module adds what a DBC cannot say: that a
+cantools reads the DBC; the codecs that pack and unpack every frame are generated from
+it at import (`structgen`: one struct call per frame, cantools' semantics, held to
+cantools frame by frame in the tests). This module adds what a DBC cannot say: that a
 frame must come from the right sender, with the right length and FD flag, with every
 signal inside the range the DBC declares, and with a sequence counter that moves on.
 """
@@ -15,9 +17,11 @@ import can
 import cantools
 
 from heli_hil.errors import HeliError
+from heli_hil.protocol.structgen import CodecError, FrameCodec, compile_message
 
 DBC_PATH = Path(__file__).with_name("heli.dbc")
 DB = cantools.database.load_file(DBC_PATH)
+CODECS: dict[int, FrameCodec] = {m.frame_id: compile_message(m) for m in DB.messages}
 
 CMD = DB.get_message_by_name("HELI_CMD").frame_id
 CTRL = DB.get_message_by_name("HELI_CTRL").frame_id
@@ -45,36 +49,54 @@ class FrameError(HeliError, ValueError):
     """A frame that must be rejected (and counted), with the reason."""
 
 
-def encode(frame_id: int, signals: dict[str, Any]) -> can.Message:
-    """A python-can message for `frame_id`; cantools refuses out-of-range values."""
-    m = DB.get_message_by_frame_id(frame_id)
-    data = m.encode(signals, strict=True)
+class EncodeError(HeliError, CodecError):
+    """Signals that cannot make a frame (out of range, missing or unknown): a bug."""
+
+
+def message(frame_id: int, data: bytes) -> can.Message:
+    """The python-can message carrying `data` as frame `frame_id`."""
+    fd = CODECS[frame_id].is_fd
     return can.Message(
-        arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=m.is_fd,
-        bitrate_switch=m.is_fd,
+        arbitration_id=frame_id, data=data, is_extended_id=False, is_fd=fd, bitrate_switch=fd,
+        check=False,
     )  # fmt: skip
 
 
-def decode(msg: can.Message, accept: frozenset[int]) -> dict[str, Any]:
-    """The signals of `msg` if it is a well-formed frame with an id in `accept`;
-    FrameError otherwise."""
+def encode(frame_id: int, signals: dict[str, Any]) -> can.Message:
+    """A python-can message for `frame_id` from every one of its signals, by name;
+    EncodeError for a value out of its range, a missing or an unknown signal."""
+    c = CODECS[frame_id]
+    if set(signals) != set(c.names):
+        unknown, missing = set(signals) - set(c.names), set(c.names) - set(signals)
+        raise EncodeError(f"{c.name}: signals unknown {sorted(unknown)}, missing {sorted(missing)}")
+    try:
+        data = c.encode(**signals)
+    except (ValueError, OverflowError, TypeError) as exc:
+        raise EncodeError(f"{c.name}: {exc}") from None
+    return message(frame_id, data)
+
+
+def unpack(msg: can.Message, accept: frozenset[int]) -> Any:
+    """The signals of `msg`, a named tuple in DBC order, if it is a well-formed frame
+    with an id in `accept`; FrameError otherwise."""
     if msg.is_error_frame:
         raise FrameError("error frame")
-    if msg.is_extended_id or msg.arbitration_id not in accept:
-        raise FrameError(f"unexpected frame id 0x{msg.arbitration_id:x}")
-    m = DB.get_message_by_frame_id(msg.arbitration_id)
-    if len(msg.data) != m.length:
-        raise FrameError(f"{m.name}: {len(msg.data)} bytes, expected {m.length}")
+    fid = msg.arbitration_id
+    if msg.is_extended_id or fid not in accept:
+        raise FrameError(f"unexpected frame id 0x{fid:x}")
+    c = CODECS[fid]
+    data = msg.data
+    if len(data) != c.length:
+        raise FrameError(f"{c.name}: {len(data)} bytes, expected {c.length}")
     try:
-        values = m.decode(bytes(msg.data), decode_choices=False, scaling=True)
-    except Exception as exc:  # cantools raises several types for malformed data
-        raise FrameError(f"{m.name}: undecodable ({exc})") from None
-    for sig in m.signals:
-        v = values[sig.name]
-        lo, hi = sig.minimum, sig.maximum
-        if (lo is not None and v < lo - 1e-9) or (hi is not None and v > hi + 1e-9):
-            raise FrameError(f"{m.name}.{sig.name} = {v} outside [{lo}, {hi}]")
-    return values
+        return c.decode(data)
+    except ValueError as exc:
+        raise FrameError(str(exc)) from None
+
+
+def decode(msg: can.Message, accept: frozenset[int]) -> dict[str, Any]:
+    """`unpack` as a dict of signal names to values."""
+    return unpack(msg, accept)._asdict()
 
 
 def seq_reached(seq: int, target: int, modulo: int = SEQ_MODULO) -> bool:
