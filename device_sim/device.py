@@ -27,6 +27,7 @@ from heli_hil.config import Config
 from heli_hil.device_sim.hardware import Hardware
 
 U32 = 1 << 32
+ENC_CODEC = P.CODECS[P.ENC]  # the sample frame, a thousand times a second
 COMMAND_LOG = 4096  # (seq, device time) of the latest accepted commands, for latency reports
 
 
@@ -91,7 +92,7 @@ class Device:
         if is_own_echo(msg, P.DEVICE_TX):
             return False
         try:
-            values = P.decode(msg, P.SERVICE_TX)
+            values = P.unpack(msg, P.SERVICE_TX)
         except P.FrameError:
             self.rejected_count += 1
             return False
@@ -100,18 +101,18 @@ class Device:
         self._control(values, now, host)
         return False
 
-    def _in_session(self, v: dict[str, Any], host: float) -> bool:
+    def _in_session(self, v: Any, host: float) -> bool:
         """A frame of the session served, with a sequence number that moves forward."""
-        if self.session == 0 or int(v["session"]) != self.session:
+        if self.session == 0 or v.session != self.session:
             return False
-        if not self.seq.accept(int(v["seq"])):
+        if not self.seq.accept(v.seq):
             return False
         self._session_seen = host
         return True
 
-    def _open(self, v: dict[str, Any], host: float) -> None:
+    def _open(self, v: Any, host: float) -> None:
         """OPEN: take the device unless another live session holds it."""
-        sid = int(v["session"])
+        sid = v.session
         self.open_request, self.status_due = sid, True
         held = self.session
         if held not in (0, sid) and host - self._session_seen < self.lease:
@@ -119,29 +120,29 @@ class Device:
             return
         self.rx_count += 1
         self.session = sid
-        self.seq.restart(int(v["seq"]))
+        self.seq.restart(v.seq)
         self._session_seen = host
         if held != sid:  # a new session starts disabled (a latched watchdog stays latched)
             self.enabled = False
             self.board = self.motor = (0.0, 0.0)
 
-    def _command(self, v: dict[str, Any], now: float, host: float) -> bool:
+    def _command(self, v: Any, now: float, host: float) -> bool:
         if not self._in_session(v, host) or not self.enabled or self.expired:
             self.rejected_count += 1  # Quanser: I/O refused while expired, until clear
             return False
         self.rx_count += 1
-        self.board = (float(v["pitch_board_v"]), float(v["yaw_board_v"]))
+        self.board = (v.pitch_board_v, v.yaw_board_v)
         self.motor = self.hw.motor_volts(self.board)
         amps = (self.rig.pitch_amp, self.rig.yaw_amp)
         self.saturated = tuple(  # type: ignore[assignment]
             abs(b * a.gain) > a.max_motor_volts for b, a in zip(self.board, amps, strict=True)
         )
         self.last_command_t = host if self.lockstep else now
-        self.command_log.append((int(v["seq"]), now))
+        self.command_log.append((v.seq, now))
         return True
 
-    def _control(self, v: dict[str, Any], now: float, host: float) -> None:
-        req = int(v["request"])
+    def _control(self, v: Any, now: float, host: float) -> None:
+        req = v.request
         if req == P.Request.OPEN:
             self._open(v, host)
             return
@@ -195,19 +196,13 @@ class Device:
         pc, yc = self.hw.counts(now)
         self.sample_counter = (self.sample_counter + 1) % U32
         events, latched = self.hw.index.wire()
-        return P.encode(
-            P.ENC,
-            {
-                "pitch_counts": _i32(pc),
-                "yaw_counts": _i32(yc),
-                "sample_counter": self.sample_counter,
-                "device_time_us": round(now * 1e6) % U32,
-                "pitch_index_counts": latched[0],
-                "yaw_index_counts": latched[1],
-                "pitch_index_events": events[0],
-                "yaw_index_events": events[1],
-            },
-        )
+        data = ENC_CODEC.encode(
+            pitch_counts=_i32(pc), yaw_counts=_i32(yc), sample_counter=self.sample_counter,
+            device_time_us=round(now * 1e6) % U32,
+            pitch_index_counts=latched[0], yaw_index_counts=latched[1],
+            pitch_index_events=events[0], yaw_index_events=events[1],
+        )  # fmt: skip
+        return P.message(P.ENC, data)
 
     def status(self, now: float) -> can.Message:
         """The status frame."""

@@ -161,10 +161,14 @@ class FaultSet:
 
     def any_live(self, now: float) -> bool:
         """Whether any fault is in force at `now`."""
+        if not self._faults and not self._campaigns:
+            return False
         self._refresh(now)
         return any(f.live(now) for f in self._faults)
 
     def _live(self, target: str, now: float) -> list[_Active]:
+        if not self._faults and not self._campaigns:
+            return []  # the healthy rig: every I/O point asks this, every sample
         self._refresh(now)
         return [f for f in self._faults if f.spec.target == target and f.live(now)]
 

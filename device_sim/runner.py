@@ -17,6 +17,7 @@ import socket
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from heli_hil.config import DeviceConfig, TimingConfig
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
 
-RECV_SLICE_S = 0.02  # longest wait in one recv, so control requests are served promptly
+RECV_SLICE_S = 0.02  # longest wait in one recv or sleep, so control requests are served promptly
 
 
 class DeviceClock:
@@ -85,9 +86,9 @@ class ControlServer:
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.bind(str(path))
         self._sock.listen(4)
-        self.requests: queue.Queue[tuple[dict[str, Any], queue.Queue[dict[str, Any]]]] = (
-            queue.Queue()
-        )
+        # appended by this server's thread, taken by the device loop (deque: thread-safe,
+        # and free to look at when empty, as it is nearly always)
+        self.requests: deque[tuple[dict[str, Any], queue.Queue[dict[str, Any]]]] = deque()
         self._thread = threading.Thread(target=self._serve, name="devsim-control", daemon=True)
         self._thread.start()
 
@@ -109,7 +110,7 @@ class ControlServer:
                     )
                     continue
                 reply: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
-                self.requests.put((req, reply))
+                self.requests.append((req, reply))
                 try:
                     answer = reply.get(timeout=ANSWER_TIMEOUT_S)
                 except queue.Empty:
@@ -168,11 +169,9 @@ class Runner:
     def _serve_control(self, now: float) -> None:
         if self.control is None:
             return
-        while True:
-            try:
-                req, reply = self.control.requests.get_nowait()
-            except queue.Empty:
-                return
+        requests = self.control.requests
+        while requests:
+            req, reply = requests.popleft()
             reply.put(self._answer(req, now))
 
     def _answer(self, req: dict[str, Any], now: float) -> dict[str, Any]:
@@ -270,35 +269,32 @@ class Runner:
         return k
 
     def run_realtime(self, duration: float | None = None) -> None:
-        """Sample at the encoder rate on the device clock until stopped."""
-        c, dev, clock = self.cfg, self.dev, self._clock
+        """Sample at the encoder rate on the device clock until stopped. The loop sleeps
+        to the next thing due (a sample, a delayed frame, status, heartbeat, the
+        watchdog) and takes the frames that arrived meanwhile in their arrival order,
+        each at its arrival time (its receive timestamp): the physics and the samples
+        are those of a board that took every frame the instant it came."""
+        c, dev, clock, recv = self.cfg, self.dev, self._clock, self.bus.recv
         enc_dt, st_dt, hb_dt = 1 / c.encoder_rate_hz, 1 / c.status_rate_hz, 1 / c.heartbeat_rate_hz
         k, next_status, next_hb, next_err = 0, 0.0, 0.0, 0.0
         while not self.stop.is_set():
             now = clock.now()
             if duration is not None and now >= duration:
                 break
-            due = [k * enc_dt, next_status, next_hb]
-            if self._tx:
-                due.append(self._tx[0][0])
-            if self._rx:
-                due.append(self._rx[0][0])
-            if (wd := dev.watchdog_deadline()) is not None:
-                due.append(wd)
-            wait = min(max(0.0, clock.wall(min(due))), RECV_SLICE_S)
-            msg = self.bus.recv(timeout=wait)
-            now = clock.now()
-            frames = []
-            while msg is not None:
-                frames.append((self._arrival(msg, now), msg))
-                msg = self.bus.recv(timeout=0.0)
-            # in time order: samples and the watchdog up to each frame's arrival, then the
-            # frame itself, as a board sees it (even when this process ran late)
-            for arrival, m in sorted(frames, key=lambda f: f[0]):
-                k = self._samples_until(arrival, k, enc_dt)
-                dev.check_watchdog(arrival)
-                dev.advance(arrival)
-                self._receive(m, arrival)
+            msg = recv(timeout=0.0)
+            if msg is not None:
+                frames = []
+                while msg is not None:
+                    frames.append((self._arrival(msg, now), msg))
+                    msg = recv(timeout=0.0)
+                # in time order: samples and the watchdog up to each frame's arrival,
+                # then the frame itself, as a board sees it (even when this process ran
+                # late)
+                for arrival, m in sorted(frames, key=lambda f: f[0]):
+                    k = self._samples_until(arrival, k, enc_dt)
+                    dev.check_watchdog(arrival)
+                    dev.advance(arrival)
+                    self._receive(m, arrival)
             k = self._samples_until(now, k, enc_dt)
             dev.check_watchdog(now)
             while self._rx and self._rx[0][0] <= now:
@@ -317,6 +313,16 @@ class Runner:
             while self._tx and self._tx[0][0] <= now:
                 self._send(heapq.heappop(self._tx)[2], now)
             self._serve_control(now)
+            due = min(k * enc_dt, next_status, next_hb)
+            if self._tx:
+                due = min(due, self._tx[0][0])
+            if self._rx:
+                due = min(due, self._rx[0][0])
+            if (wd := dev.watchdog_deadline()) is not None:
+                due = min(due, wd)
+            wait = min(clock.wall(due), RECV_SLICE_S)
+            if wait > 0.0:
+                time.sleep(wait)
 
     # -- lockstep -------------------------------------------------------------------------
     def run_lockstep(self, duration: float | None = None) -> None:
