@@ -125,6 +125,8 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
             f"p50/p99/max {t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f}"
             f" us; compute p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/"
             f"{t.compute_us[2]:.0f} us; overruns {t.overruns}, missed cycles {t.missed_cycles}",
+            "  stages p50/p99 us: "
+            + ", ".join(f"{n} {v[0]:.0f}/{v[1]:.0f}" for n, v in t.stages_us.items()),
             f"  stale-sample holds {res.holds} (oldest sample flown on: "
             f"{res.max_age_s * 1e3:.1f} ms; limit {cfg.service.stale_limit_s * 1e3:.0f} ms)",
         ]

@@ -366,6 +366,7 @@ class ServiceConfig(_Strict):
     stale_limit_s: Annotated[float, Field(ge=1e-3, le=1.0)]
     slew_rate_v_per_s: Pos | None
     overrun_policy: Literal["skip", "fault"]
+    frames_while_waiting: bool
     realtime: RealtimeConfig
 
 
@@ -575,9 +576,14 @@ def _anchor_paths(data: dict[str, Any], folder: Path) -> dict[str, Any]:
 
 
 def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None) -> Config:
-    """The default config, with the file at `path` and then `overrides` merged over it."""
+    """The default config, with the file at `path` and then `overrides` merged over it.
+    A relative `path` that names no file here but one of the shipped configs
+    (`rates/1khz.yaml`) is that one."""
     data = _anchor_paths(read_yaml(DEFAULT_CONFIG), CONFIG_DIR)
     source_dir = CONFIG_DIR
+    if path is not None and not path.is_absolute() and not path.exists():
+        shipped = CONFIG_DIR / path
+        path = shipped if shipped.is_file() else path
     if path is not None:
         data = merge(data, _anchor_paths(read_yaml(path), path.resolve().parent))
         source_dir = path.resolve().parent

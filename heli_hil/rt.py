@@ -9,7 +9,8 @@ import gc
 import os
 import struct
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -104,28 +105,46 @@ class GcHold:
         gc.unfreeze()
 
 
-def sleep_until(deadline: float, spin_s: float) -> float:
-    """Sleep until `deadline` (time.monotonic), busy-waiting the last `spin_s`; returns
-    the wake-up time."""
-    coarse = deadline - spin_s - time.monotonic()
-    if coarse > 0:
-        time.sleep(coarse)
+def idle_until(t: float) -> None:
+    """Sleep until `t` (time.monotonic)."""
+    left = t - time.monotonic()
+    if left > 0:
+        time.sleep(left)
+
+
+def sleep_until(
+    deadline: float, spin_s: float, idle: Callable[[float], None] = idle_until
+) -> float:
+    """Wait until `deadline` (time.monotonic): `idle` until the last `spin_s` (a plain
+    sleep, or a backend taking its frames as they come), then busy-wait; returns the
+    wake-up time."""
+    idle(deadline - spin_s)
     now = time.monotonic()
     while now < deadline:
         now = time.monotonic()
     return now
 
 
+STAGES = ("read", "checks", "reference", "controller", "guard", "write", "log", "telemetry")
+"""Where a cycle's work goes, in order (docs/service.md): drain and decode the rig's
+frames; the freshness and health checks; the reference; the controller's step; the
+clamp and slew guard; encode and send the command (compute ends here); the log row;
+the telemetry samples."""
+
+Percentiles = tuple[float, float, float]  # p50, p99, max, us
+
+
 @dataclass
 class TimingSummary:
     cycles: int
-    lateness_us: tuple[float, float, float]  # p50, p99, max
-    compute_us: tuple[float, float, float]
+    lateness_us: Percentiles
+    compute_us: Percentiles
     overruns: int
     missed_cycles: int
+    stages_us: dict[str, Percentiles] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, float | int]:
-        return {
+        out: dict[str, float | int] = {
             "cycles": self.cycles,
             "lateness_p50_us": self.lateness_us[0],
             "lateness_p99_us": self.lateness_us[1],
@@ -136,36 +155,49 @@ class TimingSummary:
             "overruns": self.overruns,
             "missed_cycles": self.missed_cycles,
         }
+        for name, (p50, p99, _) in self.stages_us.items():
+            out[f"{name}_p50_us"], out[f"{name}_p99_us"] = p50, p99
+        return out
+
+
+def _quantile(x: np.ndarray, q: float) -> np.ndarray:
+    """The q-quantile of each column of the sorted `x`, interpolated linearly between
+    neighbours (numpy's default method)."""
+    pos = (len(x) - 1) * q
+    lo = int(pos)
+    hi = min(lo + 1, len(x) - 1)
+    return x[lo] + (pos - lo) * (x[hi] - x[lo])
 
 
 class TimingStats:
-    """Wake-up lateness and compute time per cycle, in preallocated arrays."""
+    """Wake-up lateness, compute time and each stage's time per cycle (s), one row a
+    cycle in one preallocated array, so that a summary is one percentile call."""
 
     def __init__(self, capacity: int):
-        self.lateness = np.zeros(capacity)
-        self.compute = np.zeros(capacity)
+        self.rows = np.zeros((capacity, 2 + len(STAGES)))  # lateness, compute, STAGES
         self.n = 0
         self.overruns = 0
         self.missed = 0
 
-    def add(self, lateness: float, compute: float) -> None:
-        i = self.n % len(self.lateness)
-        self.lateness[i] = lateness
-        self.compute[i] = compute
+    def add(self, lateness: float, compute: float, stages: tuple[float, ...] | None = None) -> None:
+        """One cycle: its lateness and compute time, and where given the time of each
+        of STAGES (a backend that paces the loop reads before the wake-up: its read
+        stage is what is left after the wait)."""
+        row = self.rows[self.n % len(self.rows)]
+        row[0], row[1] = lateness, compute
+        if stages is not None:
+            row[2:] = stages
         self.n += 1
 
     def summary(self, last: int | None = None) -> TimingSummary:
         """Statistics over all cycles kept, or the `last` ones."""
-        n = min(self.n, len(self.lateness))
-        idx = np.arange(self.n - min(n, last or n), self.n) % len(self.lateness)
+        n = min(self.n, len(self.rows))
+        idx = np.arange(self.n - min(n, last or n), self.n) % len(self.rows)
         if len(idx) == 0:
             zero = (0.0, 0.0, 0.0)
             return TimingSummary(0, zero, zero, self.overruns, self.missed)
-
-        def pct(x: np.ndarray) -> tuple[float, float, float]:
-            p50, p99 = np.percentile(x, [50, 99])
-            return (float(p50) * 1e6, float(p99) * 1e6, float(x.max()) * 1e6)
-
-        return TimingSummary(
-            self.n, pct(self.lateness[idx]), pct(self.compute[idx]), self.overruns, self.missed
-        )
+        x = np.sort(self.rows[idx], axis=0) * 1e6  # numpy's percentile is 10x slower here
+        p50, p99, top = _quantile(x, 0.5), _quantile(x, 0.99), x[-1]
+        cols = [(float(a), float(b), float(c)) for a, b, c in zip(p50, p99, top, strict=True)]
+        stages = dict(zip(STAGES, cols[2:], strict=True))
+        return TimingSummary(self.n, cols[0], cols[1], self.overruns, self.missed, stages)

@@ -208,13 +208,14 @@ class Service:
             k = 0
             paced = backend.owns_clock and not self.lockstep  # the rig's clock, not ours
             k0: int | None = None
+            mono = time.monotonic
             while k < n_max and not self.stop.is_set():
                 if self.lockstep:
-                    deadline = wake = time.monotonic()
+                    deadline = wake = mono()
                     sample = backend.read_sample()
                 elif paced:
                     sample = backend.read_sample()  # blocks until the rig's next tick
-                    wake = time.monotonic()
+                    wake = mono()
                     deadline = wake - sample.age_s  # when the rig took it
                     if k0 is None:
                         k0 = sample.counter
@@ -223,21 +224,25 @@ class Service:
                         break
                 else:
                     deadline = t0 + k * period
-                    wake = sleep_until(deadline, spin)
+                    wake = sleep_until(deadline, spin, backend.idle_until)
                     sample = backend.read_sample()
+                t_read = mono()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
                 t = k * period
                 # the checks run on the time the sample was taken: a late frame was taken
                 # earlier than this cycle (in lockstep or on the rig's clock, it was not)
-                taken = t if self.lockstep or paced else time.monotonic() - t0 - sample.age_s
+                taken = t if self.lockstep or paced else t_read - t0 - sample.age_s
                 health.check(taken, sample.angles, u, backend.status(), new=new,
                              index=sample.index)  # fmt: skip
+                t_checks = mono()
                 r = ref.sample(t)
+                t_ref = mono()
                 u_cmd = ctrl.step(t, sample.angles, r, u)
+                t_ctrl = mono()
                 u = guard.command(u_cmd)
+                t_guard = mono()
                 backend.write(u)
-                done = time.monotonic()
-                stats.add(wake - deadline, done - wake)
+                done = mono()
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
                 internals = ctrl.internals()
@@ -246,18 +251,26 @@ class Service:
                 )  # fmt: skip
                 log[row, n_base:] = tuple(internals.values())
                 self.cycles = row + 1
-                tel.publish(
-                    "state",
-                    {
-                        "t": t, "k": k, "y": y, "y_ref": r.pos,
-                        "e": (y[0] - r.pos[0], y[1] - r.pos[1]), "u_cmd": u_cmd, "u": u,
-                        "age_s": sample.age_s, "counter": sample.counter,
-                        "internals": internals,
-                    },
-                )  # fmt: skip
+                t_log = mono()
+                if tel.wants("state"):  # built only for a subscriber
+                    tel.publish(
+                        "state",
+                        {
+                            "t": t, "k": k, "y": y, "y_ref": r.pos,
+                            "e": (y[0] - r.pos[0], y[1] - r.pos[1]), "u_cmd": u_cmd, "u": u,
+                            "age_s": sample.age_s, "counter": sample.counter,
+                            "internals": internals,
+                        },
+                    )  # fmt: skip
                 if k % status_every == 0:
                     self._status(force=True)
-                if k % timing_every == timing_every - 1:
+                t_tel = mono()
+                stats.add(
+                    wake - deadline, done - wake,
+                    (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
+                     t_guard - t_ctrl, done - t_guard, t_log - done, t_tel - t_log),
+                )  # fmt: skip
+                if k % timing_every == timing_every - 1:  # 1 Hz slack work, after the stages
                     tel.publish("timing", stats.summary(last=timing_every).as_dict())
                     gc_hold.safe_point()
                 k += 1

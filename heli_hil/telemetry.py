@@ -116,6 +116,20 @@ class Telemetry:
         }
         self._seq = dict.fromkeys(STREAMS, 0)
         self._token = self._session.liveliness().declare_token(key(rig, "alive"))
+        # whether the state stream has a subscriber, kept by Zenoh's matching listener
+        # (the callback only sets a flag): the loop builds no sample nobody takes
+        self._state_matched = False
+        state = self._pub["state"]
+        self._matching = state.declare_matching_listener(self._on_matching)
+        self._state_matched = state.matching_status.matching
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self._state_matched = status.matching
+
+    def wants(self, stream: str) -> bool:
+        """Whether a sample on `stream` would reach anyone now (status and timing are
+        always sent: they are rare, and a late subscriber's first look at the run)."""
+        return self._state_matched if stream == "state" else True
 
     def wait_for_subscriber(self, timeout: float) -> bool:
         """Wait until the state stream has a subscriber (routes set up), up to `timeout`."""
@@ -143,6 +157,7 @@ class Telemetry:
             self._pub[stream].put(body)
 
     def close(self) -> None:
+        self._matching.undeclare()
         self._token.undeclare()
         for p in self._pub.values():
             p.undeclare()
@@ -153,6 +168,9 @@ class NoTelemetry:
     """The same interface when telemetry is off."""
 
     def wait_for_subscriber(self, timeout: float) -> bool:
+        return False
+
+    def wants(self, stream: str) -> bool:
         return False
 
     def publish(self, stream: str, payload: dict[str, Any], *, reliable: bool = False) -> None:

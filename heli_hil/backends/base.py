@@ -11,6 +11,7 @@ from typing import Any
 
 from heli_hil.errors import HeliError
 from heli_hil.rig import IndexLatch
+from heli_hil.rt import idle_until
 
 
 class BackendError(HeliError, RuntimeError):
@@ -87,6 +88,12 @@ class Backend(ABC):
         """The newest sample (in lockstep: the one answering the last command; with
         `owns_clock`: the next sample of the rig's clock, blocking until it is taken,
         its `counter` counting the clock's ticks)."""
+
+    def idle_until(self, t: float) -> None:
+        """Wait until `t` (time.monotonic) between cycles; a backend may take the rig's
+        frames meanwhile, as they arrive, so that the next `read_sample` has little left
+        to do."""
+        idle_until(t)
 
     @abstractmethod
     def write(self, motor_volts: tuple[float, float]) -> None:

@@ -14,7 +14,6 @@ import contextlib
 import math
 import secrets
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -33,7 +32,8 @@ RETRY_S = 0.1  # an unanswered request is sent again this often
 LOCKSTEP_TIMEOUT_S = 2.0  # at least; twice the device's lockstep watchdog where longer
 FOREIGN_LIVE_S = 0.3  # another service's frame this recent: that service is running
 OPEN_HEARTBEATS = 3  # heard before the run goes on: a second device would show meanwhile
-SENT_KEPT = 64  # own frames remembered to tell udp_multicast's echo from other services
+COMMANDS_KEPT = 64  # commands remembered, to hold a status's applied volts against
+CMD_CODEC = P.CODECS[P.CMD]
 
 Status = dict[str, Any]
 
@@ -48,15 +48,16 @@ class CanBackend(Backend):
         lockstep: bool,
         heartbeat_timeout_s: float,
         silence_s: float,
+        frames_while_waiting: bool = True,
     ):
         self.spec, self.rig, self.period, self.lockstep = bus_spec, rig, period, lockstep
         self.heartbeat_timeout_s, self.silence_s = heartbeat_timeout_s, silence_s
+        self.frames_while_waiting = frames_while_waiting
         self.max_lag = max(10, round(0.1 / period))  # frames in flight, generously
         self.bus: can.BusABC | None = None
         self.session = 0  # this run's session id (offered, then held)
         self._held = False  # the device took the session
         self._seq = 0
-        self._sent: deque[bytes] = deque(maxlen=SENT_KEPT)
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
         self._index_raw = (0, 0, 0, 0)  # pulses and latched counts, pitch then yaw
         self._enc_t = 0.0  # host time the newest sample was taken (lockstep: arrived)
@@ -67,7 +68,7 @@ class CanBackend(Backend):
         self._status_t = -float("inf")
         self._status_serial = 0
         self._report = BackendStatus()
-        self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * SENT_KEPT
+        self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * COMMANDS_KEPT
         self._heartbeat_t = -float("inf")
         self._heartbeats = 0
         self._device_id: int | None = None
@@ -86,42 +87,31 @@ class CanBackend(Backend):
             channel, cfg.rig.io(), period=cfg.run.period_s, lockstep=lockstep,
             heartbeat_timeout_s=cfg.service.heartbeat_timeout_s,
             silence_s=cfg.service.device_silence_s,
+            frames_while_waiting=cfg.service.frames_while_waiting,
         )  # fmt: skip
 
     # -- frames ----------------------------------------------------------------------
-    def _take(self, msg: can.Message) -> None:
-        now = time.monotonic()
-        if not msg.is_error_frame and msg.arbitration_id in P.SERVICE_TX:
-            if bytes(msg.data) not in self._sent:  # not our echo: another service
-                try:
-                    v = P.decode(msg, P.SERVICE_TX)
-                except P.FrameError:
-                    return
-                if int(v["session"]) != self.session:
-                    self._foreign = (int(v["session"]), now)
-            return
+    def _take(self, msg: can.Message, now: float) -> can.Message | None:
+        """Take a frame that arrived by `now`; an encoder frame is returned instead, for
+        `_drain` to keep the newest of them (the older ones are no news)."""
+        fid = msg.arbitration_id
+        if fid == P.ENC and not msg.is_error_frame:
+            return msg
+        if not msg.is_error_frame and fid in P.SERVICE_TX:
+            try:  # our own frames come back on udp_multicast: they carry our session
+                session = P.unpack(msg, P.SERVICE_TX).session
+            except P.FrameError:
+                return None
+            if session != self.session:  # another service's
+                self._foreign = (session, now)
+            return None
         try:
             v = P.decode(msg, P.DEVICE_TX)
         except P.FrameError:
             self.rejected_frames += 1
-            return
-        if msg.arbitration_id == P.ENC:
-            counter = int(v["sample_counter"])
-            taken = self._clock.host_time(self._device_us(int(v["device_time_us"])) * 1e-6, now)
-            if self._enc is not None and (
-                counter == self._enc[2]
-                or not P.seq_reached(counter, self._enc[2], P.COUNTER_MODULO)
-            ):
-                return  # a duplicate or a sample older than the newest: not newer news
-            self._enc = (int(v["pitch_counts"]), int(v["yaw_counts"]), counter)
-            self._index_raw = (
-                int(v["pitch_index_events"]), int(v["pitch_index_counts"]),
-                int(v["yaw_index_events"]), int(v["yaw_index_counts"]),
-            )  # fmt: skip
-            self._enc_t = now if self.lockstep else taken
-            return
+            return None
         self._check_device(int(v["device_id"]))
-        if msg.arbitration_id == P.STATUS:
+        if fid == P.STATUS:
             self._status, self._status_t = v, now
             self._status_serial += 1
             self._report = self._report_of(v)
@@ -130,6 +120,34 @@ class CanBackend(Backend):
         else:
             self._heartbeat_t = now
             self._heartbeats += 1
+        return None
+
+    def _take_encoder(self, frames: list[can.Message], now: float) -> None:
+        """Of the encoder frames drained at `now`, the newest by its sample counter
+        becomes the sample (a duplicate or an older one than the sample held is no
+        news); malformed ones are rejected and counted."""
+        best = None
+        counter = self._enc[2] if self._enc is not None else None
+        for msg in frames:
+            try:
+                v = P.unpack(msg, P.DEVICE_TX)
+            except P.FrameError:
+                self.rejected_frames += 1
+                continue
+            c = v.sample_counter
+            if counter is None or (c != counter and P.seq_reached(c, counter, P.COUNTER_MODULO)):
+                best, counter = v, c
+        if best is None:
+            return
+        self._enc = (best.pitch_counts, best.yaw_counts, best.sample_counter)
+        self._index_raw = (
+            best.pitch_index_events, best.pitch_index_counts,
+            best.yaw_index_events, best.yaw_index_counts,
+        )  # fmt: skip
+        # the newest frame's (arrival - rig time) is the smallest of the batch: the
+        # others add nothing to the clock map's minimum
+        taken = self._clock.host_time(self._device_us(best.device_time_us) * 1e-6, now)
+        self._enc_t = now if self.lockstep else taken
 
     def _check_device(self, device_id: int) -> None:
         if self._device_id is None:
@@ -163,11 +181,21 @@ class CanBackend(Backend):
         return max(self.max_lag, math.ceil(int(st["watchdog_ms"]) * 1e-3 / self.period))
 
     def _drain(self, wait: float = 0.0) -> None:
+        """Every frame waiting (after up to `wait` s for the first): the encoder's
+        newest is decoded in full, each other frame as it comes."""
         assert self.bus is not None
-        msg = self.bus.recv(timeout=wait)
+        recv = self.bus.recv
+        msg = recv(timeout=wait)
+        if msg is None:
+            return
+        now = time.monotonic()
+        encoder: list[can.Message] = []
         while msg is not None:
-            self._take(msg)
-            msg = self.bus.recv(timeout=0.0)
+            if (enc := self._take(msg, now)) is not None:
+                encoder.append(enc)
+            msg = recv(timeout=0.0)
+        if encoder:
+            self._take_encoder(encoder, now)
 
     def _check_alive(self) -> None:
         """BackendError for a problem seen on the bus or a device gone silent."""
@@ -194,18 +222,17 @@ class CanBackend(Backend):
                 raise BackendError(f"{what} on bus '{self.spec}' within {timeout:g} s")
             self._drain(min(left, 0.05))
 
-    def _send(self, frame_id: int, signals: dict[str, object]) -> int:
-        """Send a frame of this session; returns its sequence number (one counter for
-        HELI_CMD and HELI_CTRL)."""
-        assert self.bus is not None
+    def _next_seq(self) -> int:
+        """The next sequence number of this session (one counter for HELI_CMD and
+        HELI_CTRL)."""
         self._seq = (self._seq + 1) % P.SEQ_MODULO
-        msg = P.encode(frame_id, {**signals, "seq": self._seq, "session": self.session})
-        self._sent.append(bytes(msg.data))
-        self.bus.send(msg)
         return self._seq
 
     def _request(self, req: P.Request) -> int:
-        return self._send(P.CTRL, {"request": int(req)})
+        assert self.bus is not None
+        seq = self._next_seq()
+        self.bus.send(P.encode(P.CTRL, {"request": int(req), "seq": seq, "session": self.session}))
+        return seq
 
     def _exchange(
         self,
@@ -360,10 +387,27 @@ class CanBackend(Backend):
         index = self.rig.index_latches((pe, ye), (pic, yic))
         return Sample(self.rig.angles(pc, yc), counter, age, index)
 
+    def idle_until(self, t: float) -> None:
+        """Wait on the bus until `t`, taking each frame as it arrives (the encoder's
+        several frames a cycle are then no work left for the deadline: only the newest
+        matters there, and what came last)."""
+        if not self.frames_while_waiting:
+            super().idle_until(t)
+            return
+        left = t - time.monotonic()
+        while left > 0:
+            self._drain(left)
+            left = t - time.monotonic()
+
     def write(self, motor_volts: tuple[float, float]) -> None:
+        assert self.bus is not None
         bp, by = self.rig.board_volts(motor_volts)
-        seq = self._send(P.CMD, {"pitch_board_v": round(bp, 3), "yaw_board_v": round(by, 3)})
-        self._commanded[seq % SENT_KEPT] = (seq, motor_volts)
+        seq = self._next_seq()
+        data = CMD_CODEC.encode(
+            pitch_board_v=round(bp, 3), yaw_board_v=round(by, 3), seq=seq, session=self.session
+        )
+        self.bus.send(P.message(P.CMD, data))
+        self._commanded[seq % COMMANDS_KEPT] = (seq, motor_volts)
 
     def disarm(self) -> None:
         if self.bus is None or not self._held:
@@ -395,7 +439,7 @@ class CanBackend(Backend):
         """The rig's report for a status frame, built once when it arrives (not per cycle),
         with the command whose `seq` it has seen."""
         last = int(s["last_seq"])
-        sent = self._commanded[last % SENT_KEPT]
+        sent = self._commanded[last % COMMANDS_KEPT]
         return BackendStatus(
             serial=self._status_serial,
             commanded_volts=sent[1] if sent is not None and sent[0] == last else None,
