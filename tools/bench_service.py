@@ -1,23 +1,47 @@
-"""`python -m heli_hil.tools.bench_service`: the whole HIL chain under time (docs/benchmarks.md).
+"""`python -m heli_hil.tools.bench_service`: the whole HIL chain under time, and against
+another revision in the same run (docs/benchmarks.md).
 
-Three OS processes in a network namespace this tool makes (root and iproute2 needed):
-heli-devsim (real time, uncertain plant), heli-hil (SCHED_FIFO when permitted) and
-heli-telemetry record. Reports the service's wake-up lateness, compute time, overruns
-and missed cycles, and the telemetry samples the recorder missed. Bounded in time.
+Each flight is three OS processes in a network namespace this tool makes (root and
+iproute2 needed): heli-devsim (real time, uncertain plant), heli-hil (iPD-MFDDC on the
+circle, telemetry on) and heli-telemetry record (from this tree, the subscriber). With
+`--compare REV` the device and the service of git revision REV fly too, alternating
+with this tree's flight by flight (this VM's timing drifts by 2x within an hour: only
+flights flown side by side compare). Reports per side the median of the service's
+compute and lateness percentiles, missed cycles, and the device's CPU time per second
+of flight, with the ratios REV / this tree; `--json FILE` keeps every flight. A bare
+sleep loop at the same period, flown first, shows what the machine itself misses.
+Bounded: every flight ends by itself.
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
+import re
+import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
+import tomllib
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from heli_hil.commandline import Parser
-from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
+from heli_hil.config import CONFIG_DIR
+from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import network_namespace
+
+REPO = Path(__file__).resolve().parents[1]
+FIGURES = re.compile(
+    r"lateness p50/p99/max (\d+)/(\d+)/(\d+) us; compute p50/p99/max (\d+)/(\d+)/(\d+) us; "
+    r"overruns (\d+), missed cycles (\d+)"
+)
+STAGES = re.compile(r"stages p50/p99 us: (.*)")
 
 
 def free_port() -> int:
@@ -26,61 +50,216 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-KHZ_CONFIG = """
-device: {encoder_rate_hz: 2000.0, realtime: {cpu: 0}}
-service: {realtime: {cpu: 1}}
-"""  # at 1 kHz: the device samples faster than the loop, freshness limits of 10 ms, and
-# the device and the loop each on a CPU of their own
+def checkout(rev: str, into: Path) -> Path:
+    """REV's tree laid out as its wheel installs it (its pyproject's package-dir), for
+    PYTHONPATH: the same interpreter and dependencies, that revision's code."""
+    src = into / "src"
+    src.mkdir(parents=True)
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", rev], capture_output=True, check=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    tool = tomllib.loads((src / "pyproject.toml").read_text())["tool"]["setuptools"]
+    site = into / "site"
+    for package, folder in sorted(tool["package-dir"].items()):  # parents first
+        shutil.copytree(src / folder, site / package.replace(".", "/"), dirs_exist_ok=True)
+    for package, patterns in tool.get("package-data", {}).items():
+        for pattern in patterns:
+            for f in (src / tool["package-dir"].get(package, package)).glob(pattern):
+                dest = (
+                    site
+                    / package.replace(".", "/")
+                    / f.relative_to(src / tool["package-dir"].get(package, package))
+                )
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, dest)
+    return site
 
 
-def run(tmp: Path, seconds: float, period: float, controller: str) -> None:
-    spec = fresh_bus_spec()
-    cfg = tmp / f"bench-{period}.yaml"
-    cfg.write_text(KHZ_CONFIG if period < 0.005 else "{}\n")
-    dev = DeviceProcess(spec, tmp, "--scenario", "uncertain", config=cfg)
-    rec_port, svc_port = free_port(), free_port()
-    out = tmp / f"bench-{period}.mcap"
-    rec = subprocess.Popen(
-        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record", "--out", str(out),
-         "--listen", f"tcp/127.0.0.1:{rec_port}"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    assert rec.stdout is not None
-    rec.stdout.readline()  # "recording ..." once it listens
+def cpu_s(pid: int) -> float:
+    """The CPU time a process has run so far, s: the scheduler's own account
+    (/proc/PID/schedstat), exact to the ns; utime and stime are sampled at timer ticks,
+    which a loop woken on the tick is charged for whole."""
     try:
-        svc = subprocess.run(
-            [sys.executable, "-m", "heli_hil", "--bus", spec, "--controller", controller,
-             "--duration", str(seconds), "--period", str(period), "--config", str(cfg),
-             "--wait-for-subscriber", "20",
-             "--zenoh-listen", f"tcp/127.0.0.1:{svc_port}",
-             "--zenoh-connect", f"tcp/127.0.0.1:{rec_port}"],
-            capture_output=True, text=True, timeout=seconds + 60,
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def steady_cpu(samples: list[tuple[float, float, float]]) -> tuple[float, float]:
+    """CPU per second of (device, service) between a quarter and nine tenths of the
+    samples (t, device s, service s): the flight, without start-up and shutdown."""
+    a, b = samples[len(samples) // 4], samples[(len(samples) * 9) // 10]
+    dt = b[0] - a[0]
+    return (b[1] - a[1]) / dt, (b[2] - a[2]) / dt
+
+
+def bare_loop(period: float, seconds: float) -> dict[str, float]:
+    """What a loop that does nothing but sleep to its deadlines (SCHED_FIFO when
+    permitted, /dev/cpu_dma_latency at 0) is woken late on this machine, in a child."""
+    code = f"""
+import os, struct, time
+try:
+    fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY); os.write(fd, struct.pack("i", 0))
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+except OSError:
+    pass
+n = round({seconds} / {period}); lat = []; t0 = time.monotonic()
+for k in range(n):
+    d = t0 + k * {period}
+    left = d - 1e-4 - time.monotonic()
+    if left > 0:
+        time.sleep(left)
+    while time.monotonic() < d:
+        pass
+    lat.append(time.monotonic() - d)
+lat.sort()
+print(lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, lat[-1] * 1e6,
+      sum(x > {period} for x in lat), n)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout
+    p50, p99, top, late, n = (float(x) for x in out.split())
+    return {"lateness_p50_us": p50, "lateness_p99_us": p99, "lateness_max_us": top,
+            "late_by_a_period": late, "cycles": n}  # fmt: skip
+
+
+def fly(
+    site: Path | None, tmp: Path, seconds: float, period: float, config: Path | None,
+    recorder: bool,
+) -> dict[str, Any]:  # fmt: skip
+    """One flight of the chain with the code at `site` (None: this tree)."""
+    env = dict(os.environ)
+    if site is not None:
+        env["PYTHONPATH"] = str(site)
+    spec = fresh_bus_spec()
+    cfg = ["--config", str(config)] if config is not None else []
+    dev = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.device_sim", "--bus", spec, "--scenario", "uncertain",
+         *cfg], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        preexec_fn=die_with_parent, cwd=tmp,  # not this folder: it would shadow PYTHONPATH
+    )  # fmt: skip
+    assert dev.stdout is not None
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while "ready" not in dev.stdout.readline():
+        if dev.poll() is not None or time.monotonic() > deadline:
+            why = dev.stderr.read() if dev.stderr else ""
+            raise RuntimeError(f"heli-devsim did not start: {why}")
+    rec = None
+    svc_port = free_port()
+    args = ["--zenoh-listen", f"tcp/127.0.0.1:{svc_port}"]
+    if recorder:
+        rec_port = free_port()
+        rec = subprocess.Popen(
+            [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record",
+             "--out", str(tmp / "bench.mcap"), "--listen", f"tcp/127.0.0.1:{rec_port}"],
+            stdout=subprocess.PIPE, text=True, preexec_fn=die_with_parent, cwd=tmp,
         )  # fmt: skip
-        print(svc.stdout.strip())
-        if svc.returncode != 0:
-            print(f"heli-hil exited {svc.returncode}: {svc.stderr.strip()}")
-        rec.wait(timeout=30)
-        print(rec.stdout.read().strip())
+        assert rec.stdout is not None
+        rec.stdout.readline()  # "recording ..." once it listens
+        args += ["--zenoh-connect", f"tcp/127.0.0.1:{rec_port}", "--wait-for-subscriber", "20"]
+    try:
+        svc = subprocess.Popen(
+            [sys.executable, "-m", "heli_hil", "--bus", spec, "--controller", "ipd_mfdc",
+             "--duration", str(seconds), "--period", str(period), *cfg, *args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp,
+            preexec_fn=die_with_parent,
+        )  # fmt: skip
+        samples: list[tuple[float, float, float]] = []
+        end = time.monotonic() + seconds + 120
+        while svc.poll() is None and time.monotonic() < end:
+            samples.append((time.monotonic(), cpu_s(dev.pid), cpu_s(svc.pid)))
+            time.sleep(0.25)
+        if svc.poll() is None:
+            svc.kill()
+        stdout, stderr = svc.communicate()
+        dev_cpu, svc_cpu = steady_cpu(samples[:-1]) if len(samples) > 8 else (math.nan,) * 2
     finally:
-        if rec.poll() is None:
-            rec.terminate()
-        dev.stop()
+        for p in (rec, dev):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.wait(timeout=30)
+    m = FIGURES.search(stdout)
+    if m is None:
+        return {"end": "no summary", "output": (stdout + stderr).strip()[-500:]}
+    lat, comp = [float(x) for x in m.groups()[:3]], [float(x) for x in m.groups()[3:6]]
+    out: dict[str, Any] = {
+        "end": stdout.split(":", 2)[-1].split("\n")[0].strip(),
+        "lateness_us": lat, "compute_us": comp,
+        "overruns": int(m.group(7)), "missed_cycles": int(m.group(8)),
+        "device_cpu_per_s": dev_cpu, "service_cpu_per_s": svc_cpu,
+    }  # fmt: skip
+    if (st := STAGES.search(stdout)) is not None:
+        out["stages_us"] = {
+            name: [float(v) for v in fig.split("/")]
+            for name, fig in (part.rsplit(" ", 1) for part in st.group(1).split(", "))
+        }
+    return out
+
+
+def side_summary(flights: list[dict[str, Any]]) -> dict[str, float]:
+    ok = [f for f in flights if "compute_us" in f]
+    if not ok:
+        return {}
+
+    def med(get: Any) -> float:
+        return statistics.median(get(f) for f in ok)
+
+    return {
+        "flights": len(ok),
+        "compute_p50_us": med(lambda f: f["compute_us"][0]),
+        "compute_p99_us": med(lambda f: f["compute_us"][1]),
+        "lateness_p99_us": med(lambda f: f["lateness_us"][1]),
+        "missed_cycles": med(lambda f: f["missed_cycles"]),
+        "device_cpu_per_s": med(lambda f: f["device_cpu_per_s"]),
+        "service_cpu_per_s": med(lambda f: f["service_cpu_per_s"]),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.bench_service", description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=600.0, help="200 Hz run length")
-    p.add_argument("--khz-seconds", type=float, default=60.0, help="1 kHz run length")
-    p.add_argument("--controller", default="ipd_mfdc")
+    p = Parser(prog="python -m heli_hil.tools.bench_service", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=20.0, help="each flight (default 20)")
+    p.add_argument("--period", type=float, default=0.005, help="control period, s")
+    p.add_argument("--config", type=Path, help="for device and service, e.g. rates/1khz.yaml")
+    p.add_argument("--compare", metavar="REV", help="also fly git revision REV, alternating")
+    p.add_argument("--rounds", type=int, default=3, help="flights per side (default 3)")
+    p.add_argument("--no-recorder", action="store_true", help="telemetry on, nobody subscribed")
+    p.add_argument("--json", type=Path, help="write every flight and the summary here")
     args = p.parse_args(argv)
-    with network_namespace() as ns, tempfile.TemporaryDirectory() as tmp:
+    with network_namespace() as ns, tempfile.TemporaryDirectory() as tmp_:
         if ns is None:
             print("bench_service needs root and iproute2 (it makes its own network namespace)")
             return 2
-        print(f"== 200 Hz, {args.seconds:g} s")
-        run(Path(tmp), args.seconds, 0.005, args.controller)
-        print(f"== 1 kHz, {args.khz_seconds:g} s")
-        run(Path(tmp), args.khz_seconds, 0.001, args.controller)
+        tmp = Path(tmp_)
+        if args.config is not None and not args.config.exists():
+            args.config = CONFIG_DIR / args.config  # a shipped one: rates/1khz.yaml
+        sides: dict[str, Path | None] = {"this tree": None}
+        if args.compare:
+            sides = {args.compare: checkout(args.compare, tmp / "rev"), "this tree": None}
+        print(f"== bare sleep loop at {args.period * 1e3:g} ms, {args.seconds:g} s", flush=True)
+        bare = bare_loop(args.period, args.seconds)
+        print("  " + json.dumps(bare), flush=True)
+        flights: dict[str, list[dict[str, Any]]] = {s: [] for s in sides}
+        order = list(sides)
+        for r in range(args.rounds):
+            for name in order if r % 2 == 0 else order[::-1]:
+                f = fly(sides[name], tmp, args.seconds, args.period, args.config,
+                        not args.no_recorder)  # fmt: skip
+                flights[name].append(f)
+                print(f"  round {r + 1} {name}: " + json.dumps(f), flush=True)
+        summary = {name: side_summary(fl) for name, fl in flights.items()}
+        print("== medians per side")
+        for name, s in summary.items():
+            print(f"  {name}: " + json.dumps(s))
+        ratios = {}
+        if args.compare and summary[args.compare] and summary["this tree"]:
+            base, new = summary[args.compare], summary["this tree"]
+            ratios = {k: base[k] / new[k] for k in base if k != "flights" and new.get(k)}
+            print(f"== {args.compare} / this tree (x lower here): " + json.dumps(
+                {k: round(v, 2) for k, v in ratios.items()}))  # fmt: skip
+        if args.json is not None:
+            args.json.write_text(json.dumps(
+                {"period_s": args.period, "seconds": args.seconds, "bare_loop": bare,
+                 "flights": flights, "summary": summary, "ratios": ratios}, indent=1))  # fmt: skip
     return 0
 
 
