@@ -131,6 +131,7 @@ class Device:
             self.rejected_count += 1  # Quanser: I/O refused while expired, until clear
             return False
         self.rx_count += 1
+        self.applied(now)  # an amplifier fault that struck before `now` holds the old output
         self.board = (v.pitch_board_v, v.yaw_board_v)
         self.motor = self.hw.motor_volts(self.board)
         amps = (self.rig.pitch_amp, self.rig.yaw_amp)

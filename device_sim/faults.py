@@ -161,14 +161,19 @@ class FaultSet:
 
     def any_live(self, now: float) -> bool:
         """Whether any fault is in force at `now`."""
-        if not self._faults and not self._campaigns:
+        if self.idle:
             return False
         self._refresh(now)
         return any(f.live(now) for f in self._faults)
 
+    @property
+    def idle(self) -> bool:
+        """No fault was ever given (the healthy rig: every I/O point asks, every sample)."""
+        return not self._faults and not self._campaigns
+
     def _live(self, target: str, now: float) -> list[_Active]:
-        if not self._faults and not self._campaigns:
-            return []  # the healthy rig: every I/O point asks this, every sample
+        if self.idle:
+            return []
         self._refresh(now)
         return [f for f in self._faults if f.spec.target == target and f.live(now)]
 

@@ -45,6 +45,8 @@ class Hardware:
     def applied(self, motor: tuple[float, float], now: float) -> tuple[float, float]:
         """Motor volts reaching the motors at `now` (after amplifier faults)."""
         f = self.faults
+        if f.idle:
+            return motor
         return (f.amplifier("pitch", motor[0], now), f.amplifier("yaw", motor[1], now))
 
     def advance(self, now: float, motor: tuple[float, float]) -> None:
@@ -76,8 +78,9 @@ class Hardware:
         pc, yc = raw[0] - self.zero[0], raw[1] - self.zero[1]
         self._remember(now, pc, yc)
         f = self.faults
-        pc = f.encoder("pitch", pc, now, lambda t: self._recall(t)[0])
-        yc = f.encoder("yaw", yc, now, lambda t: self._recall(t)[1])
+        if not f.idle:
+            pc = f.encoder("pitch", pc, now, lambda t: self._recall(t)[0])
+            yc = f.encoder("yaw", yc, now, lambda t: self._recall(t)[1])
         self.index.update(raw, (pc, yc))
         return pc, yc
 

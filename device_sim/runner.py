@@ -25,6 +25,7 @@ import can
 import numpy as np
 
 from heli_hil.config import DeviceConfig, TimingConfig
+from heli_hil.protocol import DEVICE_TX
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
 
@@ -206,6 +207,8 @@ class Runner:
         """The frames that get through the drop, reorder and duplicate faults in force,
         in order; `way` ('tx' or 'rx') keeps each direction's held-back frame apart."""
         f = self.dev.faults
+        if f.idle and not self._held:
+            return [msg]
         if (d := f.bus("drop", now)) and f.chance(d.probability):
             self.dev.dropped_count += 1
             return []
@@ -225,7 +228,7 @@ class Runner:
                 self.bus.send(m)
 
     def _queue_tx(self, msg: can.Message, at: float) -> None:
-        d = self.dev.faults.bus("delay", at)
+        d = None if self.dev.faults.idle else self.dev.faults.bus("delay", at)
         heapq.heappush(self._tx, (at + (d.delay_s if d else 0.0), next(self._n), msg))
 
     def _receive(self, msg: can.Message, now: float) -> bool:
@@ -284,8 +287,9 @@ class Runner:
             msg = recv(timeout=0.0)
             if msg is not None:
                 frames = []
-                while msg is not None:
-                    frames.append((self._arrival(msg, now), msg))
+                while msg is not None:  # its own frames come back on udp_multicast: no news
+                    if msg.is_error_frame or msg.arbitration_id not in DEVICE_TX:
+                        frames.append((self._arrival(msg, now), msg))
                     msg = recv(timeout=0.0)
                 # in time order: samples and the watchdog up to each frame's arrival,
                 # then the frame itself, as a board sees it (even when this process ran
