@@ -25,9 +25,9 @@ import can
 import numpy as np
 
 from heli_hil.config import DeviceConfig, TimingConfig
-from heli_hil.protocol import DEVICE_TX
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
+from heli_hil.protocol import DEVICE_TX
 
 RECV_SLICE_S = 0.02  # longest wait in one recv or sleep, so control requests are served promptly
 
