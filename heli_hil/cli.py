@@ -7,7 +7,8 @@
 
 Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
 mistake (command line, config, output path, or a rig that does not match the run;
-nothing was armed), 3 internal error (after the rig was made safe).
+nothing was armed), 3 internal error (after the rig was made safe), 4 the rig is still
+driven after DISABLE (a stuck amplifier: cut amplifier power).
 """
 
 from __future__ import annotations
@@ -112,10 +113,13 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
     """What a user reads at the end of a run."""
     t = res.timing
     j = res.j_iae()
+    driven = res.still_driven
     lines = [
         f"{PROG}: {controller} on {reference}: {res.state.value}"
+        + (f", RIG STILL DRIVEN (pitch {driven[0]:.1f} V, yaw {driven[1]:.1f} V applied after "
+           "DISABLE): cut amplifier power" if driven is not None else "")
         + (f" ({res.fault})" if res.fault else "")
-    ]
+    ]  # fmt: skip
     if t.cycles:  # a run that never flew has no figures to show
         lines += [
             f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"

@@ -4,7 +4,8 @@ precedence: configs/default.yaml < the --config file < flags. A flag names the c
 key it sets ("run.period_s"); a flag not given (None) leaves the key alone. Exit codes,
 the same for every script: 0 done (and SAFE), 1 a run that ended in FAULT (or a result
 that is not what was asked, e.g. a campaign with detections missed), 2 a user mistake
-(nothing armed, nothing written), 3 an internal error."""
+(nothing armed, nothing written), 3 an internal error, 4 a rig still driven after the
+service disarmed it."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_hil.backends.base import Backend, BackendError, BackendRefused
+from heli_hil.backends.base import Backend, BackendError, BackendRefused, RigStillDriven
 from heli_hil.config import Config
 from heli_hil.controllers.base import Controller
 from heli_hil.metrics import j_iae
@@ -47,7 +47,8 @@ LOG_COLUMNS = (  # then the controller's internals, by name
 )
 
 
-EXIT_SAFE, EXIT_FAULT, EXIT_REFUSED, EXIT_INTERNAL = 0, 1, 2, 3  # docs/service.md
+# docs/service.md; 4: the rig still drives a motor after the service disarmed it
+EXIT_SAFE, EXIT_FAULT, EXIT_REFUSED, EXIT_INTERNAL, EXIT_STILL_DRIVEN = 0, 1, 2, 3, 4
 
 
 @dataclass
@@ -67,10 +68,15 @@ class RunResult:
     safe_after_s: float | None = None  # from the trip to 0 V and disabled, confirmed
     # the index pulses this run read (rad; pitch, yaw)
     index_reads: tuple[list[float], list[float]] = field(default_factory=lambda: ([], []))
+    # the volts the rig still applied after 0 V and DISABLE (a stuck amplifier), if so
+    still_driven: tuple[float, float] | None = None
 
     @property
     def exit_code(self) -> int:
-        """0 SAFE, 1 FAULT, 2 refused as a user mistake, 3 internal error."""
+        """0 SAFE, 1 FAULT, 2 refused as a user mistake, 3 internal error, 4 the rig is
+        still driven after the disarm (before anything else: someone must cut power)."""
+        if self.still_driven is not None:
+            return EXIT_STILL_DRIVEN
         if self.internal:
             return EXIT_INTERNAL
         if self.refused:
@@ -112,6 +118,7 @@ class Service:
         self.sup = Supervisor()
         self.stop = threading.Event()
         self.cycles = 0  # cycles run (and logged) so far
+        self.still_driven: tuple[float, float] | None = None  # after the disarm, if so
         self._last_status: tuple[Any, ...] | None = None
 
     # -- telemetry helpers (after the command is written) ------------------------------
@@ -129,6 +136,7 @@ class Service:
                     if self.detection is None
                     else {"check": self.detection.check, "figures": self.detection.figures},
                     "controller": self.ctrl.name,
+                    "rig_still_driven": self.still_driven is not None,
                     "device": {
                         "enabled": st.enabled,
                         "watchdog_expired": st.watchdog_expired,
@@ -184,8 +192,9 @@ class Service:
         return RunResult(
             self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal,
             g.holds, g.max_age_s, self.detection,
-            safe_after if self.sup.state is State.FAULT and self.cycles else None,
-            self.health.index_reads,
+            safe_after if self.sup.state is State.FAULT and self.cycles and not self.still_driven
+            else None,
+            self.health.index_reads, self.still_driven,
         )  # fmt: skip
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
@@ -307,6 +316,10 @@ class Service:
             self._announce(notes)
         try:
             self.backend.disarm()
+        except RigStillDriven as exc:  # no command of ours helps: say so first, everywhere
+            self.still_driven = exc.volts
+            notes.insert(0, f"RIG STILL DRIVEN: {exc}")
+            self.sup.trip(f"RIG STILL DRIVEN: {exc}")
         except BackendError as exc:
             if self.sup.state is State.FAULT:
                 notes.append(f"disarm unconfirmed: {exc}")

@@ -1,6 +1,7 @@
 """The health checks (heli_hil.supervision): each trips on what it is for and not on a
 healthy flight; and through the service over a real bus, in lockstep."""
 
+import contextlib
 import itertools
 import json
 import math
@@ -346,50 +347,88 @@ def test_a_link_that_delays_frames_is_no_sensor_fault_in_real_time(netns, tmp_pa
     assert holds >= 24, out  # the windows came while it flew
 
 
-def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
-    """A plain Zenoh subscriber sees the FAULT with the check's name and figures."""
-    import socket
-
+@contextlib.contextmanager
+def statuses_on_zenoh():
+    """A plain Zenoh subscriber of the status key (and the state key, which the service
+    waits for); yields (the statuses so far, heli-hil's Zenoh arguments)."""
     from heli_hil.telemetry import key, open_session
-    from tests.harness import DeviceProcess, fresh_bus_spec, wait_until
-
-    def free_port():
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            return s.getsockname()[1]
+    from tests.harness import free_port
 
     port = free_port()
     tel = load_config(overrides={"telemetry": {"listen": [f"tcp/127.0.0.1:{port}"]}}).telemetry
     session = open_session(tel)
-    statuses = []
+    statuses: list[dict] = []
     subs = [
         session.declare_subscriber(
             key("sim", "status"), lambda s: statuses.append(json.loads(s.payload.to_bytes()))
         ),
         session.declare_subscriber(key("sim", "state"), lambda s: None),
     ]
+    args = ("--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+            "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--wait-for-subscriber", "20")  # fmt: skip
+    try:
+        yield statuses, args
+    finally:
+        for s in subs:
+            s.undeclare()
+        session.close()
+
+
+def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
+    """A plain Zenoh subscriber sees the FAULT with the check's name and figures."""
+    from tests.harness import DeviceProcess, fresh_bus_spec, wait_until
+
     bus = fresh_bus_spec()
     spec = json.dumps({"target": "amplifier.pitch", "kind": "dead", "at_s": 2.0})
     dev = DeviceProcess(bus, tmp_path, "--lockstep", "--fault", spec)
     try:
-        proc = hil(
-            bus, "--controller", "ipd", "--lockstep", "--duration", "5",
-            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
-            "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--wait-for-subscriber", "20",
-        )  # fmt: skip
-        out, err = proc.communicate(timeout=120)
-        final = wait_until(
-            lambda: next((s for s in statuses if s["state"] == "FAULT"), None), "no FAULT status"
-        )
+        with statuses_on_zenoh() as (statuses, zenoh_args):
+            proc = hil(bus, "--controller", "ipd", "--lockstep", "--duration", "5", *zenoh_args)
+            out, err = proc.communicate(timeout=120)
+            final = wait_until(
+                lambda: next((s for s in statuses if s["state"] == "FAULT"), None),
+                "no FAULT status",
+            )
     finally:
         dev.stop()
-        for s in subs:
-            s.undeclare()
-        session.close()
     assert proc.returncode == 1, out + err
     assert final["detection"]["check"] == "actuator"
     assert final["detection"]["figures"]["pitch_applied_v"] == 0.0
     assert final["detection"]["figures"]["pitch_commanded_v"] > 5.0
+    assert not final["rig_still_driven"]
+
+
+@pytest.mark.parametrize("axis", ["pitch", "yaw"])
+def test_a_stuck_amplifier_still_driving_after_disable_is_said_everywhere(netns, tmp_path, axis):
+    """The actuator check catches the stuck amplifier and the service disables the rig;
+    the device confirms disabled but still applies the stuck volts. The run is then no
+    made-safe FAULT: the summary's first line, the last status sample and the exit code
+    (4) say that the rig is still driven, with the volts."""
+    from tests.harness import DeviceProcess, fresh_bus_spec, wait_until
+
+    bus = fresh_bus_spec()
+    spec = json.dumps({"target": f"amplifier.{axis}", "kind": "stuck", "at_s": 4.0})
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "uncertain", "--fault", spec)
+    try:
+        with statuses_on_zenoh() as (statuses, zenoh_args):
+            proc = hil(bus, "--controller", "ipd_mfdc", "--lockstep", "--duration", "8",
+                       *zenoh_args)  # fmt: skip
+            out, err = proc.communicate(timeout=120)
+            last = wait_until(
+                lambda: next((s for s in statuses if s["rig_still_driven"]), None),
+                "no status said the rig is still driven",
+            )
+        st = dev.ask("status")
+    finally:
+        dev.stop()
+    assert proc.returncode == 4, out + err
+    first = out.splitlines()[0]
+    assert "FAULT, RIG STILL DRIVEN" in first and "cut amplifier power" in first, first
+    stuck_v = st["motor_v"][0 if axis == "pitch" else 1]
+    assert not st["enabled"] and abs(stuck_v) > 1.0  # the device really still drives it
+    assert f"{axis} {stuck_v:.1f} V" in first, first
+    assert last["state"] == "FAULT"
+    assert abs(last["device"]["motor_volts"][0 if axis == "pitch" else 1]) > 1.0
 
 
 def test_a_device_that_reports_expired_or_disabled_trips_at_once():

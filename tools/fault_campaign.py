@@ -170,6 +170,8 @@ def fly_one(
         e = np.maximum(np.abs(d["theta"] - d["theta_ref"]), np.abs(d["psi"] - d["psi_ref"]))
         peak = rad2deg(float(e[w].max())) if w.any() else 0.0
     end = res.state.value if res.fault is None else f"{res.state.value}: {res.fault}"
+    if res.still_driven is not None:
+        end = f"RIG STILL DRIVEN ({res.still_driven[0]:.1f}/{res.still_driven[1]:.1f} V); {end}"
     return Outcome(
         label(spec), detected, check if detected else "-",
         t_trip - at if detected else None, res.safe_after_s if detected else None, peak,

@@ -11,7 +11,14 @@ import importlib
 from importlib.metadata import entry_points
 from typing import Any
 
-from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.base import (
+    Backend,
+    BackendError,
+    BackendRefused,
+    BackendStatus,
+    RigStillDriven,
+    Sample,
+)
 from heli_hil.config import Config
 
 ENTRY_POINT_GROUP = "heli_hil.backends"
@@ -27,6 +34,7 @@ __all__ = [
     "BackendError",
     "BackendRefused",
     "BackendStatus",
+    "RigStillDriven",
     "Sample",
     "backend_names",
     "make_backend",

@@ -24,6 +24,26 @@ class BackendRefused(BackendError):
     period, rates): refused before anything is armed."""
 
 
+ZERO_V = 0.1  # applied motor volts below this read as 0 V (a status frame resolves 10 mV)
+
+
+def driven(volts: tuple[float, float]) -> bool:
+    """Whether applied motor volts a rig reports are not 0 V."""
+    return abs(volts[0]) >= ZERO_V or abs(volts[1]) >= ZERO_V
+
+
+class RigStillDriven(BackendError):
+    """The rig took 0 V and DISABLE, yet reports its amplifiers still driving the motors
+    (a stuck amplifier): nothing the service can send makes it safe."""
+
+    def __init__(self, rig: str, volts: tuple[float, float]):
+        self.volts = volts
+        super().__init__(
+            f"{rig} still drives the motors after DISABLE (pitch {volts[0]:.1f} V, yaw "
+            f"{volts[1]:.1f} V applied): cut amplifier power"
+        )
+
+
 @dataclass(frozen=True, slots=True)
 class Sample:
     """The newest encoder sample: angles in rad, its counter, and its age in s (from
@@ -102,7 +122,8 @@ class Backend(ABC):
     @abstractmethod
     def disarm(self) -> None:
         """0 V on both channels, amplifiers disabled, the rig released; safe to call at
-        any time. BackendError when the rig does not confirm it."""
+        any time. BackendError when the rig does not confirm it; RigStillDriven when a rig
+        that reports its applied volts confirms, but still drives a motor."""
 
     @abstractmethod
     def status(self) -> BackendStatus:

@@ -20,7 +20,15 @@ from typing import Any
 import can
 
 from heli_hil import protocol as P
-from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.base import (
+    Backend,
+    BackendError,
+    BackendRefused,
+    BackendStatus,
+    RigStillDriven,
+    Sample,
+    driven,
+)
 from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
@@ -419,11 +427,23 @@ class CanBackend(Backend):
             self._exchange(
                 P.Request.DISABLE,
                 lambda st, seq: self._mine(st, seq) and not st["enabled"],
-                ARM_TIMEOUT_S, "the device did not confirm 0 V and disabled",
+                ARM_TIMEOUT_S, "the device did not confirm disabled",
                 heed_problems=False,
             )  # fmt: skip
+            self._confirm_zero_volts()
         finally:
             self._close_session()
+
+    def _confirm_zero_volts(self) -> None:
+        """After a confirmed DISABLE, the applied volts the device reports must fall to
+        0 V (the next status frames, 10 a second and on every change); RigStillDriven
+        with the figures when they do not."""
+        deadline = time.monotonic() + ARM_TIMEOUT_S
+        while driven(self._report.motor_volts):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise RigStillDriven(f"the device on bus '{self.spec}'", self._report.motor_volts)
+            self._drain(min(left, 0.05))
 
     def _close_session(self) -> None:
         """CLOSE, so that the next run need not wait out the lease (best effort: the

@@ -20,7 +20,15 @@ import sys
 import time
 from typing import Any
 
-from heli_hil.backends.base import Backend, BackendError, BackendRefused, BackendStatus, Sample
+from heli_hil.backends.base import (
+    Backend,
+    BackendError,
+    BackendRefused,
+    BackendStatus,
+    RigStillDriven,
+    Sample,
+    driven,
+)
 from heli_hil.backends.clock import ClockMap
 from heli_hil.config import Config, QuanserConfig
 from heli_hil.rig import RigIO
@@ -256,6 +264,13 @@ class QuanserBackend(Backend):
         self._armed = self._touched = False
         if not zero:
             raise BackendError(f"{self.name}: " + "; ".join(problems))
+        if self._monitor is not None:  # the monitor says what the amplifiers drive now
+            try:
+                self._read_monitor()
+            except BackendError:
+                return  # 0 V was written; the monitor's own failure is no news of the rig
+            if driven(self._report.motor_volts):
+                raise RigStillDriven(self.name, self._report.motor_volts)
 
     def status(self) -> BackendStatus:
         r = self._report

@@ -14,7 +14,14 @@ from __future__ import annotations
 import math
 import time
 
-from heli_hil.backends.base import Backend, BackendError, BackendStatus, Sample
+from heli_hil.backends.base import (
+    Backend,
+    BackendError,
+    BackendStatus,
+    RigStillDriven,
+    Sample,
+    driven,
+)
 from heli_hil.config import Config
 from heli_hil.device_sim.board import BoardError, SimBoard
 from heli_hil.rt import sleep_until
@@ -140,6 +147,8 @@ class SimBackend(Backend):
         b.watchdog_stop(now)
         if b.outputs != (0.0, 0.0):
             raise BackendError(f"sim board: outputs at {b.outputs} V after disarm")
+        if driven(applied := b.applied(now)):
+            raise RigStillDriven("the sim board", applied)
 
     def status(self) -> BackendStatus:
         b = self.board
