@@ -254,3 +254,42 @@ def test_killed_demo_takes_its_device_with_it(netns):
     demo.kill()
     demo.communicate(timeout=30)
     wait_until(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), "orphaned device")
+
+
+def test_ctrl_c_on_the_demo_ends_safe_with_the_device_confirming(netns):
+    """Ctrl-C in a terminal is SIGINT to the whole foreground process group. heli-demo's
+    device lives in a session of its own, so it is still there to confirm 0 V and
+    disabled when heli-hil makes the rig safe; then the demo stops it."""
+    from heli_hil.bus import open_bus
+    from heli_hil.tools.demo import DEMO_BUS
+
+    listener = open_bus(DEMO_BUS, P.DEVICE_TX)
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.tools.demo", "--duration", "60", "--no-telemetry",
+         "--config", TOLERANT],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        status = []
+
+        def armed_and_flying():
+            msg = listener.recv(timeout=0.5)
+            if msg is not None and msg.arbitration_id == P.STATUS:
+                status.append(P.decode(msg, P.DEVICE_TX))
+            return bool(status) and status[-1]["enabled"] and status[-1]["rx_count"] > 50
+
+        wait_until(armed_and_flying, "the demo never flew", timeout=60)
+        os.killpg(demo.pid, signal.SIGINT)  # as the terminal does
+        while demo.poll() is None:  # the status frames of the way out, to the end
+            msg = listener.recv(timeout=0.2)
+            if msg is not None and msg.arbitration_id == P.STATUS:
+                status.append(P.decode(msg, P.DEVICE_TX))
+        code, out, err = finish(demo)
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+        listener.shutdown()
+    assert code == 0, out + err
+    assert ": SAFE" in out and "unconfirmed" not in out + err, out + err
+    last = status[-1]
+    assert not last["enabled"] and last["pitch_motor_v"] == 0 and last["yaw_motor_v"] == 0

@@ -44,7 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         print(f"heli-demo: starting heli-devsim on {args.bus} ({args.scenario} plant)", flush=True)
         try:
-            dev = DeviceProcess(args.bus, Path(tmp), "--scenario", args.scenario)
+            # the device outlives the service's way out: a Ctrl-C in the terminal reaches
+            # heli-hil only, which makes the rig safe; the device is stopped after that
+            dev = DeviceProcess(args.bus, Path(tmp), "--scenario", args.scenario, own_session=True)
         except RuntimeError as exc:
             return fail("heli-demo", exc)
         try:

@@ -49,10 +49,15 @@ class _Child:
 
     what = "heli-devsim"
 
-    def _start(self, cmd: list[str], env: dict[str, str] | None = None) -> None:
+    def _start(
+        self, cmd: list[str], env: dict[str, str] | None = None, own_session: bool = False
+    ) -> None:
+        """Start `cmd`; with `own_session` in a session of its own, so that a terminal's
+        Ctrl-C (SIGINT to the foreground process group) does not reach it and whoever
+        started it decides when it stops."""
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            preexec_fn=die_with_parent, env=env,
+            preexec_fn=die_with_parent, env=env, start_new_session=own_session,
         )  # fmt: skip
         self._wait_ready()
 
@@ -100,15 +105,16 @@ class DeviceProcess(_Child):
         *extra: str,
         config: Path | None = None,
         program: Sequence[str] = (sys.executable, "-m", "heli_hil.device_sim"),
+        own_session: bool = False,
     ):
         """`program` runs heli-devsim: this interpreter's by default, or another
-        installation's `heli-devsim`."""
+        installation's `heli-devsim`; `own_session` keeps a terminal's Ctrl-C from it."""
         self.bus = bus
         self.control = tmp / f"dev{abs(hash(bus)) % 10**6}.sock"  # AF_UNIX paths are short
         cmd = [*program, "--bus", bus, "--control", str(self.control)]
         if config is not None:
             cmd += ["--config", str(config)]
-        self._start([*cmd, *extra])
+        self._start([*cmd, *extra], own_session=own_session)
 
     def ask(self, op: str, **kw: Any) -> dict[str, Any]:
         return control_request(self.control, {"op": op, **kw})
