@@ -12,13 +12,14 @@ import numpy as np
 from heli_hil.config import load_config
 from heli_hil.metrics import j_iae
 from heli_hil.tools.devclient import Client, DeviceProcess, die_with_parent, fresh_bus_spec
-from heli_hil.tools.netns import network_namespace
+from heli_hil.tools.netns import free_port, network_namespace
 from heli_hil.tools.simulate import simulate
 
 __all__ = [
     "WAIT_S",
     "Client",
     "DeviceProcess",
+    "free_port",
     "fresh_bus_spec",
     "hil",
     "jiae_against_offline",

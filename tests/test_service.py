@@ -4,7 +4,6 @@ bus (udp_multicast in the test run's namespace), real Zenoh sessions, a real rec
 import json
 import math
 import signal
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -22,18 +21,12 @@ from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.recording import read_stream
-from tests.harness import fresh_bus_spec, hil, jiae_against_offline, wait_until
+from tests.harness import free_port, fresh_bus_spec, hil, jiae_against_offline, wait_until
 
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
 # the way out), but no mlockall of the whole test process
 IN_PROCESS = {"service": {"realtime": {"mlockall": False}}}
 pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.untimed

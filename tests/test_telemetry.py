@@ -3,7 +3,6 @@
 A real Zenoh session on 127.0.0.1, the service over the in-process sim backend."""
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -22,13 +21,7 @@ from heli_hil.service import Service
 from heli_hil.telemetry import Telemetry
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
-from tests.harness import wait_until
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.harness import free_port, wait_until
 
 
 def subscriber(port: int) -> tuple[zenoh.Session, list[tuple[str, str, dict]], threading.Lock]:

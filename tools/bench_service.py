@@ -20,7 +20,6 @@ import math
 import os
 import re
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -34,7 +33,7 @@ from typing import Any
 from heli_hil.commandline import Parser
 from heli_hil.config import CONFIG_DIR
 from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
-from heli_hil.tools.netns import network_namespace
+from heli_hil.tools.netns import free_port, network_namespace
 
 REPO = Path(__file__).resolve().parents[1]
 FIGURES = re.compile(
@@ -42,12 +41,6 @@ FIGURES = re.compile(
     r"overruns (\d+), missed cycles (\d+)"
 )
 STAGES = re.compile(r"stages p50/p99 us: (.*)")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def checkout(rev: str, into: Path) -> Path:

@@ -11,6 +11,7 @@ import contextlib
 import ctypes
 import os
 import shutil
+import socket
 import subprocess
 from collections.abc import Iterator
 
@@ -52,3 +53,10 @@ def network_namespace() -> Iterator[str | None]:
         os.close(target)
         with contextlib.suppress(subprocess.CalledProcessError):
             _ip("netns", "del", name)
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for the Zenoh endpoints of tests and benchmarks)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
