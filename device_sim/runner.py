@@ -24,6 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
+from heli_hil.bus import Pending
 from heli_hil.config import DeviceConfig, TimingConfig
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
@@ -277,20 +278,19 @@ class Runner:
         watchdog) and takes the frames that arrived meanwhile in their arrival order,
         each at its arrival time (its receive timestamp): the physics and the samples
         are those of a board that took every frame the instant it came."""
-        c, dev, clock, recv = self.cfg, self.dev, self._clock, self.bus.recv
+        c, dev, clock, pending = self.cfg, self.dev, self._clock, Pending(self.bus)
         enc_dt, st_dt, hb_dt = 1 / c.encoder_rate_hz, 1 / c.status_rate_hz, 1 / c.heartbeat_rate_hz
         k, next_status, next_hb, next_err = 0, 0.0, 0.0, 0.0
         while not self.stop.is_set():
             now = clock.now()
             if duration is not None and now >= duration:
                 break
-            msg = recv(timeout=0.0)
-            if msg is not None:
-                frames = []
-                while msg is not None:  # its own frames come back on udp_multicast: no news
-                    if msg.is_error_frame or msg.arbitration_id not in DEVICE_TX:
-                        frames.append((self._arrival(msg, now), msg))
-                    msg = recv(timeout=0.0)
+            frames = [
+                (self._arrival(msg, now), msg)
+                for msg in pending()  # its own frames come back on udp_multicast: no news
+                if msg.is_error_frame or msg.arbitration_id not in DEVICE_TX
+            ]
+            if frames:
                 # in time order: samples and the watchdog up to each frame's arrival,
                 # then the frame itself, as a board sees it (even when this process ran
                 # late)

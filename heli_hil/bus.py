@@ -17,8 +17,9 @@ the filters do not pass, error frames included.
 from __future__ import annotations
 
 import re
+import select
 import socket
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import can
@@ -67,6 +68,32 @@ def parse_spec(spec: str) -> dict[str, object]:
 def is_own_echo(msg: can.Message, own_tx: frozenset[int]) -> bool:
     """True for a frame with an id this endpoint sends itself (udp_multicast's echo)."""
     return not msg.is_error_frame and msg.arbitration_id in own_tx
+
+
+class Pending:
+    """Every frame waiting on a bus, without blocking: `for msg in pending():`. Where the
+    bus has a file descriptor (python-can's `fileno`, as its Notifier uses it), a poll of
+    it tells whether a frame waits, so that an empty bus costs one select instead of a
+    pass through python-can's receive path; other buses are read until `recv` says none."""
+
+    def __init__(self, bus: can.BusABC):
+        self._recv = bus.recv
+        try:
+            fd = bus.fileno()
+        except (NotImplementedError, OSError, AttributeError):
+            fd = -1
+        self._fds = [fd] if isinstance(fd, int) and fd >= 0 else None
+
+    def __call__(self) -> Iterator[can.Message]:
+        recv, fds = self._recv, self._fds
+        if fds is None:
+            while (msg := recv(timeout=0.0)) is not None:
+                yield msg
+            return
+        while select.select(fds, (), (), 0.0)[0]:
+            msg = recv(timeout=0.0)  # None: a frame the bus's filters dropped
+            if msg is not None:
+                yield msg
 
 
 CANFD_MTU = 72  # sizeof(struct canfd_frame), <linux/can.h>

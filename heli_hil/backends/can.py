@@ -11,10 +11,11 @@ sample answering the last command is waited for.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import secrets
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
@@ -30,7 +31,7 @@ from heli_hil.backends.base import (
     driven,
 )
 from heli_hil.backends.clock import ClockMap, Unwrap
-from heli_hil.bus import BusError, open_bus
+from heli_hil.bus import BusError, Pending, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
 
@@ -63,6 +64,7 @@ class CanBackend(Backend):
         self.frames_while_waiting = frames_while_waiting
         self.max_lag = max(10, round(0.1 / period))  # frames in flight, generously
         self.bus: can.BusABC | None = None
+        self._pending: Pending | None = None
         self.session = 0  # this run's session id (offered, then held)
         self._held = False  # the device took the session
         self._seq = 0
@@ -191,17 +193,19 @@ class CanBackend(Backend):
     def _drain(self, wait: float = 0.0) -> None:
         """Every frame waiting (after up to `wait` s for the first): the encoder's
         newest is decoded in full, each other frame as it comes."""
-        assert self.bus is not None
-        recv = self.bus.recv
-        msg = recv(timeout=wait)
-        if msg is None:
-            return
-        now = time.monotonic()
+        assert self.bus is not None and self._pending is not None
+        frames: Iterable[can.Message] = self._pending()
+        if wait > 0.0:
+            first = self.bus.recv(timeout=wait)
+            if first is None:
+                return
+            frames = itertools.chain((first,), frames)
+        now = 0.0
         encoder: list[can.Message] = []
-        while msg is not None:
+        for msg in frames:
+            now = now or time.monotonic()  # when the first of them was taken
             if (enc := self._take(msg, now)) is not None:
                 encoder.append(enc)
-            msg = recv(timeout=0.0)
         if encoder:
             self._take_encoder(encoder, now)
 
@@ -283,6 +287,7 @@ class CanBackend(Backend):
     def open(self) -> None:
         try:
             self.bus = open_bus(self.spec, P.DEVICE_TX | P.SERVICE_TX)
+            self._pending = Pending(self.bus)
         except BusError as exc:  # a --bus that names no usable bus: the user's to fix
             raise BackendRefused(str(exc)) from None
         self._wait_for(
