@@ -164,7 +164,7 @@ service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   stale_limit_s: 0.04    # hold the last sample while younger (from when the device took it); fault past it
   slew_rate_v_per_s: null       # optional limit on dV/dt per channel
   overrun_policy: skip   # skip: drop missed cycles, stay on the grid; fault: stop safely
-  frames_while_waiting: true    # take the bus's frames as they come between cycles: the deadline has ~1 left, not 5-6 (compute 2.5x lower, the service's CPU 1.3x higher: docs/benchmarks.md)
+  frames_while_waiting: true    # take the bus's frames once while waiting, a tenth of a period before the deadline: it has ~1 left to read, not 5-6 (docs/benchmarks.md)
   realtime:
     sched_fifo_priority: 80     # used when permitted; 0 to not ask
     cpu: null                   # pin the loop to this CPU, when permitted

@@ -34,6 +34,7 @@ from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, Pending, open_bus
 from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
+from heli_hil.rt import idle_until
 
 OPEN_TIMEOUT_S = 3.0  # rides out the lease of a session whose service died (1.5 s)
 ARM_TIMEOUT_S = 2.0
@@ -401,16 +402,14 @@ class CanBackend(Backend):
         return Sample(self.rig.angles(pc, yc), counter, age, index)
 
     def idle_until(self, t: float) -> None:
-        """Wait on the bus until `t`, taking each frame as it arrives (the encoder's
-        several frames a cycle are then no work left for the deadline: only the newest
-        matters there, and what came last)."""
-        if not self.frames_while_waiting:
-            super().idle_until(t)
-            return
-        left = t - time.monotonic()
-        while left > 0:
-            self._drain(left)
-            left = t - time.monotonic()
+        """Sleep until `t`, taking the frames that came meanwhile once on the way, a tenth
+        of a period before `t`: the several encoder frames of a cycle are then no work
+        left for the deadline (only the newest matters there, and the few that came
+        last), for one more wake-up a cycle rather than one per frame."""
+        if self.frames_while_waiting:
+            idle_until(t - 0.1 * self.period)
+            self._drain()
+        idle_until(t)
 
     def write(self, motor_volts: tuple[float, float]) -> None:
         assert self.bus is not None
