@@ -41,6 +41,7 @@ FIGURES = re.compile(
     r"overruns (\d+), missed cycles (\d+)"
 )
 STAGES = re.compile(r"stages p50/p99 us: (.*)")
+J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
 
 
 def checkout(rev: str, into: Path) -> Path:
@@ -180,6 +181,7 @@ def fly(
         "lateness_us": lat, "compute_us": comp,
         "overruns": int(m.group(7)), "missed_cycles": int(m.group(8)),
         "device_cpu_per_s": dev_cpu, "service_cpu_per_s": svc_cpu,
+        "j_iae_deg": float(j.group(1)) if (j := J_IAE.search(stdout)) else None,
     }  # fmt: skip
     if (st := STAGES.search(stdout)) is not None:
         out["stages_us"] = {
