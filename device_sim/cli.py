@@ -25,6 +25,7 @@ from heli_hil.commandline import (
     add_config_argument,
     config_from,
     positive,
+    summary,
 )
 from heli_hil.config import ConfigError
 from heli_hil.console import fail
@@ -35,7 +36,13 @@ from heli_hil.errors import HeliError
 from heli_hil.rt import make_realtime
 
 PROG = "heli-devsim"
-CONTROL_OPS = ("fault", "status", "clear-faults", "stop")
+CONTROL_OPS = {  # heli-devsim OP: a request to a running device's control socket
+    "fault": "Inject a fault into the running device (docs/faults.md).",
+    "status": "Print the running device's state as JSON: session, amplifiers, counters, faults.",
+    "commands": "Print as JSON the latest commands the device took: sequence number, device time.",
+    "clear-faults": "Remove every injected fault from the running device.",
+    "stop": "Stop the running device.",
+}
 
 
 def _value(text: str) -> Any:
@@ -77,8 +84,8 @@ def _fault_json(text: str) -> dict[str, Any]:
 def run_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog=PROG,
-        description=__doc__.splitlines()[0],
-        epilog="control a running device: heli-devsim {fault,status,clear-faults,stop} "
+        description=summary(__doc__),
+        epilog=f"control a running device: heli-devsim {{{','.join(CONTROL_OPS)}}} "
         "--bus BUS ... (heli-devsim fault --help); a fake Quanser board: heli-devsim quanser",
     )
     add_bus_argument(p, required=True)
@@ -94,7 +101,7 @@ def run_parser() -> argparse.ArgumentParser:
 
 
 def control_parser(op: str) -> argparse.ArgumentParser:
-    p = Parser(prog=f"{PROG} {op}")
+    p = Parser(prog=f"{PROG} {op}", description=CONTROL_OPS[op])
     add_bus_argument(p, "the running device's (it names the control socket)")
     p.add_argument("--control", type=Path, help="control socket path")
     if op == "fault":

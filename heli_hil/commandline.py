@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NoReturn
@@ -21,8 +22,22 @@ CONFIG_HELP = "YAML merged over configs/default.yaml, key by key (flags override
 BUS_HELP = "python-can channel: vcan0, can0, udp_multicast[:GROUP], virtual (docs/protocol.md)"
 
 
+def summary(doc: str | None) -> str:
+    """The first paragraph of a module's docstring as one line: what a console script's
+    --help says it does (whole sentences, never its first line cut mid-sentence)."""
+    return " ".join((doc or "").strip().split("\n\n")[0].replace("`", "").split())
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse with a command-line mistake in one line (exit 2), pointing at --help."""
+    """argparse with a command-line mistake in one line (exit 2), pointing at --help.
+    Parsing also silences library warnings for the rest of the run (a user of a console
+    script reads one line per problem, not numpy's source lines), unless Python's own
+    -W or PYTHONWARNINGS asked for them."""
+
+    def parse_known_args(self, *args: Any, **kwargs: Any) -> Any:
+        if not sys.warnoptions:
+            warnings.simplefilter("ignore")
+        return super().parse_known_args(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")

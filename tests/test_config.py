@@ -1,8 +1,10 @@
 """Bad configuration is refused with one line that names the field."""
 
 import copy
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -226,3 +228,43 @@ def test_a_command_line_mistake_is_one_line_in_every_script():
         assert len(proc.stderr.strip().splitlines()) == 1, (prog, proc.stderr)
         assert "--no-such-flag" in proc.stderr and "--help" in proc.stderr, prog
         assert "starting" not in proc.stdout, prog  # heli-demo started no device
+
+
+def _console_scripts() -> dict[str, str]:
+    import tomllib
+
+    pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+    return tomllib.loads(pyproject.read_text())["project"]["scripts"]
+
+
+def _help(target: str, *argv: str) -> str:
+    module, func = target.split(":")
+    code = f"import sys; from {module} import {func}; sys.exit({func}({list(argv)!r}))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert proc.returncode == 0, (target, argv, proc.stderr)
+    return proc.stdout
+
+
+def _description(text: str) -> str:
+    """What a --help says the command does: the paragraph after the usage lines."""
+    paragraphs = [p for p in text.split("\n\n") if p.strip()]
+    body = next(p for p in paragraphs[1:] if not p.lstrip().startswith(("usage", "  ")))
+    return " ".join(body.split())
+
+
+@pytest.mark.parametrize("script", sorted(_console_scripts()))
+def test_every_console_scripts_help_is_whole_sentences(script):
+    """Every console script (and each of its subcommands) says what it does in whole
+    sentences: the first paragraph of its module's docstring, never cut mid-sentence."""
+    target = _console_scripts()[script]
+    text = _help(target, "--help")
+    helps = {"": text}
+    # subcommands: argparse's `{a,b} ...`, or an epilog's `SCRIPT {a,b}`
+    for choices in re.findall(rf"\{{([\w,-]+)\}} \.\.\.|{script} \{{([\w,-]+)\}}", text):
+        for sub in "".join(choices).split(","):
+            helps[sub] = _help(target, sub, "--help")
+    for sub, out in helps.items():
+        description = _description(out)
+        assert description.endswith((".", ")")), (script, sub, description)
+        assert len(description.split()) >= 5, (script, sub, description)

@@ -236,3 +236,41 @@ def test_a_result_that_fails_its_checks_is_not_written(data_file, tmp_path, over
     cfg_file.write_text(yaml.safe_dump({"mfdc": {"train": override}}))
     out = tmp_path / "w.yaml"
     assert_refused(run_trainer(data_file, out, "--config", str(cfg_file)), out, message)
+
+
+def _csv(path, cols):
+    names = list(cols)
+    rows = np.column_stack([cols[n] for n in names])
+    path.write_text(",".join(names) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda p, c: p.write_text(""), "bad.csv is empty"),
+        (lambda p, c: p.write_text(",".join(COLUMNS) + "\n"), "has a header but no samples"),
+        (lambda p, c: p.write_text(_csv(p, c).read_text()[:-40]), "sample 4001 has"),
+        (lambda p, c: p.write_text(_csv(p, c).read_text().replace("\n", "\nx", 2)), "'x0'"),
+        (  # a probe run's log without its u_mfc columns: not a plain iPD run's u_cmd
+            lambda p, c: _csv(p, {
+                **{k: v for k, v in c.items() if not k.startswith("u_mfc")},
+                "k": np.arange(len(c["t"])), "u_cmd_theta": c["u_theta"],
+                "u_cmd_psi": c["u_psi"], "u_ddc_theta": c["u_theta"] - c["u_mfc_theta"],
+                "u_ddc_psi": c["u_psi"] - c["u_mfc_psi"],
+            }),
+            "column u_mfc_theta is missing",
+        ),
+    ],
+    ids=["empty", "header-only", "truncated", "not-a-number", "u_mfc-missing"],
+)
+def test_the_trainer_refuses_a_broken_csv_in_one_line_naming_it(
+    recorded, tmp_path, make, message
+):
+    """Each is one line on stderr (no library warning, no numpy hint), exit 2, and no
+    weights file."""
+    cols = {k: np.asarray(recorded[k]) for k in COLUMNS}
+    data = tmp_path / "bad.csv"
+    make(data, cols)
+    out = tmp_path / "w.yaml"
+    assert_refused(run_trainer(data, out), out, message)

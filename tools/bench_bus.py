@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from heli_hil import protocol as P
-from heli_hil.commandline import Parser
+from heli_hil.commandline import Parser, summary
 from heli_hil.tools.devclient import Client, DeviceProcess, fresh_bus_spec
 from heli_hil.tools.netns import network_namespace
 
@@ -90,7 +90,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.bench_bus", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m heli_hil.tools.bench_bus", description=summary(__doc__))
     p.add_argument("--steps", type=int, default=4000, help="lockstep steps (bounded)")
     p.add_argument("--seconds", type=float, default=10.0, help="real-time run length (bounded)")
     args = p.parse_args(argv)

@@ -16,7 +16,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-from heli_hil.commandline import Parser, positive
+from heli_hil.commandline import Parser, positive, summary
 from heli_hil.tools.devclient import FakeBoardProcess
 from heli_hil.tools.netns import network_namespace
 
@@ -44,7 +44,7 @@ def one_run(cmd: list[str], duration: float, env: dict[str, str] | None) -> dict
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.bench_demo", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m heli_hil.tools.bench_demo", description=summary(__doc__))
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--duration", type=positive, default=80.0)
     p.add_argument("--fake-quanser", action="store_true", help="through the fake Quanser board")

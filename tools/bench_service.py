@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from heli_hil.commandline import Parser
+from heli_hil.commandline import Parser, summary
 from heli_hil.config import CONFIG_DIR
 from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import free_port, network_namespace
@@ -211,7 +211,7 @@ def side_summary(flights: list[dict[str, Any]]) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.bench_service", description=__doc__.split("\n\n")[0])
+    p = Parser(prog="python -m heli_hil.tools.bench_service", description=summary(__doc__))
     p.add_argument("--seconds", type=float, default=20.0, help="each flight (default 20)")
     p.add_argument("--period", type=float, default=0.005, help="control period, s")
     p.add_argument("--config", type=Path, help="for device and service, e.g. rates/1khz.yaml")
@@ -241,20 +241,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                         not args.no_recorder)  # fmt: skip
                 flights[name].append(f)
                 print(f"  round {r + 1} {name}: " + json.dumps(f), flush=True)
-        summary = {name: side_summary(fl) for name, fl in flights.items()}
+        medians = {name: side_summary(fl) for name, fl in flights.items()}
         print("== medians per side")
-        for name, s in summary.items():
+        for name, s in medians.items():
             print(f"  {name}: " + json.dumps(s))
         ratios = {}
-        if args.compare and summary[args.compare] and summary["this tree"]:
-            base, new = summary[args.compare], summary["this tree"]
+        if args.compare and medians[args.compare] and medians["this tree"]:
+            base, new = medians[args.compare], medians["this tree"]
             ratios = {k: base[k] / new[k] for k in base if k != "flights" and new.get(k)}
             print(f"== {args.compare} / this tree (x lower here): " + json.dumps(
                 {k: round(v, 2) for k, v in ratios.items()}))  # fmt: skip
         if args.json is not None:
             args.json.write_text(json.dumps(
                 {"period_s": args.period, "seconds": args.seconds, "bare_loop": bare,
-                 "flights": flights, "summary": summary, "ratios": ratios}, indent=1))  # fmt: skip
+                 "flights": flights, "summary": medians, "ratios": ratios}, indent=1))  # fmt: skip
     return 0
 
 

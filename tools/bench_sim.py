@@ -12,7 +12,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
-from heli_hil.commandline import Parser
+from heli_hil.commandline import Parser, summary
 from heli_hil.config import load_config
 from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.device_sim.plant import Plant
@@ -33,7 +33,7 @@ def best_of(repeat: int, fn: Callable[[], object]) -> float:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.bench_sim", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m heli_hil.tools.bench_sim", description=summary(__doc__))
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--substeps", type=int, default=5)
     args = p.parse_args(argv)

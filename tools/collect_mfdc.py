@@ -14,7 +14,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, positive
+from heli_hil.commandline import Parser, add_config_argument, config_from, positive, summary
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
 from heli_hil.tools.mfdc_data import collect_simulated, save_training_data
@@ -23,7 +23,7 @@ console = Console()
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog="heli-collect-mfdc", description=__doc__.splitlines()[0])
+    p = Parser(prog="heli-collect-mfdc", description=summary(__doc__))
     p.add_argument("--out", type=Path, required=True, help="file to write (.npz or .csv)")
     add_config_argument(p)
     p.add_argument("--scenario", help="plant scenario (default: mfdc.collect.scenario)")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
-from heli_hil.commandline import Parser, add_bus_argument, positive
+from heli_hil.commandline import Parser, add_bus_argument, positive, summary
 from heli_hil.console import fail
 from heli_hil.tools.devclient import DeviceProcess
 
@@ -27,7 +27,7 @@ DEMO_BUS = f"udp_multicast:{DEFAULT_GROUP}"
 def main(argv: Sequence[str] | None = None) -> int:
     p = Parser(
         prog="heli-demo",
-        description=__doc__.split("\n\n")[0],
+        description=summary(__doc__),
         epilog="Any other option goes to heli-hil (heli-hil --help).",
     )
     p.add_argument("--controller", default="ipd_mfdc", help="default ipd_mfdc")

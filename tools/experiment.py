@@ -18,7 +18,14 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, path_flag, positive
+from heli_hil.commandline import (
+    Parser,
+    add_config_argument,
+    config_from,
+    path_flag,
+    positive,
+    summary,
+)
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
@@ -283,10 +290,13 @@ def common_options() -> argparse.ArgumentParser:
 
 def parser() -> argparse.ArgumentParser:
     common = common_options()
-    p = Parser(prog="heli-experiment", description=__doc__.splitlines()[0], parents=[common])
+    p = Parser(prog="heli-experiment", description=summary(__doc__), parents=[common])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser(
-        "run", help="run controllers on references and print J_IAE", parents=[common]
+        "run",
+        help="run controllers on references and print J_IAE",
+        description="Run controllers on references in simulation and print their J_IAE (eq. 63).",
+        parents=[common],
     )
     r.add_argument(
         "--controller", default="ipd", help=f"{', '.join(CONTROLLER_NAMES)}, a list, or all"
@@ -297,11 +307,15 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="uncertain", help="nominal, uncertain, a list, or all")
     r.add_argument("--out", type=Path, help="folder for CSV time series and figures")
     pp = sub.add_parser(
-        "paper", help="the paper's whole comparison, with a markdown report", parents=[common]
+        "paper",
+        help="the paper's whole comparison, with a markdown report",
+        description="The paper's whole comparison in simulation, with a markdown report.",
+        parents=[common],
     )
     pp.add_argument("--out", type=Path, required=True, help="folder for the report")
     f = sub.add_parser(
         "faults", help="inject every device fault during a HIL flight and tabulate detection",
+        description="Inject every device fault during a HIL flight and tabulate its detection.",
         parents=[common],
     )  # fmt: skip
     f.add_argument("--controller", default="ipd_mfdc", help=", ".join(CONTROLLER_NAMES))

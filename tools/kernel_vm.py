@@ -27,7 +27,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.commandline import Parser, positive
+from heli_hil.commandline import Parser, positive, summary
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
 
@@ -226,7 +226,7 @@ def run_in_vm(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog=PROG, description=__doc__.split("\n\n")[0])
+    p = Parser(prog=PROG, description=summary(__doc__))
     p.add_argument("--timeout", type=positive, default=900.0, help="seconds (default 900)")
     p.add_argument("--cache", type=Path, help=f"where the kernel is kept (default {cache_dir()})")
     p.add_argument(

@@ -164,7 +164,11 @@ def training_columns(cols: dict[str, np.ndarray], where: str) -> dict[str, np.nd
         raise DataError(f"{where}: the run has no iPD internals (fly ipd or ipd_mfdc)")
     out = dict(cols)
     for axis in ("theta", "psi"):
-        if f"u_mfc_{axis}" not in out and f"u_cmd_{axis}" in out:
+        if f"u_mfc_{axis}" in out:
+            continue
+        if f"u_ddc_{axis}" in out:  # a compensated run (a probe): its u_cmd is not its u_mfc
+            raise DataError(f"{where}: column u_mfc_{axis} is missing (a compensated run logs it)")
+        if f"u_cmd_{axis}" in out:
             out[f"u_mfc_{axis}"] = out[f"u_cmd_{axis}"]
     return {c: out[c] for c in (*COLUMNS, "k") if c in out}
 
@@ -181,6 +185,39 @@ def _from_recording(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return training_columns(rec, str(path)), meta
 
 
+def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    """A header row of names and rows of numbers; a DataError names the row that is not
+    (an empty file, a header alone, a truncated or garbled row)."""
+    lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+    if not lines:
+        raise DataError(f"{path} is empty")
+    header = [h.strip() for h in lines[0].split(",")]
+    if len(lines) == 1:
+        raise DataError(f"{path} has a header but no samples")
+    table = np.empty((len(lines) - 1, len(header)))
+    for i, line in enumerate(lines[1:]):
+        values = line.split(",")
+        if len(values) != len(header):
+            raise DataError(
+                f"{path}: sample {i + 1} has {len(values)} values where the header names "
+                f"{len(header)} (a truncated file?)"
+            )
+        try:
+            table[i] = [float(v) for v in values]
+        except ValueError:
+            bad = next(v for v in values if not _is_number(v))
+            raise DataError(f"{path}: sample {i + 1}: {bad.strip()!r} is not a number") from None
+    return header, table
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     if path.suffix == ".mcap":
         return _from_recording(path)
@@ -193,11 +230,7 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
                 return {k: np.asarray(z[k], dtype=float) for k in z.files if k != "meta"}, meta
-        with path.open() as fh:
-            header = [h.strip() for h in fh.readline().split(",")]
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        if table.shape[1] != len(header):
-            raise DataError(f"{path}: {table.shape[1]} values per row, {len(header)} names")
+        header, table = _read_csv(path)
         cols = {h: table[:, i] for i, h in enumerate(header)}
         if "u_cmd_theta" in cols:  # a run's time series: a heli-hil --log
             meta = {"source": "heli-hil --log", "file": str(path)}

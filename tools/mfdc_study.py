@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from heli_hil.commandline import Parser
+from heli_hil.commandline import Parser, summary
 from heli_hil.config import Config, load_config
 from heli_hil.controllers.ipd_mfdc import IPDMFDC
 from heli_hil.tools.irl import TrainingError
@@ -87,7 +87,7 @@ def evaluate(job: tuple[str, int]) -> tuple[str, int, list[float] | str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = Parser(prog="python -m heli_hil.tools.mfdc_study", description=__doc__.splitlines()[0])
+    p = Parser(prog="python -m heli_hil.tools.mfdc_study", description=summary(__doc__))
     p.add_argument("--seeds", type=int, nargs="+", default=[7, 8, 9])
     p.add_argument("--jobs", type=int, default=2)
     args = p.parse_args(argv)

@@ -26,6 +26,7 @@ from heli_hil.commandline import (
     add_rig_argument,
     config_from,
     positive,
+    summary,
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
@@ -226,12 +227,12 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p = Parser(prog=PROG, description=summary(__doc__))
     sub = p.add_subparsers(dest="command", required=True)
     helps = {
-        "echo": "print the live telemetry, human-readable",
-        "record": "record the live telemetry into an MCAP file (until the run ends)",
-        "foxglove": "serve the live telemetry to Foxglove over a WebSocket (127.0.0.1)",
+        "echo": "Print the live telemetry, human-readable.",
+        "record": "Record the live telemetry into an MCAP file (until the run ends).",
+        "foxglove": "Serve the live telemetry to Foxglove over a WebSocket (127.0.0.1).",
     }
     for name, text in helps.items():
         s = sub.add_parser(name, help=text, description=text)
@@ -254,7 +255,10 @@ def parser() -> argparse.ArgumentParser:
     fox.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     fox.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
     fox.add_argument("--duration", type=positive, help="seconds at most (default: until Ctrl-C)")
-    pl = sub.add_parser("plot", help="paper-style figures and J_IAE from a recording")
+    pl = sub.add_parser(
+        "plot", help="Paper-style figures and J_IAE from a recording.",
+        description="Paper-style figures and J_IAE from a recording.",
+    )  # fmt: skip
     pl.add_argument("recording", type=Path)
     pl.add_argument("--out", type=Path, required=True)
     pl.add_argument("--label", help="name for the run in figures (default: the file name)")

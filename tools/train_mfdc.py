@@ -15,7 +15,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from heli_hil.commandline import Parser, add_config_argument, config_from
+from heli_hil.commandline import Parser, add_config_argument, config_from, summary
 from heli_hil.config import ConfigError
 from heli_hil.console import fail
 from heli_hil.controllers.weights import save_weights
@@ -28,7 +28,7 @@ console = Console()
 
 
 def parser() -> argparse.ArgumentParser:
-    p = Parser(prog="heli-train-mfdc", description=__doc__.splitlines()[0])
+    p = Parser(prog="heli-train-mfdc", description=summary(__doc__))
     p.add_argument(
         "--data", type=Path, required=True,
         help="training data: heli-hil --probe --log FILE.csv, heli-collect-mfdc .npz/.csv, "
