@@ -241,7 +241,8 @@ def test_a_result_that_fails_its_checks_is_not_written(data_file, tmp_path, over
 def _csv(path, cols):
     names = list(cols)
     rows = np.column_stack([cols[n] for n in names])
-    path.write_text(",".join(names) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows))
+    body = "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows)
+    path.write_text(",".join(names) + "\n" + body)
     return path
 
 
