@@ -254,20 +254,23 @@ def _csv(path, cols):
         (lambda p, c: p.write_text(_csv(p, c).read_text()[:-40]), "sample 4001 has"),
         (lambda p, c: p.write_text(_csv(p, c).read_text().replace("\n", "\nx", 2)), "'x0'"),
         (  # a probe run's log without its u_mfc columns: not a plain iPD run's u_cmd
-            lambda p, c: _csv(p, {
-                **{k: v for k, v in c.items() if not k.startswith("u_mfc")},
-                "k": np.arange(len(c["t"])), "u_cmd_theta": c["u_theta"],
-                "u_cmd_psi": c["u_psi"], "u_ddc_theta": c["u_theta"] - c["u_mfc_theta"],
-                "u_ddc_psi": c["u_psi"] - c["u_mfc_psi"],
-            }),
+            lambda p, c: _csv(
+                p,
+                {
+                    **{k: v for k, v in c.items() if not k.startswith("u_mfc")},
+                    "k": np.arange(len(c["t"])),
+                    "u_cmd_theta": c["u_theta"],
+                    "u_cmd_psi": c["u_psi"],
+                    "u_ddc_theta": c["u_theta"] - c["u_mfc_theta"],
+                    "u_ddc_psi": c["u_psi"] - c["u_mfc_psi"],
+                },
+            ),
             "column u_mfc_theta is missing",
         ),
     ],
     ids=["empty", "header-only", "truncated", "not-a-number", "u_mfc-missing"],
 )
-def test_the_trainer_refuses_a_broken_csv_in_one_line_naming_it(
-    recorded, tmp_path, make, message
-):
+def test_the_trainer_refuses_a_broken_csv_in_one_line_naming_it(recorded, tmp_path, make, message):
     """Each is one line on stderr (no library warning, no numpy hint), exit 2, and no
     weights file."""
     cols = {k: np.asarray(recorded[k]) for k in COLUMNS}
