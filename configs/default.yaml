@@ -207,7 +207,7 @@ quanser:                 # heli-hil --backend quanser: a Quanser HIL board (docs
   encoder_channels: [0, 1]    # pitch, yaw encoder inputs
   analog_channels: [0, 1]     # analog outputs into the pitch and yaw amplifiers
   dac_range_v: 10.0      # the board's analog outputs: motor volts / gain must stay inside
-  watchdog_s: 0.05       # board watchdog, 10 periods at 5 ms (VM stalls reach 25 ms); expiry sets 0 V where the board can
+  watchdog_s: 0.05       # board watchdog, 10 periods at 5 ms (a stall of this VM reaches 260 ms: tests/data/tolerant.yaml rides those out); expiry sets 0 V where the board can
   buffer_s: 0.1          # task buffer (the vendor's examples: 0.1 s); falling further behind is a fault
   rest_check_s: 0.3      # before arming, the arm must lie still this long ...
   rest_tolerance_deg: 1.0     # ... its pitch spanning no more than this (encoder noise of the uncertain scenario: ~0.8 deg)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from heli_hil.config import Config, load_config
+from heli_hil.errors import EXIT_REFUSED
 
 CONFIG_HELP = "YAML merged over configs/default.yaml, key by key (flags override it)"
 BUS_HELP = "python-can channel: vcan0, can0, udp_multicast[:GROUP], virtual (docs/protocol.md)"
@@ -41,7 +42,7 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-        sys.exit(2)
+        sys.exit(EXIT_REFUSED)
 
 
 def add_config_argument(p: argparse.ArgumentParser, **kw: Any) -> None:

@@ -5,7 +5,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from heli_hil.errors import HeliError
+from heli_hil.errors import EXIT_REFUSED, HeliError
 
 
 class OutputError(HeliError, ValueError):
@@ -13,10 +13,10 @@ class OutputError(HeliError, ValueError):
 
 
 def fail(prog: str, error: Exception) -> int:
-    """Print `prog: error: <message>` as one line on stderr; returns exit code 2."""
+    """Print `prog: error: <message>` as one line on stderr; returns EXIT_REFUSED (2)."""
     message = " ".join(str(error).split())
     print(f"{prog}: error: {message}", file=sys.stderr)
-    return 2
+    return EXIT_REFUSED
 
 
 def output_dir(path: Path, flag: str = "--out") -> Path:

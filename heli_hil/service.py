@@ -19,6 +19,13 @@ import numpy as np
 from heli_hil.backends.base import Backend, BackendError, BackendRefused, RigStillDriven
 from heli_hil.config import Config
 from heli_hil.controllers.base import Controller
+from heli_hil.errors import (
+    EXIT_FAULT,
+    EXIT_INTERNAL,
+    EXIT_REFUSED,
+    EXIT_SAFE,
+    EXIT_STILL_DRIVEN,
+)
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
 from heli_hil.rt import (
@@ -45,10 +52,6 @@ LOG_COLUMNS = (  # then the controller's internals, by name
     "u_theta",
     "u_psi",
 )
-
-
-# docs/service.md; 4: the rig still drives a motor after the service disarmed it
-EXIT_SAFE, EXIT_FAULT, EXIT_REFUSED, EXIT_INTERNAL, EXIT_STILL_DRIVEN = 0, 1, 2, 3, 4
 
 
 @dataclass

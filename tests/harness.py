@@ -2,6 +2,7 @@
 device simulator as a process and the protocol client (tools.devclient), and the
 service as a process."""
 
+import math
 import subprocess
 import sys
 import time
@@ -10,15 +11,19 @@ from pathlib import Path
 import numpy as np
 
 from heli_hil.config import load_config
+from heli_hil.controllers.base import Controller
 from heli_hil.metrics import j_iae
 from heli_hil.tools.devclient import Client, DeviceProcess, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import free_port, network_namespace
 from heli_hil.tools.simulate import simulate
 
 __all__ = [
+    "TOLERANT",
     "WAIT_S",
     "Client",
     "DeviceProcess",
+    "NaNAfter",
+    "assert_device_safe",
     "free_port",
     "fresh_bus_spec",
     "hil",
@@ -37,6 +42,34 @@ def hil(bus: str, *args: str, **kw) -> subprocess.Popen:
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=die_with_parent, **kw,
     )  # fmt: skip
+
+
+# limits that ride out the scheduling stalls of a shared 2-vCPU VM (see the file), for
+# the tests whose subject is not the watchdogs themselves
+TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
+
+
+class NaNAfter(Controller):
+    """A controller with a bug: fine for `n` steps, then NaN."""
+
+    name = "nan_after"
+
+    def __init__(self, inner: Controller, n: int):
+        self.inner, self.n, self.k = inner, n, 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, t, y, ref, u_prev):
+        self.k += 1
+        return (math.nan, 0.0) if self.k > self.n else self.inner.step(t, y, ref, u_prev)
+
+
+def assert_device_safe(dev) -> dict:
+    """The device took the disarm: disabled (waited for) and 0 V applied."""
+    st = wait_until(lambda: (s := dev.ask("status")) and not s["enabled"] and s, "still enabled")
+    assert st["motor_v"] == [0.0, 0.0], st
+    return st
 
 
 def wait_until(pred, what: str, timeout: float = WAIT_S):

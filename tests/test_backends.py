@@ -18,10 +18,9 @@ from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
-from tests.harness import wait_until
+from tests.harness import TOLERANT, NaNAfter, wait_until
 from tests.rigs import CanRig, QuanserRig, SimRig, cycles, fake_sdk
 
-TOLERANT = Path(__file__).parent / "data" / "tolerant.yaml"
 NO_MLOCK = {"service": {"realtime": {"mlockall": False}}}
 REST_PITCH_DEG = -40.5
 pytestmark = pytest.mark.xdist_group("realtime")  # timing-sensitive: one at a time
@@ -51,7 +50,7 @@ def sdk():
 def rig(kind, request, tmp_path, sdk):
     """A rig with limits that ride out this VM's stalls (the watchdog test uses the
     defaults)."""
-    r = build(kind, load_config(TOLERANT, NO_MLOCK), request, tmp_path)
+    r = build(kind, load_config(Path(TOLERANT), NO_MLOCK), request, tmp_path)
     yield r
     r.close()
 
@@ -150,24 +149,6 @@ def test_watchdog_expiry_is_a_fault_latched_until_cleared(strict_rig):
         cycles(b, (0.0, 0.0), 5, period)
         b.disarm()
     assert not rig.expired() and rig.outputs() == [0.0, 0.0]
-
-
-class NaNAfter:
-    """A controller that goes wrong after n cycles."""
-
-    def __init__(self, inner, n):
-        self.inner, self.n, self.k = inner, n, 0
-        self.name = inner.name
-
-    def internals(self):
-        return {}
-
-    def reset(self):
-        self.inner.reset()
-
-    def step(self, t, y, ref, u_prev):
-        self.k += 1
-        return (math.nan, 0.0) if self.k > self.n else self.inner.step(t, y, ref, u_prev)
 
 
 def test_a_fault_under_the_loop_ends_at_zero_volts_and_disarmed(rig):

@@ -10,7 +10,7 @@ import pytest
 from heli_hil import protocol as P
 from heli_hil.config import ScenarioConfig, load_config
 from heli_hil.device_sim.plant import Plant
-from tests.harness import Client, DeviceProcess, fresh_bus_spec
+from tests.harness import TOLERANT, Client, DeviceProcess, fresh_bus_spec
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
 pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
@@ -54,7 +54,7 @@ def test_encoder_counts_match_the_plant(device):
 # the amplifier tests command from this (normal-priority) test process: a stall of it
 # longer than the 50 ms watchdog would latch the device at 0 V, which is the watchdog
 # test's business, not theirs
-ROOMY = pytest.mark.device_args("--config", str(Path(__file__).parent / "data" / "tolerant.yaml"))
+ROOMY = pytest.mark.device_args("--config", TOLERANT)
 
 
 @ROOMY

@@ -5,16 +5,14 @@ fly the learned compensator, and refuse what must not be trained on."""
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from heli_hil import cli
 from heli_hil.tools.mfdc_data import load_training_data
-from tests.harness import DeviceProcess, fresh_bus_spec, hil, wait_until
+from tests.harness import TOLERANT, DeviceProcess, fresh_bus_spec, hil, wait_until
 
 REFS = ("circle", "square", "harmonic")
-TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
 
 
 def fly(netns, tmp_path, *args: str) -> tuple[int, str]:

@@ -16,10 +16,9 @@ import pytest
 
 from heli_hil.config import load_config
 from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
-from tests.harness import jiae_against_offline, wait_until
+from tests.harness import TOLERANT, jiae_against_offline, wait_until
 from tests.rigs import fresh_board_spec
 
-TOLERANT = Path(__file__).parent / "data" / "tolerant.yaml"
 pytestmark = pytest.mark.xdist_group("realtime")  # timing-sensitive: one at a time
 
 

@@ -2,18 +2,15 @@
 bus (udp_multicast in the test run's namespace), real Zenoh sessions, a real recorder."""
 
 import json
-import math
 import signal
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from heli_hil.backends.can import CanBackend
 from heli_hil.config import load_config, merge
-from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
@@ -21,7 +18,16 @@ from heli_hil.service import Service
 from heli_hil.telemetry import SCHEMA_PATH, NoTelemetry
 from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.recording import read_stream
-from tests.harness import free_port, fresh_bus_spec, hil, jiae_against_offline, wait_until
+from tests.harness import (
+    TOLERANT,
+    NaNAfter,
+    assert_device_safe,
+    free_port,
+    fresh_bus_spec,
+    hil,
+    jiae_against_offline,
+    wait_until,
+)
 
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
 # the way out), but no mlockall of the whole test process
@@ -41,9 +47,6 @@ def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     assert "SAFE" in out
     j_hil, j_sim, missed = jiae_against_offline(log, "ipd", "circle", "uncertain")
     assert missed == 0 and j_hil == pytest.approx(j_sim, rel=0.02)
-
-
-TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
 
 
 @pytest.mark.device_args("--config", TOLERANT)
@@ -144,22 +147,6 @@ def test_no_heartbeat_no_start(netns):
     assert "FAULT (no heartbeat" in out and "Traceback" not in err
 
 
-class NaNAfter(Controller):
-    """A controller with a bug: fine for `n` steps, then NaN."""
-
-    name = "nan_after"
-
-    def __init__(self, inner, n):
-        self.inner, self.n, self.k = inner, n, 0
-
-    def reset(self):
-        self.inner.reset()
-
-    def step(self, t, y, ref, u_prev):
-        self.k += 1
-        return (math.nan, 0.0) if self.k > self.n else self.inner.step(t, y, ref, u_prev)
-
-
 def in_process(dev, controller, overrides=None, seconds=5.0):
     cfg = load_config(overrides=merge(IN_PROCESS, overrides or {}))
     backend = CanBackend.from_config(cfg, dev.bus, lockstep=False)
@@ -183,18 +170,15 @@ def assert_device_safe_after_clear(dev):
     assert st["motor_v"] == [0.0, 0.0]
 
 
-def assert_device_safe(dev):
-    st = wait_until(lambda: (s := dev.ask("status")) and not s["enabled"] and s, "still enabled")
-    assert st["motor_v"] == [0.0, 0.0]
-
-
-ROOMY = {"service": {"stale_limit_s": 0.2}}  # tolerant.yaml's, where timing is not the subject
+STALE_RIDDEN_OUT = {
+    "service": {"stale_limit_s": 0.2}
+}  # tolerant.yaml's, where timing is not the subject
 
 
 @pytest.mark.device_args("--config", TOLERANT)
 def test_nan_output_faults_and_makes_safe(device):
     dev, _ = device
-    res = in_process(dev, NaNAfter(make_controller("lqr", load_config()), 100), ROOMY)
+    res = in_process(dev, NaNAfter(make_controller("lqr", load_config()), 100), STALE_RIDDEN_OUT)
     assert res.state is State.FAULT and "not finite" in res.fault
     assert len(res.log["t"]) == 100  # the NaN never reached the amplifier
     assert_device_safe(dev)
@@ -246,7 +230,7 @@ def test_clamps_bound_every_applied_voltage(device):
     # 8 V cannot lift the arm: pinned at its clamp, which supervision rightly calls a
     # fault (saturated_still); this test is about the clamp alone
     over = {"safety": {"max_motor_volts": [8.0, 3.0]}, "supervision": {"saturated_still": False},
-            **ROOMY}  # fmt: skip
+            **STALE_RIDDEN_OUT}  # fmt: skip
     res = in_process(dev, make_controller("lqr", load_config()), over, seconds=3.0)
     assert res.state is State.SAFE
     assert np.abs(res.log["u_cmd_theta"]).max() > 8.0  # it asked for more ...

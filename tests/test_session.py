@@ -13,10 +13,9 @@ import numpy as np
 import pytest
 
 from heli_hil import protocol as P
-from tests.harness import DeviceProcess, hil, wait_until
+from tests.harness import TOLERANT, DeviceProcess, assert_device_safe, hil, wait_until
 
 pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
-TOLERANT = str(Path(__file__).parent / "data" / "tolerant.yaml")
 LONG_LIMITS = str(Path(__file__).parent / "data" / "emulated.yaml")  # host-clock limits of 30 s
 RUN = ("--controller", "ipd", "--no-telemetry", "--config", TOLERANT)
 
@@ -31,12 +30,6 @@ def finish(proc, timeout=60):
     out, err = proc.communicate(timeout=timeout)
     assert not Path(f"/proc/{proc.pid}").exists()  # reaped: no orphan of this run
     return proc.returncode, out, err
-
-
-def assert_device_safe(dev):
-    st = dev.ask("status")
-    assert not st["enabled"] and st["motor_v"] == [0.0, 0.0], st
-    return st
 
 
 def first_line(text):

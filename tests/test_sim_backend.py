@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -19,8 +18,7 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
 from heli_hil.tools.simulate import simulate
-
-TOLERANT = Path(__file__).parent / "data" / "tolerant.yaml"
+from tests.harness import TOLERANT
 
 
 def fly(cfg, backend, controller, seconds, lockstep):
