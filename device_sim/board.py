@@ -1,5 +1,5 @@
 """A data-acquisition board with the helicopter wired to it, as Quanser's HIL boards
-behave (../shared/reference/quanser-hil-api.md): two analog outputs into the
+behave (docs/hardware.md, *The vendor facts*): two analog outputs into the
 amplifiers (DAC range), two encoder counters, a sample clock that fills a buffer of
 `samples_in_buffer` and overflows when its reader falls behind, and a watchdog that
 sets the outputs to an expiration state and then refuses I/O until cleared.

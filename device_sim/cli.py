@@ -166,7 +166,7 @@ def quanser_main(argv: Sequence[str]) -> int:
             cfg, kind, ident or "0",
             expiration_state=False if args.no_expiration_state else None,
         )  # fmt: skip
-    except (HeliError, ValueError) as exc:
+    except HeliError as exc:
         return fail(f"{PROG} quanser", exc)
     except OSError as exc:
         return fail(f"{PROG} quanser", OSError(f"cannot listen: {exc.strerror or exc}"))

@@ -32,7 +32,7 @@ class EncoderSpec:
 
 
 # Rated output voltage of each amplifier model heli_hil knows, from its datasheet
-# (../shared/reference/rig-and-stack-facts.md). A config names the model; the rating
+# (docs/hardware.md, *The vendor facts*). A config names the model; the rating
 # is never a free number, so no config can drive a motor past its amplifier.
 AMPLIFIER_RATINGS_V: dict[str, float] = {
     "UPM-24-05": 24.0,  # Quanser UPM, 24 V / 5 A: the 2-DOF helicopter's pitch motor

@@ -17,6 +17,9 @@ class NonFiniteCommand(HeliError, RuntimeError):
     """A controller produced NaN or infinity; the caller must go to the safe state."""
 
 
+AT_CLAMP = 0.98  # a command at or past this share of its clamp rides the clamp
+
+
 @dataclass(frozen=True, slots=True)
 class VoltageClamp:
     """Motor-voltage limits (pitch, yaw) in volts, symmetric about zero."""

@@ -59,7 +59,7 @@ from heli_hil.config import Config, SupervisionConfig
 from heli_hil.controllers.filters import DerivativeFilter
 from heli_hil.model import HeliParams, accelerations
 from heli_hil.rig import IndexLatch
-from heli_hil.safety import SafetyFault
+from heli_hil.safety import AT_CLAMP, SafetyFault
 from heli_hil.units import rad2deg
 
 AXES = ("pitch", "yaw")
@@ -339,7 +339,7 @@ class HealthMonitor:
                 f"deg of its {which} stop", {"pitch_deg": deg},
             )  # fmt: skip
         for i, name in enumerate(AXES):
-            if abs(u[i]) >= self.clamps[i] * 0.98:
+            if abs(u[i]) >= self.clamps[i] * AT_CLAMP:
                 raise HealthFault(
                     "envelope", f"{name} reached its {self.clamps[i]:g} V clamp",
                     {f"{name}_volts": u[i]},
@@ -423,9 +423,9 @@ class HealthMonitor:
 
     def _saturation(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
         sign = math.copysign(1.0, u)
-        if abs(u) < self.clamps[i] * 0.98 or (ax.sat_since is not None and sign != ax.sat_sign):
+        if abs(u) < self.clamps[i] * AT_CLAMP or (ax.sat_since is not None and sign != ax.sat_sign):
             ax.sat_since = None
-            if abs(u) < self.clamps[i] * 0.98:
+            if abs(u) < self.clamps[i] * AT_CLAMP:
                 return
         if ax.sat_since is None:
             ax.sat_since, ax.sat_sign, ax.sat_from, ax.sat_best = t, sign, y, 0.0

@@ -16,6 +16,7 @@ import numpy as np
 
 from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
 from heli_hil.controllers.weights import Weights
+from heli_hil.safety import AT_CLAMP
 from heli_hil.tools.irl import (
     Basis,
     Equations,
@@ -120,7 +121,7 @@ def check_data(data: TrainingData, cfg: Config) -> dict[str, float]:
             f"{rad2deg(pitch[np.argmax(near)]):.1f} deg): collect with a smaller probe"
         )
     clamps = np.asarray(cfg.safety.max_motor_volts)
-    at_clamp = np.abs(win.u) >= 0.98 * clamps
+    at_clamp = np.abs(win.u) >= AT_CLAMP * clamps
     if at_clamp.any():
         row, i = np.argwhere(at_clamp)[0]
         raise TrainingError(

@@ -1,6 +1,6 @@
 """A FAKE of Quanser's HIL SDK for tests and for trying the `quanser` backend without a
 board (docs/hardware.md). It is not the vendor's code and proves nothing about a real
-board beyond the documented behaviour it copies (../shared/reference/quanser-hil-api.md).
+board beyond the documented behaviour it copies (docs/hardware.md, *The vendor facts*).
 
 Two parts: a board process (`heli-devsim quanser`, device_sim.fake_quanser.server) that
 runs a simulated Q2-USB/Q8-USB with the helicopter wired to it, on its own clock and with

@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import Any
 
 import heli_hil.device_sim.fake_quanser as fq
-from heli_hil.config import Config
+from heli_hil.config import Config, ConfigError
 from heli_hil.device_sim.board import BoardError, SimBoard
 from heli_hil.device_sim.faults import FaultError, parse_fault
+from heli_hil.device_sim.runner import control_request
 
 IDLE_WAKE_S = 0.05  # longest select while nothing is due
 Reply = dict[str, Any]
@@ -61,7 +62,7 @@ class FakeBoardServer:
         expiration_state: bool | None = None,
     ):
         if board_type not in fq.BOARDS:
-            raise ValueError(f"unknown fake board type '{board_type}' ({', '.join(fq.BOARDS)})")
+            raise ConfigError(f"unknown fake board type '{board_type}' ({', '.join(fq.BOARDS)})")
         self.n_enc, self.n_ao, supported = fq.BOARDS[board_type]
         if expiration_state is not None:
             supported = expiration_state
@@ -348,10 +349,7 @@ class FakeBoardServer:
 
 
 def request(board: str, req: dict[str, Any], timeout: float = 5.0) -> dict[str, Any]:
-    """One request to a running fake board ('q2_usb:0'), e.g. {'op': 'inspect'}."""
+    """One request to a running fake board ('q2_usb:0'), e.g. {'op': 'inspect'}: the
+    heli-devsim control socket's wire format (one JSON line each way)."""
     kind, _, ident = board.partition(":")
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout)
-        s.connect(str(fq.socket_path(kind, ident or "0")))
-        s.sendall((json.dumps(req) + "\n").encode())
-        return json.loads(s.makefile("r").readline())
+    return control_request(fq.socket_path(kind, ident or "0"), req, timeout)

@@ -1,5 +1,5 @@
 """`quanser`: a Quanser HIL board (Q2-USB, Q8-USB, ...) through Quanser's Python SDK,
-`quanser.hardware`, as ../shared/reference/quanser-hil-api.md describes it.
+`quanser.hardware`, as docs/hardware.md (*The vendor facts*) describes it.
 
 The board's clock paces the loop (`owns_clock`): an encoder-reader task at the loop
 rate, `task_read_encoder` blocking until each sample, the analog write right after it,
