@@ -37,6 +37,7 @@ from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
 from heli_hil.csvio import OutputFile
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
+from heli_hil.safety import State
 from heli_hil.service import RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
 from heli_hil.units import rad2deg
@@ -109,8 +110,11 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
     }
 
 
-def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) -> list[str]:
-    """What a user reads at the end of a run."""
+def summary_lines(
+    cfg: Config, res: RunResult, controller: str, reference: str, collected: Path | None = None
+) -> list[str]:
+    """What a user reads at the end of a run; for a --probe collection (`collected`: its
+    --log file) what it collected instead of a J_IAE, which means nothing there."""
     t = res.timing
     j = res.j_iae()
     driven = res.still_driven
@@ -120,11 +124,25 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
            "DISABLE): cut amplifier power" if driven is not None else "")
         + (f" ({res.fault})" if res.fault else "")
     ]  # fmt: skip
+    if t.cycles and collected is not None:
+        times = res.log["t"]
+        if res.state is State.SAFE:
+            held = "the envelope held"
+        else:
+            by = "the envelope ended it" if res.detection is not None and (
+                res.detection.check == "envelope") else "it ended"  # fmt: skip
+            held = f"{by} at t = {times[-1]:.2f} s (the data up to there is kept)"
+        lines.append(
+            f"  collected {len(times)} samples, t {times[0]:.3f} to {times[-1]:.3f} s of "
+            f"{cfg.mfdc.collect.duration_s:g} s, every cycle, into {collected}; {held}"
+        )
     if t.cycles:  # a run that never flew has no figures to show
         lines += [
             f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"
-            if j is not None
-            else "  J_IAE: -",
+            if j is not None and collected is None
+            else "  J_IAE: -"
+            if collected is None
+            else None,
             f"  cycles {t.cycles} at {cfg.run.period_s * 1e3:g} ms; wake-up lateness "
             f"p50/p99/max {t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f}"
             f" us; compute p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/"
@@ -135,6 +153,7 @@ def summary_lines(cfg: Config, res: RunResult, controller: str, reference: str) 
             f"{res.max_age_s * 1e3:.1f} ms; limit {cfg.service.stale_limit_s * 1e3:.0f} ms)",
         ]
         lines += index_lines(res.index_reads)
+        lines = [line for line in lines if line is not None]
     lines += [f"  note: {n}" for n in res.notes]
     return lines
 
@@ -241,7 +260,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = service.run()
         if result.refused:
             return fail(PROG, RuntimeError(result.fault))
-        for line in summary_lines(cfg, result, controller.name, reference.name):
+        name = controller.name if args.probe is None else "mfdc_probe"
+        collected = args.log if args.probe is not None else None
+        for line in summary_lines(cfg, result, name, reference.name, collected):
             print(line, flush=True)
         if log is not None and result.timing.cycles:
             log.write(result.log)

@@ -45,7 +45,9 @@ def test_collect_train_and_fly_on_the_rig(netns, tmp_path):
     data = tmp_path / "probe.csv"
     code, text = fly(netns, tmp_path, "--probe", "--log", str(data))
     assert code == 0, text
-    assert "ipd_mfdc on hover: SAFE" in text
+    assert "mfdc_probe on hover: SAFE" in text  # a collection: what it collected, no J_IAE
+    assert f"collected 4001 samples, t 0.000 to 20.000 s of 20 s, every cycle, into {data}" in text
+    assert "the envelope held" in text and "J_IAE" not in text
     loaded = load_training_data(data)
     assert len(loaded.t) == 4001 and not loaded.gaps  # 20 s at 5 ms, every cycle
 
@@ -83,7 +85,7 @@ def test_collection_ends_safely_at_the_envelope(netns, tmp_path):
     data = tmp_path / "strong.csv"
     code, text = fly(netns, tmp_path, "--probe", "0.2", "--log", str(data))
     assert code == 1, text
-    assert "FAULT (envelope: " in text
+    assert "FAULT (envelope: " in text and "the envelope ended it at t = " in text
     rows = data.read_text().splitlines()
     assert rows[0].startswith("t,k,theta,psi") and len(rows) > 100
 
@@ -125,7 +127,7 @@ def test_a_collection_stopped_by_sigterm_keeps_its_data_and_cannot_train(device,
     svc.send_signal(signal.SIGTERM)
     out, err = svc.communicate(timeout=60)
     assert svc.returncode in (0, 1), err  # SAFE, or a FAULT of the loaded VM: both honest
-    assert ("ipd_mfdc on hover: SAFE" in out) == (svc.returncode == 0), out
+    assert ("mfdc_probe on hover: SAFE" in out) == (svc.returncode == 0), out
     st = wait_until(lambda: (s := dev.ask("status")) and not s["enabled"] and s, "still enabled")
     assert st["motor_v"] == [0.0, 0.0]
     loaded = load_training_data(data)
