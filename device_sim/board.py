@@ -17,8 +17,6 @@ from heli_hil.config import Config
 from heli_hil.device_sim.hardware import Hardware
 from heli_hil.errors import HeliError
 
-DAC_RANGE_V = 10.0  # Q-series analog outputs
-
 
 class BoardError(HeliError, RuntimeError):
     """What the board refuses, as the vendor's error (`code` names it)."""
@@ -36,10 +34,9 @@ class SimBoard:
         scenario: str | None = None,
         seed: int | None = None,
         expiration_state_supported: bool = True,
-        dac_range_v: float = DAC_RANGE_V,
     ):
         self.hw = Hardware(cfg, scenario=scenario, seed=seed)
-        self.dac_range_v = dac_range_v
+        self.dac_range_v = cfg.quanser.dac_range_v  # the board's, as the quanser backend's
         self.expiration_state_supported = expiration_state_supported
         self.outputs = (0.0, 0.0)  # DAC volts in force
         self.expiration_state: tuple[float, float] | None = None

@@ -134,10 +134,7 @@ class Device:
         self.applied(now)  # an amplifier fault that struck before `now` holds the old output
         self.board = (v.pitch_board_v, v.yaw_board_v)
         self.motor = self.hw.motor_volts(self.board)
-        amps = (self.rig.pitch_amp, self.rig.yaw_amp)
-        self.saturated = tuple(  # type: ignore[assignment]
-            abs(b * a.gain) > a.max_motor_volts for b, a in zip(self.board, amps, strict=True)
-        )
+        self.saturated = self.rig.saturated(self.board)
         self.last_command_t = host if self.lockstep else now
         self.command_log.append((v.seq, now))
         return True

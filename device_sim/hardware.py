@@ -43,11 +43,13 @@ class Hardware:
         return self.rig.motor_volts(board)
 
     def applied(self, motor: tuple[float, float], now: float) -> tuple[float, float]:
-        """Motor volts reaching the motors at `now` (after amplifier faults)."""
+        """Motor volts reaching the motors at `now`: after amplifier faults, within the
+        amplifiers' rails (`motor` is within them already)."""
         f = self.faults
         if f.idle:
             return motor
-        return (f.amplifier("pitch", motor[0], now), f.amplifier("yaw", motor[1], now))
+        faulted = (f.amplifier("pitch", motor[0], now), f.amplifier("yaw", motor[1], now))
+        return self.rig.clip(faulted)
 
     def advance(self, now: float, motor: tuple[float, float]) -> None:
         """Integrate from the last instant to `now` with the amplifiers driving `motor`."""

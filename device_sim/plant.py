@@ -1,5 +1,6 @@
-"""The helicopter's physics: eqs. (1)-(2) integrated by RK4, with the amplifiers'
-saturation, the pitch stops and the scenario's uncertainty (Section V-C)."""
+"""The helicopter's physics: eqs. (1)-(2) integrated by RK4, with the pitch stops and the
+scenario's uncertainty (Section V-C). The volts it is given are what the motors get: the
+amplifiers' rails are the rig's (heli_hil.rig, applied by device_sim.hardware)."""
 
 from __future__ import annotations
 
@@ -20,24 +21,20 @@ class Plant:
         self,
         params: HeliParams,
         unc: Uncertainty,
-        max_volts: tuple[float, float],
         pitch_stops: tuple[float, float],
         rest_pose: tuple[float, float],
     ):
         self.p = params
         self.unc = unc
-        self.max_volts = max_volts
         self.pitch_stops = pitch_stops
         self.rest_pose = rest_pose
         self.state: State = (rest_pose[0], rest_pose[1], 0.0, 0.0)
 
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
-        rig = cfg.rig.io()
         return cls(
             cfg.rig.params.to_params(),
             Uncertainty.from_config(scenario),
-            (rig.pitch_amp.max_motor_volts, rig.yaw_amp.max_motor_volts),
             cfg.rig.si("pitch_stops_deg"),
             cfg.rig.si("rest_pose_deg"),
         )
@@ -46,16 +43,11 @@ class Plant:
         """Back to rest on the lower pitch stop."""
         self.state = (self.rest_pose[0], self.rest_pose[1], 0.0, 0.0)
 
-    def saturate(self, u: tuple[float, float]) -> tuple[float, float]:
-        """What the amplifiers can deliver of motor voltages `u`."""
-        pm, ym = self.max_volts
-        return (min(pm, max(-pm, u[0])), min(ym, max(-ym, u[1])))
-
     def advance(
         self, u: tuple[float, float], span: float, substeps: int, dist: tuple[float, float]
     ) -> State:
-        """Integrate for `span` s with voltages `u` held and drift disturbance `dist`."""
-        vp, vy = self.saturate(u)
+        """Integrate for `span` s with motor voltages `u` held and drift disturbance `dist`."""
+        vp, vy = u
         p = self.p
         sg11, sg12, sg21, sg22 = self.unc.gain_scale
         ml2 = p.m_heli * p.l_cm * p.l_cm

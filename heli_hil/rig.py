@@ -48,10 +48,17 @@ class AmplifierSpec:
     gain: float
     max_motor_volts: float
 
+    def clip(self, motor_volts: float) -> float:
+        """What the amplifier can drive of `motor_volts`: its rails."""
+        return min(self.max_motor_volts, max(-self.max_motor_volts, motor_volts))
+
     def motor_volts(self, board_volts: float) -> float:
         """Motor voltage the amplifier drives for a board command, with saturation."""
-        v = board_volts * self.gain
-        return min(self.max_motor_volts, max(-self.max_motor_volts, v))
+        return self.clip(board_volts * self.gain)
+
+    def saturates(self, board_volts: float) -> bool:
+        """Whether a board command asks for more than the amplifier's rails."""
+        return abs(board_volts * self.gain) > self.max_motor_volts
 
     def board_volts(self, motor_volts: float) -> float:
         """Board command that asks for `motor_volts` at the motor."""
@@ -102,3 +109,11 @@ class RigIO:
     def motor_volts(self, board: tuple[float, float]) -> tuple[float, float]:
         """Motor volts the amplifiers drive for a board command, with saturation."""
         return self.pitch_amp.motor_volts(board[0]), self.yaw_amp.motor_volts(board[1])
+
+    def clip(self, motor: tuple[float, float]) -> tuple[float, float]:
+        """What the amplifiers can drive of motor volts (pitch, yaw): their rails."""
+        return self.pitch_amp.clip(motor[0]), self.yaw_amp.clip(motor[1])
+
+    def saturated(self, board: tuple[float, float]) -> tuple[bool, bool]:
+        """Per channel, whether a board command asks for more than the rails."""
+        return self.pitch_amp.saturates(board[0]), self.yaw_amp.saturates(board[1])

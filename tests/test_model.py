@@ -61,7 +61,7 @@ def test_rests_on_stop_without_power_and_amplifiers_saturate(cfg):
         plant.advance((0.0, 0.0), 0.005, 5, (0.0, 0.0))
     assert plant.state[0] == pytest.approx(math.radians(-40.5))
     assert plant.state[2] == 0.0
-    assert plant.saturate((100.0, -100.0)) == (24.0, -15.0)
+    assert cfg.rig.io().clip((100.0, -100.0)) == (24.0, -15.0)  # the amplifiers' rails
 
 
 def test_uncertainty_scales_gains_as_section_vc(cfg):

@@ -116,7 +116,7 @@ def simulate(
         y = rig.angles(*counts)
         if health is not None:
             if k % status_every == 0:
-                report = BackendStatus(k, u, enabled=True, motor_volts=plant.saturate(u))
+                report = BackendStatus(k, u, enabled=True, motor_volts=rig.clip(u))
             index.update(counts, counts)  # the counters read zero at the rest pose
             health.check(t, y, u, report, index=index.latches())
         r = ref.sample(t) if k >= 0 else hold

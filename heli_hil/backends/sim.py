@@ -158,10 +158,7 @@ class SimBackend(Backend):
         r.enabled = self._armed
         r.watchdog_expired = b.expired
         r.motor_volts = b.applied(b.hw.t)
-        amps = (self.rig.pitch_amp, self.rig.yaw_amp)
-        r.saturated = tuple(  # type: ignore[assignment]
-            abs(v * a.gain) > a.max_motor_volts for v, a in zip(b.outputs, amps, strict=True)
-        )
+        r.saturated = self.rig.saturated(b.outputs)
         r.heartbeat_age_s = 0.0
         return r
 
