@@ -138,6 +138,9 @@ class Telemetry:
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
+        # the listener's callback may come later than the status seen here: the samples
+        # of the first cycles are for this subscriber too
+        self._state_matched = True
         return True
 
     def publish(self, stream: str, payload: dict[str, Any], *, reliable: bool = False) -> None:

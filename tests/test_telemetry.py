@@ -18,7 +18,7 @@ from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
-from heli_hil.telemetry import Telemetry
+from heli_hil.telemetry import NoTelemetry, Telemetry
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
 from tests.harness import free_port, wait_until
@@ -146,3 +146,21 @@ def test_the_documented_client_follows_a_run_to_its_end(tmp_path):
     lines = out.splitlines()
     assert lines[0].startswith("status INIT") and lines[-1].startswith("status SAFE"), out
     assert any(line.startswith("t=") and "theta=" in line for line in lines)
+
+
+def test_the_state_sample_is_wanted_as_soon_as_the_wait_sees_a_subscriber():
+    """The service builds the state sample only for a subscriber (Zenoh's matching
+    listener keeps the flag): once wait_for_subscriber has seen one, the first cycles'
+    samples are built too, whenever the listener's callback comes (a CI recording lost
+    its first samples to that race)."""
+    port = free_port()
+    session, _, _ = subscriber(port)
+    cfg = load_config(overrides={"telemetry": {"listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}})
+    telemetry = Telemetry(cfg.telemetry, "enc")
+    try:
+        assert telemetry.wait_for_subscriber(20.0)
+        assert telemetry.wants("state")
+    finally:
+        telemetry.close()
+        session.close()
+    assert not NoTelemetry().wants("state")
