@@ -14,17 +14,11 @@ NO_VCAN0 = (
 
 
 def pytest_collection_modifyitems(items):
-    """Tests in xdist_group("realtime") also get the `realtime` marker, so that
-    `./run.sh test` can run them alone (-m realtime) after the rest ran in parallel: on
-    2 vCPUs a busy neighbour process stalls them by tens of milliseconds. Those marked
-    `untimed` (lockstep, or nothing flown) depend on no wall-clock timing and run in the
-    parallel phase. The `kernel_can` tests share the one vcan0, so they run alone too,
-    and skip without it."""
+    """The timing-sensitive tests are marked `realtime` one by one, and `./run.sh test`
+    runs them alone (-m realtime) after the rest ran in parallel: on 2 vCPUs a busy
+    neighbour process stalls them by tens of milliseconds. The `kernel_can` tests share
+    the one vcan0, so they run alone too, and skip without it."""
     for item in items:
-        group = item.get_closest_marker("xdist_group")
-        timed = item.get_closest_marker("untimed") is None
-        if group is not None and group.args[:1] == ("realtime",) and timed:
-            item.add_marker(pytest.mark.realtime)
         if item.get_closest_marker("kernel_can") is not None:
             item.add_marker(pytest.mark.realtime)
             if not VCAN0.exists():

@@ -23,7 +23,6 @@ from tests.rigs import CanRig, QuanserRig, SimRig, cycles, fake_sdk
 
 NO_MLOCK = {"service": {"realtime": {"mlockall": False}}}
 REST_PITCH_DEG = -40.5
-pytestmark = pytest.mark.xdist_group("realtime")  # timing-sensitive: one at a time
 
 
 def build(kind: str, cfg, request, tmp_path):
@@ -62,14 +61,12 @@ def strict_rig(kind, request, tmp_path, sdk):
     r.close()
 
 
-@pytest.mark.untimed
 def test_the_three_backends_are_registered_by_name():
     assert backend_names()[:3] == ["can", "quanser", "sim"]
     with pytest.raises(BackendRefused, match=r"unknown backend 'nope' .*can, quanser, sim"):
         make_backend("nope", load_config(), None, lockstep=False)
 
 
-@pytest.mark.untimed
 def test_open_without_a_rig_is_a_clear_error(rig):
     backend = rig.nowhere()
     if backend is None:
@@ -80,6 +77,7 @@ def test_open_without_a_rig_is_a_clear_error(rig):
     assert "\n" not in msg and ("no heartbeat" in msg or "found" in msg), msg
 
 
+@pytest.mark.realtime
 def test_arm_read_write_disarm_close_twice(rig):
     period = rig.cfg.run.period_s
     with rig.backend() as b:
@@ -105,6 +103,7 @@ def test_arm_read_write_disarm_close_twice(rig):
     b.close()  # a third time, after the with block's
 
 
+@pytest.mark.realtime
 def test_disarm_at_any_time(rig):
     b = rig.backend()
     b.disarm()  # before open
@@ -117,6 +116,7 @@ def test_disarm_at_any_time(rig):
     assert rig.outputs() == [0.0, 0.0]
 
 
+@pytest.mark.realtime
 def test_watchdog_expiry_is_a_fault_latched_until_cleared(strict_rig):
     """A loop that stops feeding the rig: its watchdog sets 0 V and latches; the backend
     says so; the next run is refused until it asks to clear."""
@@ -151,6 +151,7 @@ def test_watchdog_expiry_is_a_fault_latched_until_cleared(strict_rig):
     assert not rig.expired() and rig.outputs() == [0.0, 0.0]
 
 
+@pytest.mark.realtime
 def test_a_fault_under_the_loop_ends_at_zero_volts_and_disarmed(rig):
     cfg = rig.cfg
     with rig.backend() as b:

@@ -13,7 +13,6 @@ from heli_hil.device_sim.plant import Plant
 from tests.harness import TOLERANT, Client, DeviceProcess, fresh_bus_spec
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
-pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
 
 
 def enable(client: Client) -> None:
@@ -29,7 +28,6 @@ def enable_lockstep(client: Client) -> None:
     client.request(P.Request.ENABLE)
 
 
-@pytest.mark.untimed
 @LOCKSTEP
 def test_encoder_counts_match_the_plant(device):
     """Lockstep, nominal: the counts are the plant's angles through Quanser's encoders."""
@@ -57,6 +55,7 @@ def test_encoder_counts_match_the_plant(device):
 ROOMY = pytest.mark.device_args("--config", TOLERANT)
 
 
+@pytest.mark.realtime
 @ROOMY
 def test_amplifiers_saturate_at_24_and_15_volts(device):
     _dev, client = device
@@ -85,6 +84,7 @@ def reach_10_v(client: Client) -> dict:
     raise AssertionError("the watchdog expired under three setups in a row")
 
 
+@pytest.mark.realtime
 def test_watchdog_trips_latches_and_clears(device):
     dev, client = device
     enable(client)
@@ -104,6 +104,7 @@ def test_watchdog_trips_latches_and_clears(device):
     assert not st["watchdog_expired"] and st["pitch_motor_v"] == pytest.approx(10.0)
 
 
+@pytest.mark.realtime
 def test_commands_before_enable_and_stale_sequence_are_rejected(device):
     _dev, client = device
     client.command(2.0, 0.0)  # not enabled yet
@@ -119,7 +120,6 @@ def test_commands_before_enable_and_stale_sequence_are_rejected(device):
     assert st["last_seq"] == accepted  # the stale frame changed nothing
 
 
-@pytest.mark.untimed
 def test_unsupported_fault_is_refused_and_nothing_changes(device):
     dev, _ = device
     answer = dev.ask("fault", fault={"target": "encoder.pitch", "kind": "melt"})
@@ -159,7 +159,6 @@ def twin(netns, tmp_path):
 STEPS = 300  # 1.5 s of device time
 
 
-@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("fault", "check"),
     [
@@ -201,6 +200,7 @@ def test_encoder_faults_do_what_they_say(twin, fault, check):
     assert np.array_equal(clean[:, 1], faulted[:, 1])  # the yaw channel is untouched
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(
     ("fault", "expected_motor_v"),
     [({"kind": "dead"}, 0.0), ({"kind": "gain", "factor": 0.5}, 7.5)],
@@ -216,6 +216,7 @@ def test_amplifier_faults(device, fault, expected_motor_v):
     assert st["yaw_motor_v"] == pytest.approx(3.0)
 
 
+@pytest.mark.realtime
 @ROOMY
 def test_stuck_amplifier_holds_its_first_output(device):
     dev, client = device
@@ -232,6 +233,7 @@ def _counters(client, n):
     return [f["sample_counter"] for f in client.frames(P.ENC, n)]
 
 
+@pytest.mark.realtime
 def test_bus_drop_duplicate_reorder(device):
     dev, client = device
     base = _counters(client, 200)
@@ -251,6 +253,7 @@ def test_bus_drop_duplicate_reorder(device):
     assert dev.ask("status")["dropped_count"] > 0
 
 
+@pytest.mark.realtime
 def test_bus_error_frames_appear(device):
     dev, client = device
     assert dev.ask("fault", fault={"target": "bus", "kind": "error_frames", "rate_hz": 50.0})["ok"]
@@ -263,6 +266,7 @@ def test_bus_error_frames_appear(device):
     assert seen >= 3
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--scenario", "nominal")
 def test_bus_delay_shifts_arrival_against_device_clock(device):
     """Generous margin (10 ms on a 30 ms delay): OS scheduling, not the device, varies."""
@@ -280,7 +284,6 @@ def test_bus_delay_shifts_arrival_against_device_clock(device):
     assert abs((after - before) - 0.03) < 0.01
 
 
-@pytest.mark.untimed
 def test_lockstep_is_bit_identical_under_one_seed(twin):
     a = _lockstep_stream(*twin(), 400)
     b = _lockstep_stream(*twin(), 400)
@@ -288,7 +291,6 @@ def test_lockstep_is_bit_identical_under_one_seed(twin):
     assert np.ptp(a[:, 0]) > 10  # it did move
 
 
-@pytest.mark.untimed
 def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
     dev = DeviceProcess(fresh_bus_spec(), tmp_path)
     assert dev.alive()
@@ -296,14 +298,12 @@ def test_sigterm_stops_the_device_cleanly(netns, tmp_path):
     assert not Path(dev.control).exists()
 
 
-@pytest.mark.untimed
 def test_config_rad_per_count_is_quanser(cfg):
     rig = cfg.rig.io()
     assert rig.pitch_encoder.rad_per_count == pytest.approx(2 * math.pi / 4096)
     assert rig.angles(-1, 1)[0] - rig.angles(0, 0)[0] == pytest.approx(2 * math.pi / 4096)
 
 
-@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -322,7 +322,6 @@ def test_bad_device_cli_input_is_one_line(args, message):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.untimed
 def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
     import tempfile
 

@@ -109,7 +109,7 @@ def test_probe_mistakes_are_one_line_and_fly_nothing(tmp_path, monkeypatch, caps
     assert not (tmp_path / "x.csv").exists()
 
 
-@pytest.mark.xdist_group("realtime")
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)  # a 50 ms stall tripped the device's watchdog on CI
 def test_a_collection_stopped_by_sigterm_keeps_its_data_and_cannot_train(device, tmp_path):
     """Ctrl-C / SIGTERM mid-collection (real time): 0 V and disarmed, the cycles flown

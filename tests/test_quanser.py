@@ -19,8 +19,6 @@ from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
 from tests.harness import TOLERANT, jiae_against_offline, wait_until
 from tests.rigs import fresh_board_spec
 
-pytestmark = pytest.mark.xdist_group("realtime")  # timing-sensitive: one at a time
-
 
 @pytest.fixture
 def board(request):
@@ -53,7 +51,6 @@ def flying(board: FakeBoardProcess) -> bool:
     return st["task_running"] and st["samples_served"] > 100 and st["motor_v"] != [0.0, 0.0]
 
 
-@pytest.mark.untimed
 def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = heli_hil(None, "--controller", "ipd", "--duration", "1", env=env)
@@ -66,6 +63,7 @@ def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
 MISSED_AT_MOST = 0.1  # of the cycles: a VM that stole more did not run the loop
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--scenario", "uncertain")
 def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_path):
     """The issue's bar: ipd_mfdc on the circle for 80 s, paced by the fake board's clock,
@@ -123,6 +121,7 @@ def freshness(tmp_path) -> str:
     return str(path)
 
 
+@pytest.mark.realtime
 def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, freshness):
     proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", freshness)
     wait_flying(board, proc)
@@ -144,6 +143,7 @@ def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, freshness):
     assert cleared.returncode == 0 and "cleared the board's latched watchdog" in out, (out, err)
 
 
+@pytest.mark.realtime
 def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
     """Stopped (SIGSTOP) past the 0.1 s task buffer, with a watchdog longer than that:
     the board's buffer overflows, and the run ends FAULT saying so, at 0 V."""
@@ -160,6 +160,7 @@ def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
     assert_board_left_safe(board)
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--no-expiration-state")
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
 def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, ending, freshness):
@@ -178,6 +179,7 @@ def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, end
 MONITOR = str(Path(__file__).parent / "data" / "monitor.yaml")
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", MONITOR)
 def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
     """With `quanser.monitor` wired, the backend reads the applied volts every cycle and
@@ -191,7 +193,6 @@ def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
     assert_board_left_safe(board)
 
 
-@pytest.mark.untimed
 def test_a_monitor_on_a_channel_the_board_lacks_is_one_line_and_flies_nothing(board, tmp_path):
     cfg = tmp_path / "bad_monitor.yaml"
     cfg.write_text("quanser: {monitor: {channels: [0, 5], gain: 0.2}}\n")
@@ -203,6 +204,7 @@ def test_a_monitor_on_a_channel_the_board_lacks_is_one_line_and_flies_nothing(bo
     assert st["samples_served"] == 0  # never flew
 
 
+@pytest.mark.realtime
 def test_a_moving_arm_is_not_armed(board):
     """Encoders are zeroed at the rest pose: a pitch that moves is refused, nothing armed."""
     drift = {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 200.0}
@@ -215,7 +217,6 @@ def test_a_moving_arm_is_not_armed(board):
     assert st["outputs_v"] == [0.0, 0.0] and not st["watchdog_running"] and st["tasks"] == 0
 
 
-@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -232,7 +233,6 @@ def test_bad_quanser_invocations_are_one_line_exit_2(args, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.untimed
 def test_no_board_is_a_clear_fault(board):
     board.stop()
     proc = heli_hil(board, "--controller", "ipd", "--duration", "1")
@@ -240,6 +240,7 @@ def test_no_board_is_a_clear_fault(board):
     assert proc.returncode == 1 and "board" in out and "found" in out, (out, err)
 
 
+@pytest.mark.realtime
 def test_the_fake_refuses_io_after_expiry_until_cleared(board):
     """The fake's own fidelity (the vendor's documented watchdog semantics)."""
     sys.path.insert(0, str(Path(board.env["PYTHONPATH"].split(os.pathsep)[0])))

@@ -32,10 +32,8 @@ from tests.harness import (
 # the in-process service runs in this pytest process: SCHED_FIFO for its loop (undone on
 # the way out), but no mlockall of the whole test process
 IN_PROCESS = {"service": {"realtime": {"mlockall": False}}}
-pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
 
 
-@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep", "--scenario", "uncertain")
 def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     dev, _ = device
@@ -49,6 +47,7 @@ def test_lockstep_service_reproduces_the_offline_simulation(device, tmp_path):
     assert missed == 0 and j_hil == pytest.approx(j_sim, rel=0.02)
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_three_processes_track_record_and_match_offline(device, tmp_path):
     """Issue bar: device, service and recorder as OS processes, real time, real Zenoh."""
@@ -112,6 +111,7 @@ def _running(dev):
     return st["enabled"] and st["rx_count"] > 100
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)  # the signal is under test, not VM stalls
 def test_sigterm_mid_run_leaves_the_amplifier_at_zero_and_disarmed(device):
     dev, _ = device
@@ -126,6 +126,7 @@ def test_sigterm_mid_run_leaves_the_amplifier_at_zero_and_disarmed(device):
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0] and not st["watchdog_expired"]
 
 
+@pytest.mark.realtime
 def test_sigkill_lets_the_device_watchdog_zero_the_outputs(device):
     dev, _ = device
     svc = hil(dev.bus, "--controller", "lqr", "--duration", "60", "--no-telemetry")
@@ -139,7 +140,6 @@ def test_sigkill_lets_the_device_watchdog_zero_the_outputs(device):
     assert st["trip_latency_s"] <= 0.050 + 0.002
 
 
-@pytest.mark.untimed
 def test_no_heartbeat_no_start(netns):
     proc = hil(fresh_bus_spec(), "--controller", "ipd", "--no-telemetry")
     out, err = proc.communicate(timeout=60)
@@ -170,11 +170,11 @@ def assert_device_safe_after_clear(dev):
     assert st["motor_v"] == [0.0, 0.0]
 
 
-STALE_RIDDEN_OUT = {
-    "service": {"stale_limit_s": 0.2}
-}  # tolerant.yaml's, where timing is not the subject
+# the stale limit of tolerant.yaml, where timing is not the subject
+STALE_RIDDEN_OUT = {"service": {"stale_limit_s": 0.2}}
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_nan_output_faults_and_makes_safe(device):
     dev, _ = device
@@ -187,6 +187,7 @@ def test_nan_output_faults_and_makes_safe(device):
 GAP = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5}  # frames stop
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)  # only the service's own check may fire
 def test_stale_samples_fault(device):
     dev, _ = device
@@ -197,6 +198,7 @@ def test_stale_samples_fault(device):
     assert_device_safe_after_clear(dev)
 
 
+@pytest.mark.realtime
 def test_a_25_ms_device_gap_is_ridden_through_and_counted(device):
     """Nothing from the device for 25 ms (every frame lost, on the device's clock) is
     held through, counted, and the run ends SAFE. The stale limit is 50 ms here, not the
@@ -212,6 +214,7 @@ def test_a_25_ms_device_gap_is_ridden_through_and_counted(device):
     assert res.holds >= 3 and 0.015 <= res.max_age_s < 0.05  # the gap, seen at 5 ms steps
 
 
+@pytest.mark.realtime
 def test_a_60_ms_device_gap_faults(device):
     dev, _ = device
     gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.06}
@@ -224,6 +227,7 @@ def test_a_60_ms_device_gap_faults(device):
     assert_device_safe(dev)
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_clamps_bound_every_applied_voltage(device):
     dev, _ = device
@@ -238,7 +242,6 @@ def test_clamps_bound_every_applied_voltage(device):
     assert np.abs(res.log["u_psi"]).max() <= 3.0
 
 
-@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -261,7 +264,6 @@ def test_bad_cli_input_is_one_line(args, message):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.untimed
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -278,7 +280,6 @@ def test_bad_telemetry_cli_input_is_one_line(args, message, tmp_path):
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep")
 def test_a_refused_run_flies_nothing_and_keeps_the_old_log(device, tmp_path):
     """A run the device refuses (here: lockstep device, real-time service) leaves an

@@ -15,7 +15,6 @@ import pytest
 from heli_hil import protocol as P
 from tests.harness import TOLERANT, DeviceProcess, assert_device_safe, hil, wait_until
 
-pytestmark = pytest.mark.xdist_group("realtime")  # one timing-sensitive test at a time
 LONG_LIMITS = str(Path(__file__).parent / "data" / "emulated.yaml")  # host-clock limits of 30 s
 RUN = ("--controller", "ipd", "--no-telemetry", "--config", TOLERANT)
 
@@ -50,6 +49,7 @@ def children_of(pid):
     return out
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_ten_runs_against_one_device_each_end_as_documented(device):
     """Issue 8's lifecycle bar: normal end, SIGINT, SIGTERM, a concurrent second service,
@@ -120,6 +120,7 @@ def test_ten_runs_against_one_device_each_end_as_documented(device):
     assert len(seen) == 6
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_arming_sends_at_most_one_command_per_period(device):
     """udp_multicast echoes every frame back to its sender: the old arm loop answered
@@ -147,6 +148,7 @@ def test_arming_sends_at_most_one_command_per_period(device):
     assert ctrl <= 20  # OPEN, ENABLE, DISABLE, CLOSE and their few retries
 
 
+@pytest.mark.realtime
 def test_two_devices_on_one_bus_are_a_fault(device, tmp_path):
     dev, _ = device
     (tmp_path / "second").mkdir()
@@ -159,7 +161,6 @@ def test_two_devices_on_one_bus_are_a_fault(device, tmp_path):
     assert not dev.ask("status")["enabled"]
 
 
-@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep")
 @pytest.mark.parametrize(
     ("args", "message"),
@@ -180,6 +181,7 @@ def test_mismatched_timing_is_refused_in_one_line(device, args, message):
     assert st["session"] == 0 and st["rx_count"] == 0  # nothing was sent to it
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--lockstep")
 def test_lockstep_watchdog_runs_on_the_host_clock(device):
     """In lockstep device time stands still without commands: a killed service must
@@ -194,7 +196,6 @@ def test_lockstep_watchdog_runs_on_the_host_clock(device):
     assert 1.0 <= st["trip_latency_s"] < 1.5  # host seconds; 0.5 s margin for scheduling
 
 
-@pytest.mark.untimed
 @pytest.mark.device_args("--lockstep", "--config", LONG_LIMITS)
 def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
     """Lockstep runs on no clock: a device stopped (SIGSTOP) for 3 s, past the service's
@@ -213,6 +214,7 @@ def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
     assert compute_max_us >= 2.9e6, out  # the stall came mid-flight
 
 
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_a_device_taking_frames_late_within_its_watchdog_is_flown_on(device):
     """A link that holds every frame back 150 ms for 0.4 s (bus delay): the device's
@@ -236,6 +238,7 @@ def test_a_device_taking_frames_late_within_its_watchdog_is_flown_on(device):
     assert_device_safe(dev)
 
 
+@pytest.mark.realtime
 def test_killed_demo_takes_its_device_with_it(netns):
     """heli-demo's heli-devsim dies with its parent (PR_SET_PDEATHSIG), even on SIGKILL."""
     demo = subprocess.Popen(
@@ -249,6 +252,7 @@ def test_killed_demo_takes_its_device_with_it(netns):
     wait_until(lambda: not any(Path(f"/proc/{k}").exists() for k in kids), "orphaned device")
 
 
+@pytest.mark.realtime
 def test_ctrl_c_on_the_demo_ends_safe_with_the_device_confirming(netns):
     """Ctrl-C in a terminal is SIGINT to the whole foreground process group. heli-demo's
     device lives in a session of its own, so it is still there to confirm 0 V and

@@ -55,7 +55,7 @@ def test_an_amplifier_fault_is_detected_in_process():
     assert b.board.outputs == (0.0, 0.0)
 
 
-@pytest.mark.xdist_group("realtime")
+@pytest.mark.realtime
 def test_heli_hil_backend_sim_flies_in_real_time_on_the_boards_clock():
     """At the tolerant limits: the board's clock pacing the loop is under test, not its
     50 ms watchdog against this VM's stalls (one expired it on a fresh-clone CI run)."""

@@ -322,7 +322,7 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
     assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
 
 
-@pytest.mark.xdist_group("realtime")
+@pytest.mark.realtime
 def test_a_link_that_delays_frames_is_no_sensor_fault_in_real_time(netns, tmp_path):
     """A healthy noiseless rig whose frames are held back 20 ms at a time (bus delay, in
     windows): the samples that follow a window were taken earlier than the cycle that
