@@ -26,6 +26,7 @@ __all__ = [
     "assert_device_safe",
     "free_port",
     "fresh_bus_spec",
+    "heli_hil",
     "hil",
     "jiae_against_offline",
     "network_namespace",
@@ -35,13 +36,17 @@ __all__ = [
 WAIT_S = 30.0  # generous bound for conditions to appear on a loaded 2-core machine
 
 
-def hil(bus: str, *args: str, **kw) -> subprocess.Popen:
-    """`heli-hil --bus BUS ARGS...` as a child process (text pipes)."""
-    cmd = [sys.executable, "-m", "heli_hil", "--bus", bus, *args]
+def heli_hil(*args: str, **kw) -> subprocess.Popen:
+    """`heli-hil ARGS...` as a child process (text pipes) that dies with this one."""
     return subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=die_with_parent, **kw,
+        [sys.executable, "-m", "heli_hil", *args], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent, **kw,
     )  # fmt: skip
+
+
+def hil(bus: str, *args: str, **kw) -> subprocess.Popen:
+    """`heli-hil --bus BUS ARGS...` (the can backend)."""
+    return heli_hil("--bus", bus, *args, **kw)
 
 
 # limits that ride out the scheduling stalls of a shared 2-vCPU VM (see the file), for

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from heli_hil.config import load_config
-from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
-from tests.harness import TOLERANT, jiae_against_offline, wait_until
+from heli_hil.tools.devclient import FakeBoardProcess
+from tests.harness import TOLERANT, heli_hil, jiae_against_offline, wait_until
 from tests.rigs import fresh_board_spec
 
 
@@ -28,14 +28,11 @@ def board(request):
     fb.stop()
 
 
-def heli_hil(board: FakeBoardProcess | None, *args: str, env=None) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "heli_hil", "--backend", "quanser", "--no-telemetry", *args]
-    if board is not None:
-        cmd += ["--board", board.board]
-    return subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=die_with_parent, env=env if env is not None else board.env,
-    )  # fmt: skip
+def quanser_hil(board: FakeBoardProcess | None, *args: str, env=None) -> subprocess.Popen:
+    """`heli-hil --backend quanser` on the fake board `board` (its environment)."""
+    where = ("--board", board.board) if board is not None else ()
+    return heli_hil("--backend", "quanser", "--no-telemetry", *args, *where,
+                    env=env if env is not None else board.env)  # fmt: skip
 
 
 def assert_board_left_safe(board: FakeBoardProcess) -> dict:
@@ -53,7 +50,7 @@ def flying(board: FakeBoardProcess) -> bool:
 
 def test_without_the_sdk_it_says_what_is_missing_and_exits_2():
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    proc = heli_hil(None, "--controller", "ipd", "--duration", "1", env=env)
+    proc = quanser_hil(None, "--controller", "ipd", "--duration", "1", env=env)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2, (out, err)
     lines = err.strip().splitlines()
@@ -89,7 +86,7 @@ def test_flies_the_uncertain_plant_as_the_offline_simulation_does(board, tmp_pat
 def _fly_80_s(board: FakeBoardProcess, log: Path) -> tuple[float, float, int, int, str]:
     """J_IAE flown and offline, cycles missed and run, and the summary, of one flight
     that ended SAFE with the board left safe."""
-    proc = heli_hil(board, "--controller", "ipd_mfdc", "--reference", "circle",
+    proc = quanser_hil(board, "--controller", "ipd_mfdc", "--reference", "circle",
                     "--duration", "80", "--config", str(TOLERANT), "--log", str(log))  # fmt: skip
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, (out, err)
@@ -123,7 +120,7 @@ def freshness(tmp_path) -> str:
 
 @pytest.mark.realtime
 def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, freshness):
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", freshness)
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "60", "--config", freshness)
     wait_flying(board, proc)
     killed_at = board.ask("inspect")["time_s"]  # on the board's clock, just before the kill
     proc.kill()
@@ -133,11 +130,11 @@ def test_sigkill_lets_the_board_watchdog_set_zero_volts(board, freshness):
     assert st["watchdog_expired_at_s"] - killed_at <= timeout + 0.01  # + a reload in flight
     assert st["motor_v"] == [0.0, 0.0] and not st["card_open"]
     # the next run is refused until the latch is cleared on purpose
-    again = heli_hil(board, "--controller", "ipd", "--duration", "1")
+    again = quanser_hil(board, "--controller", "ipd", "--duration", "1")
     out, err = again.communicate(timeout=60)
     assert again.returncode == 1 and "latched" in out and "--clear-watchdog" in out, (out, err)
     # (at limits that ride out a VM stall: this run is about the latch, not the timing)
-    cleared = heli_hil(board, "--controller", "ipd", "--duration", "1", "--clear-watchdog",
+    cleared = quanser_hil(board, "--controller", "ipd", "--duration", "1", "--clear-watchdog",
                        "--config", str(TOLERANT))  # fmt: skip
     out, err = cleared.communicate(timeout=60)
     assert cleared.returncode == 0 and "cleared the board's latched watchdog" in out, (out, err)
@@ -149,7 +146,7 @@ def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
     the board's buffer overflows, and the run ends FAULT saying so, at 0 V."""
     cfg = tmp_path / "long_watchdog.yaml"
     cfg.write_text("quanser: {watchdog_s: 1.0}\nservice: {stale_limit_s: 1.0}\n")
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "30", "--config", str(cfg))
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "30", "--config", str(cfg))
     wait_flying(board, proc)
     os.kill(proc.pid, signal.SIGSTOP)
     wait_until(lambda: board.ask("inspect")["overflowed"], "the buffer never overflowed")
@@ -165,7 +162,7 @@ def test_a_stalled_loop_is_a_buffer_overflow_fault(board, tmp_path):
 @pytest.mark.parametrize("ending", ["end", "sigterm"])
 def test_a_board_without_an_expiration_state_still_ends_at_zero_volts(board, ending, freshness):
     seconds = "3" if ending == "end" else "60"
-    proc = heli_hil(board, "--controller", "ipd", "--duration", seconds, "--config", freshness)
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", seconds, "--config", freshness)
     if ending == "sigterm":
         wait_flying(board, proc)
         proc.send_signal(signal.SIGTERM)
@@ -184,7 +181,7 @@ MONITOR = str(Path(__file__).parent / "data" / "monitor.yaml")
 def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
     """With `quanser.monitor` wired, the backend reads the applied volts every cycle and
     the `actuator` check holds them against the command, as on the CAN rig."""
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "60", "--config", MONITOR)
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "60", "--config", MONITOR)
     wait_flying(board, proc)
     assert board.ask("fault", fault={"target": "amplifier.pitch", "kind": "dead"})["ok"]
     out, err = proc.communicate(timeout=60)
@@ -196,7 +193,7 @@ def test_a_voltage_monitor_lets_the_actuator_check_see_a_dead_amplifier(board):
 def test_a_monitor_on_a_channel_the_board_lacks_is_one_line_and_flies_nothing(board, tmp_path):
     cfg = tmp_path / "bad_monitor.yaml"
     cfg.write_text("quanser: {monitor: {channels: [0, 5], gain: 0.2}}\n")
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "5", "--config", str(cfg))
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "5", "--config", str(cfg))
     out, err = proc.communicate(timeout=60)
     assert proc.returncode != 0, (out, err)
     assert "voltage monitor" in out + err and "channel 5 does not exist" in out + err
@@ -209,7 +206,7 @@ def test_a_moving_arm_is_not_armed(board):
     """Encoders are zeroed at the rest pose: a pitch that moves is refused, nothing armed."""
     drift = {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 200.0}
     assert board.ask("fault", fault=drift)["ok"]
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "1")
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "1")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and "the pitch is moving" in err, (out, err)
     assert len(err.strip().splitlines()) == 1
@@ -235,7 +232,7 @@ def test_bad_quanser_invocations_are_one_line_exit_2(args, message):
 
 def test_no_board_is_a_clear_fault(board):
     board.stop()
-    proc = heli_hil(board, "--controller", "ipd", "--duration", "1")
+    proc = quanser_hil(board, "--controller", "ipd", "--duration", "1")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1 and "board" in out and "found" in out, (out, err)
 
