@@ -59,6 +59,8 @@ class Plant:
         bp, by, jy, df2 = p.b_p, p.b_y, p.j_eq_y, dist[1]
         sin, cos = math.sin, math.cos
 
+        # eq. (2) inlined with the uncertainty, not through heli_hil.model.accelerations:
+        # twice as fast (docs/benchmarks.md, the offline control core)
         def deriv(th: float, dth: float, dps: float) -> tuple[float, float]:
             s, c = sin(th), cos(th)
             sc = s * c

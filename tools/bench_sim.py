@@ -16,6 +16,7 @@ from heli_hil.commandline import Parser, summary
 from heli_hil.config import load_config
 from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller
 from heli_hil.device_sim.plant import Plant
+from heli_hil.model import accelerations
 from heli_hil.references import make_reference
 from heli_hil.tools.mfdc_data import TrainingData, collect_simulated
 from heli_hil.tools.mfdc_learn import train
@@ -76,8 +77,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         / n
         * 1e6
     )
+    p = plant.p
+    accel_us = (
+        best_of(
+            args.repeat, lambda: [accelerations(p, 0.1, 0.2, 0.3, (12.0, 1.0)) for _ in range(n)]
+        )
+        / n
+        * 1e6
+    )
     print()
     print(f"plant: {plant_us:.1f} us per {dt * 1e3:g} ms period ({args.substeps} RK4 substeps)")
+    print(
+        f"eq. (2) through heli_hil.model.accelerations: {accel_us:.2f} us a call, so "
+        f"{4 * accel_us * args.substeps:.1f} us per period for the four calls of each RK4 "
+        "substep alone (why device_sim.plant inlines it, with the uncertainty)"
+    )
     cols = collect_simulated(cfg)
     data = TrainingData.from_columns(cols, {})
     paper = cfg.mfdc.train.model_copy(update={"window_s": (12.0, 15.5)})
