@@ -24,7 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
-from heli_hil.bus import Pending
+from heli_hil.bus import Pending, is_own_echo
 from heli_hil.config import DeviceConfig, TimingConfig
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
@@ -288,7 +288,7 @@ class Runner:
             frames = [
                 (self._arrival(msg, now), msg)
                 for msg in pending()  # its own frames come back on udp_multicast: no news
-                if msg.is_error_frame or msg.arbitration_id not in DEVICE_TX
+                if not is_own_echo(msg, DEVICE_TX)
             ]
             if frames:
                 # in time order: samples and the watchdog up to each frame's arrival,

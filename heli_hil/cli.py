@@ -136,13 +136,13 @@ def summary_lines(
             f"  collected {len(times)} samples, t {times[0]:.3f} to {times[-1]:.3f} s of "
             f"{cfg.mfdc.collect.duration_s:g} s, every cycle, into {collected}; {held}"
         )
+    if t.cycles and collected is None:  # a flight: how well it tracked
+        lines.append(
+            f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg" if j is not None
+            else "  J_IAE: -"
+        )  # fmt: skip
     if t.cycles:  # a run that never flew has no figures to show
         lines += [
-            f"  J_IAE (eq. 63, measured angles): {rad2deg(j):.3f} deg"
-            if j is not None and collected is None
-            else "  J_IAE: -"
-            if collected is None
-            else None,
             f"  cycles {t.cycles} at {cfg.run.period_s * 1e3:g} ms; wake-up lateness "
             f"p50/p99/max {t.lateness_us[0]:.0f}/{t.lateness_us[1]:.0f}/{t.lateness_us[2]:.0f}"
             f" us; compute p50/p99/max {t.compute_us[0]:.0f}/{t.compute_us[1]:.0f}/"
@@ -153,7 +153,6 @@ def summary_lines(
             f"{res.max_age_s * 1e3:.1f} ms; limit {cfg.service.stale_limit_s * 1e3:.0f} ms)",
         ]
         lines += index_lines(res.index_reads)
-        lines = [line for line in lines if line is not None]
     lines += [f"  note: {n}" for n in res.notes]
     return lines
 

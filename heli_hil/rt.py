@@ -116,8 +116,8 @@ def sleep_until(
     deadline: float, spin_s: float, idle: Callable[[float], None] = idle_until
 ) -> float:
     """Wait until `deadline` (time.monotonic): `idle` until the last `spin_s` (a plain
-    sleep, or a backend taking its frames as they come), then busy-wait; returns the
-    wake-up time."""
+    sleep, or a backend's, which takes its frames on the way), then busy-wait; returns
+    the wake-up time."""
     idle(deadline - spin_s)
     now = time.monotonic()
     while now < deadline:

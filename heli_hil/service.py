@@ -319,10 +319,9 @@ class Service:
             self._announce(notes)
         try:
             self.backend.disarm()
-        except RigStillDriven as exc:  # no command of ours helps: say so first, everywhere
-            self.still_driven = exc.volts
-            notes.insert(0, f"RIG STILL DRIVEN: {exc}")
-            self.sup.trip(f"RIG STILL DRIVEN: {exc}")
+        except RigStillDriven as exc:  # no command of ours helps: the summary's first line,
+            self.still_driven = exc.volts  # the last status and the exit code say so
+            self.sup.trip(f"disarm unconfirmed: {exc}")
         except BackendError as exc:
             if self.sup.state is State.FAULT:
                 notes.append(f"disarm unconfirmed: {exc}")

@@ -111,8 +111,7 @@ class Backend(ABC):
 
     def idle_until(self, t: float) -> None:
         """Wait until `t` (time.monotonic) between cycles; a backend may take the rig's
-        frames meanwhile, as they arrive, so that the next `read_sample` has little left
-        to do."""
+        frames on the way, so that the next `read_sample` has little left to do."""
         idle_until(t)
 
     @abstractmethod
