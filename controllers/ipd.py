@@ -6,7 +6,7 @@ This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfd
 from __future__ import annotations
 
 from heli_hil.config import FilterConfig, IpdConfig
-from heli_hil.controllers.base import Controller, Pair, TrackingError
+from heli_hil.controllers.base import Controller, ControllerContext, Pair, TrackingError
 from heli_hil.references import RefSample
 
 
@@ -21,6 +21,10 @@ class IPD(Controller):
         self._alpha, self._kp, self._kd = cfg.alpha, cfg.kp, cfg.kd
         self.track = TrackingError(filt, dt)
         self.h_hat: Pair = (0.0, 0.0)
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> IPD:
+        return cls(ctx.params(IpdConfig), ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.track.reset()

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from heli_hil.config import FilterConfig, IpdConfig
-from heli_hil.controllers.base import Controller, Pair, gain_times
+from heli_hil.config import ConfigError, FilterConfig, IpdConfig, IpdMfdcConfig
+from heli_hil.controllers.base import Controller, ControllerContext, Pair, gain_times
 from heli_hil.controllers.ipd import IPD
-from heli_hil.controllers.weights import Weights
+from heli_hil.controllers.weights import Weights, load_weights
 from heli_hil.references import RefSample
 
 
@@ -46,6 +46,16 @@ class IPDMFDC(Controller):
         self._probe = probe
         self.u_mfc: Pair = (0.0, 0.0)
         self.u_ddc: Pair = (0.0, 0.0)
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> IPDMFDC:
+        try:
+            weights = load_weights(ctx.resolve(ctx.params(IpdMfdcConfig).weights))
+        except ConfigError as exc:
+            raise ConfigError(
+                f"ipd_mfdc weights (controllers.ipd_mfdc.weights, --weights): {exc}"
+            ) from None
+        return cls(ctx.params(IpdConfig, "ipd"), weights, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.inner.reset()

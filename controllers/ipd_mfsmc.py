@@ -4,7 +4,7 @@ eqs. (11)-(24), parameters (52)-(53)."""
 from __future__ import annotations
 
 from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
-from heli_hil.controllers.base import Controller, Pair
+from heli_hil.controllers.base import Controller, ControllerContext, Pair
 from heli_hil.controllers.ipd import IPD
 from heli_hil.references import RefSample
 
@@ -31,6 +31,11 @@ class IPDMFSMC(Controller):
         self._ipd, self._cfg = ipd, cfg
         self.s: Pair = (0.0, 0.0)
         self.u_smc: Pair = (0.0, 0.0)
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> IPDMFSMC:
+        ipd = ctx.params(IpdConfig, "ipd")  # the inner loop is the iPD's (eq. 11)
+        return cls(ipd, ctx.params(MfsmcConfig), ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.inner.reset()

@@ -7,7 +7,13 @@ import math
 import numpy as np
 
 from heli_hil.config import FilterConfig, LqrConfig
-from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
+from heli_hil.controllers.base import (
+    Controller,
+    ControllerContext,
+    Pair,
+    TrackingError,
+    gain_times,
+)
 from heli_hil.model import HeliParams, linearised_lqi
 from heli_hil.references import RefSample
 
@@ -24,6 +30,10 @@ class LQR(Controller):
         self._ff = cfg.k_ff * params.gravity_voltage(0.0)
         self._track = TrackingError(filt, dt)
         self._u_ff = 0.0
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> LQR:
+        return cls(ctx.params(LqrConfig), ctx.plant, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self._track.reset()

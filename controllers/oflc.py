@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 from heli_hil.config import FilterConfig, OflcConfig
-from heli_hil.controllers.base import Controller, Pair, TrackingError, gain_times
+from heli_hil.controllers.base import (
+    Controller,
+    ControllerContext,
+    Pair,
+    TrackingError,
+    gain_times,
+)
 from heli_hil.model import HeliParams, drift, input_gains
 from heli_hil.references import RefSample
 
@@ -18,6 +24,10 @@ class OFLC(Controller):
         self._gain = cfg.gain
         self._p = params
         self._track = TrackingError(filt, dt)
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> OFLC:
+        return cls(ctx.params(OflcConfig), ctx.plant, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self._track.reset()

@@ -4,6 +4,8 @@
     heli-hil --backend quanser --board q2_usb:0 --controller ipd_mfdc
     heli-hil --backend sim --controller ipd      (the simulated rig in this process)
     heli-hil --bus vcan0 --probe --log data.csv  (MFDDC training data, docs/mfdc.md)
+    heli-hil --bus vcan0 --controller ./my_ctrl.py:MyPD   (your own, docs/controllers.md)
+    heli-hil --list-controllers
 
 Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
 mistake (command line, config, output path, or a rig that does not match the run;
@@ -34,7 +36,14 @@ from heli_hil.commandline import (
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail
 from heli_hil.controllers.base import Controller
-from heli_hil.controllers.registry import CONTROLLER_NAMES, make_controller, make_probing_controller
+from heli_hil.controllers.registry import (
+    BUILT_IN,
+    CONTROLLER_NAMES,
+    SPEC_HELP,
+    installed,
+    make_controller,
+    make_probing_controller,
+)
 from heli_hil.csvio import OutputFile
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.safety import State
@@ -56,7 +65,11 @@ def parser() -> argparse.ArgumentParser:
     )
     add_bus_argument(p, "for the can backend")
     p.add_argument("--board", help="the quanser backend's board, TYPE:ID (default: quanser.board)")
-    p.add_argument("--controller", help=", ".join(CONTROLLER_NAMES))
+    p.add_argument("--controller", help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}")
+    p.add_argument(
+        "--list-controllers", action="store_true",
+        help="list the shipped and the installed controllers, and exit",
+    )  # fmt: skip
     p.add_argument(
         "--probe", nargs="?", const="config", metavar="SCALE",
         help="collect MFDDC training data instead: iPD holding mfdc.collect.hover_deg with "
@@ -222,8 +235,28 @@ def _scale(text: str) -> float:
     return value
 
 
+def list_controllers() -> list[str]:
+    """The lines of --list-controllers: the shipped controllers, then those that
+    installed packages register (entry points heli_hil.controllers)."""
+    lines = ["shipped:"]
+    for n, c in BUILT_IN.items():
+        doc = " ".join((sys.modules[c.__module__].__doc__ or "").strip().split("\n\n")[0].split())
+        lines.append(f"  {n:<12} {doc}")
+    plugins = installed()
+    lines.append("installed (entry point group heli_hil.controllers):" if plugins else
+                 "installed: none (a package registers one under the entry point group "
+                 "heli_hil.controllers, docs/controllers.md)")  # fmt: skip
+    for i in plugins:
+        shadow = "  (shadowed by the shipped one)" if i.name in BUILT_IN else ""
+        lines.append(f"  {i.name:<12} {i.target} from {i.package}{shadow}")
+    return lines
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.list_controllers:
+        print("\n".join(list_controllers()))
+        return 0
     try:
         backend_name, channel = backend_choice(args)
         cfg = config_from(args.config, flags(args))

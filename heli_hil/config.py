@@ -199,11 +199,31 @@ class IpdMfdcConfig(_Strict):
 
 
 class ControllersConfig(_Strict):
+    """The shipped controllers' parameters, validated here; any other section is a
+    user's controller's (docs/controllers.md), validated by that controller when it is
+    built (ControllerContext.params)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
+
     lqr: LqrConfig
     oflc: OflcConfig
     ipd: IpdConfig
     ipd_mfsmc: MfsmcConfig
     ipd_mfdc: IpdMfdcConfig
+
+    @model_validator(mode="after")
+    def _sections_are_mappings(self) -> ControllersConfig:
+        for key, value in (self.model_extra or {}).items():
+            if not isinstance(value, dict):
+                raise ValueError(f"controllers.{key} must be a mapping of parameters")
+        return self
+
+    def section(self, name: str) -> BaseModel | dict[str, Any] | None:
+        """The section controllers.`name`: a shipped controller's validated model, a
+        user's controller's mapping, or None."""
+        if name in type(self).model_fields:
+            return getattr(self, name)
+        return (self.model_extra or {}).get(name)
 
 
 class StepConfig(_Strict):
@@ -367,6 +387,9 @@ class ServiceConfig(_Strict):
     slew_rate_v_per_s: Pos | None
     overrun_policy: Literal["skip", "fault"]
     frames_while_waiting: bool
+    controller_budget_s: Pos
+    controller_overruns: Annotated[int, Field(ge=1)]
+    controller_timeout_s: Pos
     realtime: RealtimeConfig
 
 

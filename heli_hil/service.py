@@ -18,6 +18,7 @@ import numpy as np
 
 from heli_hil.backends.base import Backend, BackendError, BackendRefused, RigStillDriven
 from heli_hil.config import Config
+from heli_hil.contract import CheckedController
 from heli_hil.controllers.base import Controller
 from heli_hil.errors import (
     EXIT_FAULT,
@@ -108,6 +109,10 @@ class Service:
         clear_watchdog: bool = False,
     ):
         self.cfg, self.backend, self.ctrl, self.ref = cfg, backend, controller, reference
+        self.checked = CheckedController(  # the contract, below the controller
+            controller, budget_s=cfg.service.controller_budget_s,
+            overruns=cfg.service.controller_overruns, timeout_s=cfg.service.controller_timeout_s,
+        )  # fmt: skip
         self.tel, self.duration, self.lockstep = telemetry, duration, lockstep
         self.clear_watchdog = clear_watchdog
         self.period = cfg.run.period_s
@@ -158,7 +163,7 @@ class Service:
     # -- the loop --------------------------------------------------------------------------
     def run(self) -> RunResult:
         n_max = round(self.duration / self.period) + 1
-        columns = (*LOG_COLUMNS, *self.ctrl.internals())
+        columns = (*LOG_COLUMNS, *self.checked.internals())
         log = np.zeros((n_max, len(columns)))
         stats = TimingStats(n_max)
         notes: list[str] = []
@@ -170,9 +175,11 @@ class Service:
         self._announce(notes, reliable=True)  # INIT, after the wait: a recorder sees it
         try:
             self.backend.open()
+            self.checked.watchdog_s = self.backend.watchdog_s
             if not self.lockstep:
                 notes += make_realtime(self.cfg.service.realtime)
-            self._loop(log, stats, notes)
+            with self.checked:
+                self._loop(log, stats, notes)
         except BackendRefused as exc:
             refused = True
             self.sup.trip(str(exc))
@@ -190,6 +197,11 @@ class Service:
                 self._announce(notes)  # before the disarm: what the rig is doing now
             notes += self._make_safe()
             safe_after = time.monotonic() - tripped
+        if over := self.checked.overruns:
+            notes.append(
+                f"the controller overran its budget in {over} step(s) "
+                f"(service.controller_budget_s {self.cfg.service.controller_budget_s * 1e3:g} ms)"
+            )
         data = {c: log[: self.cycles, i] for i, c in enumerate(columns)}
         g = self.guard
         return RunResult(
@@ -202,7 +214,7 @@ class Service:
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
         period, spin = self.period, self.cfg.service.realtime.spin_s
-        backend, guard, ctrl, ref, tel = self.backend, self.guard, self.ctrl, self.ref, self.tel
+        backend, guard, ctrl, ref, tel = self.backend, self.guard, self.checked, self.ref, self.tel
         health = self.health
         n_max, n_base = len(log), len(LOG_COLUMNS)
         status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
@@ -257,7 +269,7 @@ class Service:
                 done = mono()
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
-                internals = ctrl.internals()
+                internals = ctrl.internals(t)
                 log[row, :n_base] = (
                     t, k, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1]
                 )  # fmt: skip
@@ -328,6 +340,11 @@ class Service:
             self.sup.trip(f"disarm unconfirmed: {exc}")
         finally:
             undo_realtime()
+        if self.cycles and self.backend.status().watchdog_expired:
+            notes.append(
+                "the rig's watchdog expired in this run (it set 0 V itself) and stays latched: "
+                "the next run needs --clear-watchdog"
+            )
         if self.sup.state is State.STOPPING:
             self.sup.go(State.SAFE)
         self._announce(notes, reliable=True)  # the rig is safe: this one may wait

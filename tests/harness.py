@@ -89,7 +89,7 @@ def wait_until(pred, what: str, timeout: float = WAIT_S):
 
 
 def jiae_against_offline(
-    log: Path, controller: str, reference: str, scenario: str
+    log: Path, controller: str, reference: str, scenario: str, config: Path | None = None
 ) -> tuple[float, float, int]:
     """J_IAE of a flight's CSV log, J_IAE of the offline simulation of the same cycles,
     and how many cycles the flight missed. A cycle missing from the log's k column (the
@@ -98,7 +98,7 @@ def jiae_against_offline(
     t = np.genfromtxt(log, delimiter=",", names=True)
     k = t["k"].astype(int)
     skipped = set(range(int(k[-1]) + 1)) - set(k.tolist())
-    run = simulate(load_config(), controller, reference, scenario,
+    run = simulate(load_config(config), controller, reference, scenario,
                    duration=float(t["t"][-1]), skipped=skipped)  # fmt: skip
     d = run.data
     j_sim = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])

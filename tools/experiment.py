@@ -2,6 +2,7 @@
 
 heli-experiment run --controller ipd --reference circle --scenario uncertain --out DIR
 heli-experiment paper --out DIR
+heli-experiment preflight --controller ./my_ctrl.py:MyPD
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
@@ -28,7 +30,7 @@ from heli_hil.commandline import (
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
-from heli_hil.controllers.registry import CONTROLLER_NAMES, canonical_name
+from heli_hil.controllers.registry import CONTROLLER_NAMES, SPEC_HELP, controller_class
 from heli_hil.errors import HeliError
 from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
@@ -58,7 +60,7 @@ def _names(text: str, known: Sequence[str], what: str) -> list[str]:
     for name in text.split(","):
         name = name.strip()
         if what == "controller":
-            name = canonical_name(name)
+            controller_class(name)  # a spec that names nothing ends here, before any run
         elif name not in known:
             raise ConfigError(f"unknown {what} '{name}' (choose from {', '.join(known)}, all)")
         out.append(name)
@@ -299,7 +301,9 @@ def parser() -> argparse.ArgumentParser:
         parents=[common],
     )
     r.add_argument(
-        "--controller", default="ipd", help=f"{', '.join(CONTROLLER_NAMES)}, a list, or all"
+        "--controller",
+        default="ipd",
+        help=f"{', '.join(CONTROLLER_NAMES)}, a list, or all; {SPEC_HELP}",
     )
     r.add_argument(
         "--reference", default="circle", help=f"{', '.join(REFERENCE_NAMES)}, a list, or all"
@@ -318,7 +322,9 @@ def parser() -> argparse.ArgumentParser:
         description="Inject every device fault during a HIL flight and tabulate its detection.",
         parents=[common],
     )  # fmt: skip
-    f.add_argument("--controller", default="ipd_mfdc", help=", ".join(CONTROLLER_NAMES))
+    f.add_argument(
+        "--controller", default="ipd_mfdc", help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
+    )
     f.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
     f.add_argument("--scenario", default="uncertain", help="the simulated plant's scenario")
     f.add_argument("--at", type=float, default=5.0, help="fault onset, s into the flight")
@@ -330,7 +336,50 @@ def parser() -> argparse.ArgumentParser:
         "(80 s each) and report any check that trips",
     )  # fmt: skip
     f.add_argument("--out", type=Path, help="write the table here (markdown)")
+    pf = sub.add_parser(
+        "preflight", help="check a controller offline before it goes near hardware",
+        description="Fly a controller offline on every reference in both scenarios through "
+        "the contract, the clamps and the health checks, and check it (docs/controllers.md). "
+        "Exit 0 only when every check passes.",
+        parents=[common],
+    )  # fmt: skip
+    pf.add_argument(
+        "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
+    )
     return p
+
+
+def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:
+    from heli_hil.tools.preflight import preflight
+
+    t0 = time.perf_counter()
+    flights, checks = preflight(cfg, args.controller)
+    if flights:
+        t = Table(title=f"preflight of {args.controller}: the flights (from rest on the stop, "
+                  f"{cfg.run.duration_s:g} s each)")  # fmt: skip
+        for col in ("scenario", "reference", "end", "J_IAE [deg]", "step p99 [us]",
+                    "on a clamp [s]"):  # fmt: skip
+            t.add_column(
+                col, justify="left" if col in ("scenario", "reference", "end") else "right"
+            )
+        for f in flights:
+            p99 = f"{np.percentile(f.steps, 99) * 1e6:.1f}" if f.steps else "-"
+            j = "-" if f.j_iae_deg is None else f"{f.j_iae_deg:.3f}"
+            clamp = "-" if f.j_iae_deg is None else f"{f.clamp_s:.2f}"
+            t.add_row(f.scenario, f.reference, f.end, j, p99, clamp)
+        console.print(t)
+    c = Table(title="preflight checks")
+    for col in ("check", "result", "figure"):
+        c.add_column(col)
+    for ch in checks:
+        verdict = {True: "[green]PASS[/]", False: "[red]FAIL[/]", None: "not checked"}[ch.passed]
+        c.add_row(ch.name, verdict, ch.figure)
+    console.print(c)
+    passed = all(ch.passed for ch in checks)
+    console.print(
+        f"preflight {'PASSED' if passed else 'FAILED'} in {time.perf_counter() - t0:.1f} s"
+    )
+    return 0 if passed else 1
 
 
 def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
@@ -389,7 +438,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
             output_dir(out if args.command != "faults" else out.parent)
-        cmd = {"run": cmd_run, "paper": cmd_paper, "faults": cmd_faults}[args.command]
+        cmds = {
+            "run": cmd_run,
+            "paper": cmd_paper,
+            "faults": cmd_faults,
+            "preflight": cmd_preflight,
+        }
+        cmd = cmds[args.command]
         return cmd(args, cfg)
     except HeliError as exc:
         return fail("heli-experiment", exc)

@@ -1,5 +1,6 @@
-"""Offline closed loop without a bus: plant, encoders, controller and the safety clamp,
-one control period at a time, deterministic under a seed."""
+"""Offline closed loop without a bus: plant, encoders, controller (held to its contract,
+heli_hil.contract) and the safety clamp, one control period at a time, deterministic
+under a seed."""
 
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ import numpy as np
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config
+from heli_hil.contract import CheckedController
 from heli_hil.controllers.base import Controller
-from heli_hil.controllers.registry import canonical_name, make_controller
+from heli_hil.controllers.registry import make_controller
 from heli_hil.csvio import write_columns
 from heli_hil.device_sim.hardware import EncoderIndex
 from heli_hil.device_sim.plant import Plant
@@ -58,7 +60,7 @@ class SimResult:
 
 def simulate(
     cfg: Config,
-    controller: str | Controller,
+    controller: str | Controller | CheckedController,
     reference: str | Reference,
     scenario: str,
     *,
@@ -70,7 +72,8 @@ def simulate(
     skipped: Collection[int] = (),
 ) -> SimResult:
     """Run `controller` on `reference` in `scenario` from rest and return the series;
-    both may be given by name or as ready objects. With `settle_s` the loop first holds
+    both may be given by name (a --controller spec) or as ready objects. A controller
+    that breaks its contract raises ControllerFault. With `settle_s` the loop first holds
     the reference's start point that long, unrecorded (t < 0), so the recorded run
     starts on the reference. With `supervise` the service's health checks
     (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
@@ -78,11 +81,8 @@ def simulate(
     The cycles k in `skipped` do not run: their volts are held and nothing is
     recorded, as when a real-time loop misses cycles (compare a HIL log with the
     cycles its k column lacks)."""
-    ctrl = (
-        make_controller(canonical_name(controller), cfg)
-        if isinstance(controller, str)
-        else controller
-    )
+    made = make_controller(controller, cfg) if isinstance(controller, str) else controller
+    ctrl = made if isinstance(made, CheckedController) else CheckedController(made)
     ref = make_reference(reference, cfg.references) if isinstance(reference, str) else reference
     scen_cfg = cfg.scenario(scenario)
     seed = cfg.run.seed if seed is None else seed
@@ -124,7 +124,7 @@ def simulate(
         u = clamp.apply(u_cmd)
         if k >= 0:
             rows.append((t, th, ps, y[0], y[1], r.pos[0], r.pos[1], *u_cmd, *u))
-            extra.append(tuple(ctrl.internals().values()))
+            extra.append(tuple(ctrl.internals(t).values()))
         plant.advance(u, dt, substeps, (df1, df2))
         if progress is not None and k >= 0 and k % report_every == 0:
             progress(k / n)

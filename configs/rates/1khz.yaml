@@ -11,6 +11,7 @@ device:
   watchdog_timeout_s: 0.05    # 50 periods: a stall of this VM (tens of ms) is ridden out, a dead loop is not
 service:
   stale_limit_s: 0.02    # 20 periods: held that long at most, then a fault
+  controller_budget_s: 0.0003   # 30 % of the period for a controller step (the shipped ones take under 3 %)
   realtime:
     spin_s: 0.0001       # busy-wait the last 100 us of each sleep (10 % of a period)
 quanser:

@@ -83,6 +83,7 @@ class Backend(ABC):
     board's hardware clock), and the service sleeps to no deadline of its own."""
 
     owns_clock: bool = False
+    watchdog_s: float | None = None  # the rig's watchdog in force (known after open), s
 
     def __enter__(self) -> Backend:
         return self

@@ -297,6 +297,7 @@ class CanBackend(Backend):
             "no heartbeat from the device (is heli-devsim or the rig running?)",
         )
         self._check_timing(self._status)
+        self.watchdog_s = int(self._status["watchdog_ms"]) * 1e-3  # on the host clock in lockstep
 
     def _check_timing(self, st: Status) -> None:
         """BackendRefused when the device's mode, period or rates do not fit this run."""

@@ -58,6 +58,7 @@ class QuanserBackend(Backend):
 
     def __init__(self, q: QuanserConfig, rig: RigIO, *, period: float, board: str | None = None):
         self.q, self.rig, self.period = q, rig, period
+        self.watchdog_s = q.watchdog_s
         kind, _, ident = (board or q.board).partition(":")
         self.board_type, self.board_id = kind, ident or "0"
         self.name = f"{self.board_type}:{self.board_id}"

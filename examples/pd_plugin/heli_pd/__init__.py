@@ -1,0 +1,1 @@
+"""An example controller plugin for heli_hil (docs/controllers.md)."""

@@ -1,0 +1,168 @@
+"""What the framework holds every controller to (docs/controllers.md), in one place for
+the service, the offline loop and the preflight: `step` returns two finite volts, raises
+nothing, keeps its internals' names, and stays within its time budget. A controller
+that breaks it ends the run with a ControllerFault naming what it did, where and when;
+the service then makes the rig safe as for any other fault."""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+import traceback
+from numbers import Real
+from pathlib import Path
+
+from heli_hil.controllers.base import Controller, Pair
+from heli_hil.references import RefSample
+from heli_hil.safety import SafetyFault
+
+
+class ControllerFault(SafetyFault):
+    """A controller broke its contract: the run ends FAULT, 0 V and disarmed."""
+
+
+class _Blocked(BaseException):
+    """Raised into a step that outlived the timeout (SIGALRM): not an Exception, so a
+    controller's own `except Exception` cannot swallow it."""
+
+
+def _where(exc: BaseException) -> str:
+    tb = traceback.extract_tb(exc.__traceback__)[1:]  # below CheckedController.step
+    if not tb:
+        return ""
+    f = tb[-1]
+    return f" ({Path(f.filename).name}:{f.lineno} in {f.name})"
+
+
+def _describe(u: object) -> str:
+    text = repr(u)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+class CheckedController:
+    """`ctrl` held to the contract. `budget_s`: a step longer is an overrun, and
+    `overruns` of them in a row a fault. `watchdog_s`: a step longer than the rig's
+    watchdog is a fault when it returns (the watchdog has cut the amplifiers by then).
+    `timeout_s`: a step that long is interrupted by SIGALRM and a fault, when this runs
+    on the main thread (a step stuck in C code that holds the GIL is not). `durations`,
+    if given, records every step's time (s) for the preflight."""
+
+    def __init__(
+        self,
+        ctrl: Controller,
+        *,
+        budget_s: float | None = None,
+        overruns: int = 1,
+        watchdog_s: float | None = None,
+        timeout_s: float | None = None,
+        durations: list[float] | None = None,
+    ):
+        self.ctrl, self.name = ctrl, ctrl.name
+        self._budget, self._max_in_a_row = budget_s, overruns
+        self.watchdog_s = watchdog_s
+        self._timeout = timeout_s
+        self._durations = durations
+        self.overruns = 0  # steps over budget, all told
+        self._in_a_row = 0
+        self._names: tuple[str, ...] | None = None
+
+    def __enter__(self) -> CheckedController:
+        """Arm the step timeout's SIGALRM handler (main thread only)."""
+        if self._timeout is not None and threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGALRM, self._alarm)
+        else:
+            self._timeout = None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._timeout is not None:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, self._old)
+
+    @staticmethod
+    def _alarm(signum: int, frame: object) -> None:
+        raise _Blocked
+
+    def fault(self, what: str, t: float) -> ControllerFault:
+        return ControllerFault(f"controller '{self.name}' {what} at t = {t:.3f} s")
+
+    def reset(self) -> None:
+        try:
+            self.ctrl.reset()
+        except Exception as exc:
+            raise ControllerFault(
+                f"controller '{self.name}' reset raised {type(exc).__name__}: {exc}{_where(exc)}"
+            ) from None
+        self._in_a_row = 0
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        timeout = self._timeout
+        t0 = time.perf_counter()
+        try:
+            if timeout is not None:
+                signal.setitimer(signal.ITIMER_REAL, timeout)
+            try:
+                u = self.ctrl.step(t, y, ref, u_prev)
+            finally:
+                if timeout is not None:
+                    signal.setitimer(signal.ITIMER_REAL, 0.0)
+        except _Blocked:
+            raise self.fault(
+                f"blocked in step for {timeout:g} s (service.controller_timeout_s): "
+                "interrupted", t,
+            ) from None  # fmt: skip
+        except Exception as exc:
+            raise self.fault(f"raised {type(exc).__name__}: {exc}{_where(exc)}", t) from None
+        took = time.perf_counter() - t0
+        if self._durations is not None:
+            self._durations.append(took)
+        try:
+            a, b = u  # type: ignore[misc]
+        except (TypeError, ValueError):
+            raise self.fault(f"returned {_describe(u)}, not two volts (pitch, yaw)", t) from None
+        if type(a) is not float or type(b) is not float:
+            if not all(isinstance(v, Real) and not isinstance(v, bool) for v in (a, b)):
+                raise self.fault(
+                    f"returned {_describe(u)}: the volts must be real numbers, not "
+                    f"{type(a).__name__}/{type(b).__name__}", t,
+                )  # fmt: skip
+            a, b = float(a), float(b)
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise self.fault(f"returned volts that are not finite: ({a}, {b})", t)
+        self._timed(took, t)
+        return (a, b)
+
+    def _timed(self, took: float, t: float) -> None:
+        if self.watchdog_s is not None and took > self.watchdog_s:
+            raise self.fault(
+                f"blocked in step for {took:.3f} s, longer than the rig's watchdog "
+                f"({self.watchdog_s:g} s)", t,
+            )  # fmt: skip
+        if self._budget is None:
+            return
+        if took <= self._budget:
+            self._in_a_row = 0
+            return
+        self.overruns += 1
+        self._in_a_row += 1
+        if self._in_a_row >= self._max_in_a_row:
+            raise self.fault(
+                f"overran its budget {self._in_a_row} steps in a row (last step "
+                f"{took * 1e3:.2f} ms, service.controller_budget_s {self._budget * 1e3:g} ms)",
+                t,
+            )
+
+    def internals(self, t: float = math.nan) -> dict[str, float]:
+        """The controller's internals; the same names every step, as the log's columns."""
+        try:
+            d = self.ctrl.internals()
+        except Exception as exc:
+            what = f"internals raised {type(exc).__name__}: {exc}{_where(exc)}"
+            raise self.fault(what, t) from None
+        if self._names is None:
+            self._names = tuple(d)
+        elif len(d) != len(self._names) or tuple(d) != self._names:
+            raise self.fault(f"changed its internals' names to {list(d)}", t)
+        return d

@@ -1,0 +1,204 @@
+"""A user's own controller (docs/controllers.md): loaded by name, file, module or entry
+point the same in every tool; held to the contract by the service over a real bus
+(lockstep heli-devsim), offline and by the preflight; the example plugin installed."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_hil import cli
+from heli_hil.config import ConfigError, load_config
+from heli_hil.contract import CheckedController, ControllerFault
+from heli_hil.controllers.registry import controller_class, make_controller
+from heli_hil.tools import experiment
+from heli_hil.tools.preflight import preflight
+from heli_hil.tools.simulate import simulate
+from tests.harness import assert_device_safe, heli_hil, hil, jiae_against_offline
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "pd_plugin"
+EXAMPLE_FILE = f"{EXAMPLE / 'heli_pd' / 'controller.py'}:GravityPD"
+EXAMPLE_CONFIG = EXAMPLE / "gravity_pd.yaml"
+BAD = f"{Path(__file__).parent / 'data' / 'bad_controllers.py'}"
+
+# (class, what the one-line FAULT says)
+MISBEHAVIOURS = [
+    ("Raises", "raised ZeroDivisionError: float division by zero (bad_controllers.py:"),
+    ("ReturnsNaN", "returned volts that are not finite: (nan, 0.0)"),
+    ("ReturnsInf", "returned volts that are not finite: (0.0, -inf)"),
+    ("WrongShape", "returned (1.0, 2.0, 3.0), not two volts"),
+    ("WrongType", "the volts must be real numbers, not str/float"),
+    ("ReturnsNone", "returned None, not two volts"),
+    ("Slow", "overran its budget 5 steps in a row"),
+    ("BlocksPastWatchdog", "blocked in step for 1.5"),
+    ("BlocksForever", "blocked in step for 2 s (service.controller_timeout_s): interrupted"),
+    ("RenamesInternals", "changed its internals' names"),
+]
+UNBUILDABLE = [
+    ("FailsToBuild", "building it failed: RuntimeError: no calibration file"),
+    ("FailsToReset", "reset failed: ValueError: reset is not implemented"),
+]
+
+
+def test_every_spec_form_names_a_controller(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    assert controller_class("ipd").name == "ipd"
+    assert controller_class("ipd_mfddc").name == "ipd_mfdc"  # the paper's spelling
+    assert controller_class("heli_hil.controllers.lqr:LQR").name == "lqr"
+    assert controller_class(EXAMPLE_FILE).name == "gravity_pd"
+    assert controller_class("heli_pd.controller:GravityPD").name == "gravity_pd"
+
+
+@pytest.mark.parametrize(
+    "spec, says",
+    [
+        ("pidd", "unknown controller 'pidd' (choose from lqr, oflc, ipd"),
+        ("missing.py:X", "controller missing.py:X: no such file missing.py"),
+        ("json:X", "json has no class 'X'"),
+        ("json:JSONDecoder", "is not a subclass of heli_hil.controllers.base.Controller"),
+        ("no_such_module.x:X", "no module named 'no_such_module.x'"),
+    ],
+)
+def test_a_bad_spec_is_one_line_naming_it(spec, capsys, says):
+    assert cli.main(["--backend", "sim", "--controller", spec, "--no-telemetry"]) == 2
+    err = capsys.readouterr().err
+    assert says in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_broken_file_and_bad_parameters_are_one_line(tmp_path, capsys):
+    broken = tmp_path / "broken.py"
+    broken.write_text("from heli_hil.controllers.base import Controller\nclass X(Controller:\n")
+    assert cli.main(["--backend", "sim", "--controller", f"{broken}:X", "--no-telemetry"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot load" in err and "SyntaxError" in err and "broken.py:2" in err, err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("controllers:\n  gravity_pd:\n    kp: [19.0, x]\n    kd: [7.5, 11.9]\n")
+    for config, says in (
+        (
+            None,
+            "controllers.gravity_pd.kp: Field required (the config has no "
+            "section controllers.gravity_pd)",
+        ),
+        (bad, "controllers.gravity_pd.kp.1: Input should be a valid number"),
+    ):
+        with pytest.raises(ConfigError) as exc:
+            make_controller(EXAMPLE_FILE, load_config(config))
+        assert says in str(exc.value)
+    with pytest.raises(ConfigError, match=r"controllers\.x must be a mapping of parameters"):
+        load_config(overrides={"controllers": {"x": 3}})
+
+
+@pytest.mark.parametrize("cls, says", MISBEHAVIOURS)
+def test_the_offline_loop_holds_a_controller_to_the_contract(cls, says):
+    cfg = load_config()
+    ctrl = make_controller(f"{BAD}:{cls}", cfg)
+    checked = CheckedController(ctrl, budget_s=cfg.service.controller_budget_s, overruns=5,
+                                timeout_s=2.0, watchdog_s=1.0)  # fmt: skip
+    with checked, pytest.raises(ControllerFault) as exc:
+        simulate(cfg, checked, "circle", "nominal", duration=3.0)
+    assert says in str(exc.value)
+
+
+@pytest.mark.parametrize("cls, says", MISBEHAVIOURS)
+@pytest.mark.device_args("--lockstep")
+def test_the_service_survives_a_bad_controller(device, cls, says):
+    """Issue bar: FAULT naming it in one line, 0 V and disabled on the device, exit 1,
+    no traceback; a controller blocked past the device's watchdog is said to be."""
+    dev, _ = device
+    proc = hil(dev.bus, "--controller", f"{BAD}:{cls}", "--lockstep", "--duration", "3",
+               "--no-telemetry")  # fmt: skip
+    out, err = proc.communicate(timeout=60)
+    first = out.splitlines()[0]
+    assert proc.returncode == 1, (out, err)
+    assert first.startswith("heli-hil: ") and ": FAULT (controller '" in first and says in first
+    assert "Traceback" not in err, err
+    st = assert_device_safe(dev)
+    if cls == "BlocksPastWatchdog":  # the device's own watchdog made it safe first
+        assert st["watchdog_expired"] and "the rig's watchdog expired in this run" in out
+
+
+@pytest.mark.parametrize("cls, says", UNBUILDABLE)
+@pytest.mark.device_args("--lockstep")
+def test_a_controller_that_cannot_be_built_is_refused_before_arming(device, cls, says):
+    dev, _ = device
+    proc = hil(dev.bus, "--controller", f"{BAD}:{cls}", "--lockstep", "--no-telemetry")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and says in err and len(err.strip().splitlines()) == 1, err
+    st = dev.ask("status")
+    assert not st["enabled"] and st["rx_count"] == 0, st  # nothing reached the device
+
+
+@pytest.mark.device_args("--lockstep", "--scenario", "uncertain", "--config", str(EXAMPLE_CONFIG))
+def test_a_file_controller_flies_over_the_bus_as_offline(device, tmp_path):
+    """Issue bar: the example, as a file, through heli-hil over the bus (lockstep) and
+    through heli-experiment run; the two agree."""
+    dev, _ = device
+    log = tmp_path / "run.csv"
+    proc = hil(dev.bus, "--controller", EXAMPLE_FILE, "--config", str(EXAMPLE_CONFIG),
+               "--lockstep", "--duration", "10", "--no-telemetry", "--log", str(log))  # fmt: skip
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, (out, err)
+    assert out.startswith("heli-hil: gravity_pd on circle: SAFE")
+    j_hil, j_sim, missed = jiae_against_offline(log, EXAMPLE_FILE, "circle", "uncertain",
+                                                EXAMPLE_CONFIG)  # fmt: skip
+    assert missed == 0 and j_hil == pytest.approx(j_sim, rel=0.02)
+    assert experiment.main(["run", "--controller", EXAMPLE_FILE, "--config", str(EXAMPLE_CONFIG),
+                            "--duration", "10", "--jobs", "1"]) == 0  # fmt: skip
+
+
+def test_the_example_plugin_installs_lists_and_flies(tmp_path):
+    """Issue bar: pip-installed (here into a target folder on PYTHONPATH: the venv stays
+    as CI made it), it is listed and flies by its name, as the file does."""
+    site = tmp_path / "site"
+    pip = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+         "--target", str(site), str(EXAMPLE)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert pip.returncode == 0, pip.stderr
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(ROOT)])}
+    listing = heli_hil("--list-controllers", env=env, cwd=tmp_path)
+    out, err = listing.communicate(timeout=60)
+    assert listing.returncode == 0, err
+    assert "gravity_pd" in out and "heli_pd.controller:GravityPD from heli-pd-example" in out
+    logs = {}
+    for spec in ("gravity_pd", EXAMPLE_FILE):
+        logs[spec] = tmp_path / f"{len(logs)}.csv"
+        run = heli_hil("--backend", "sim", "--lockstep", "--controller", spec, "--config",
+                       str(EXAMPLE_CONFIG), "--duration", "5", "--no-telemetry", "--log",
+                       str(logs[spec]), env=env, cwd=tmp_path)  # fmt: skip
+        out, err = run.communicate(timeout=120)
+        assert run.returncode == 0 and "gravity_pd on circle: SAFE" in out, (out, err)
+    a, b = (np.genfromtxt(p, delimiter=",", names=True) for p in logs.values())
+    assert a.dtype.names == b.dtype.names and all(
+        np.array_equal(a[n], b[n]) for n in a.dtype.names if n != "t"
+    ) and len(a) > 900  # fmt: skip
+
+
+def test_preflight_passes_a_shipped_controller(capsys):
+    assert experiment.main(["preflight", "--controller", "ipd_mfdc", "--duration", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "preflight PASSED" in out and "FAIL" not in out
+
+
+@pytest.mark.parametrize(
+    "cls, check",
+    [*((c, "no exception") for c, _ in MISBEHAVIOURS if c != "BlocksForever"),
+     *((c, "builds from its config") for c, _ in UNBUILDABLE),
+     ("Unseeded", "deterministic"), ("ForgetfulReset", "reset resets"),
+     ("SlowButWithinBudget", "step p99 within 10%"), ("RidesTheClamp", "clamps not ridden")],
+)  # fmt: skip
+def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
+    """(BlocksForever: the same interrupt as the service's, tested there.)"""
+    _, checks = preflight(load_config(overrides={"run": {"duration_s": 2.0}}), f"{BAD}:{cls}")
+    failed = [c.name for c in checks if c.passed is False]
+    assert failed and failed[0].startswith(check), checks  # the first to fail is its own
+
+
+def test_preflight_exits_1_on_a_failure(capsys):
+    rc = experiment.main(["preflight", "--controller", f"{BAD}:Raises", "--duration", "2"])
+    assert rc == 1 and "preflight FAILED" in capsys.readouterr().out
