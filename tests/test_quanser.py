@@ -281,3 +281,16 @@ def test_the_fake_refuses_io_after_expiry_until_cleared(board):
             card.write_analog(ch, 2, volts)
     finally:
         sys.path.pop(0)
+
+
+@pytest.mark.parametrize("cls", ["Raises", "ReturnsNaN", "Slow"])
+def test_a_bad_controller_ends_fault_with_the_board_left_safe(board, freshness, cls):
+    """The contract on this backend too (docs/controllers.md): FAULT naming the controller,
+    exit 1, no traceback, the board at 0 V with its task, watchdog and card released."""
+    bad = Path(__file__).parent / "data" / "bad_controllers.py"
+    proc = quanser_hil(board, "--controller", f"{bad}:{cls}", "--duration", "3", "--config",
+                       freshness)  # fmt: skip
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and ": FAULT (controller '" in out.splitlines()[0], (out, err)
+    assert "Traceback" not in err, err
+    assert_board_left_safe(board)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -38,6 +39,19 @@ def test_lockstep_through_the_service_is_the_offline_simulation():
     d = run.data
     j_off = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
     assert res.j_iae() == pytest.approx(j_off, rel=1e-6)
+
+
+@pytest.mark.parametrize("cls", ["Raises", "WrongShape", "BlocksForever"])
+def test_a_bad_controller_ends_fault_with_the_board_at_0_v(cls):
+    """The contract on the in-process backend (docs/controllers.md): FAULT naming the
+    controller, the simulated board at 0 V. (The step timeout cut to 0.2 s: the blocked
+    step sleeps an hour, and the alarm interrupts it on this, the main, thread.)"""
+    cfg = load_config(overrides={"service": {"controller_timeout_s": 0.2}})
+    b = SimBackend(cfg, lockstep=True)
+    bad = Path(__file__).parent / "data" / "bad_controllers.py"
+    res = fly(cfg, b, f"{bad}:{cls}", 3.0, True)
+    assert res.state is State.FAULT and res.fault.startswith("controller '"), res.fault
+    assert b.board.outputs == (0.0, 0.0)
 
 
 def test_an_amplifier_fault_is_detected_in_process():

@@ -30,7 +30,12 @@ from heli_hil.commandline import (
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
-from heli_hil.controllers.registry import CONTROLLER_NAMES, SPEC_HELP, controller_class
+from heli_hil.controllers.registry import (
+    CONTROLLER_NAMES,
+    SPEC_HELP,
+    controller_class,
+    make_controller,
+)
 from heli_hil.errors import HeliError
 from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
 from heli_hil.safety import State
@@ -397,6 +402,7 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
         print(f"{len(runs) - len(tripped)} of {len(runs)} healthy flights ended SAFE")
         return 1 if tripped else 0
 
+    make_controller(args.controller, cfg)  # a spec or config that fails ends here, before a flight
     duration = cfg.run.duration_s if args.duration is not None else args.at + 7.0
     if not 0 < args.at < duration:
         raise ConfigError("--at must lie inside the flight (0 < at < --duration)")

@@ -132,11 +132,12 @@ def preflight(cfg: Config, spec: str) -> tuple[list[Flight], list[Check]]:
     checks.append(Check("reset resets: a run after reset bit-equal", resets if ok else None,
                         "every flight" if resets else "a flight differs"))  # fmt: skip
     steps = np.concatenate([f.steps for f in flights]) if n_steps else np.zeros(1)
-    p99, budget = float(np.percentile(steps, 99)), STEP_SHARE * cfg.run.period_s
+    p50, p99 = (float(v) for v in np.percentile(steps, (50, 99)))
+    budget = STEP_SHARE * cfg.run.period_s
     checks.append(Check(
         f"step p99 within {STEP_SHARE:.0%} of the period", p99 <= budget if ok else None,
-        f"{p99 * 1e6:.1f} us of {budget * 1e6:.0f} us ({p99 / cfg.run.period_s:.1%} of the "
-        "period)",
+        f"p50 {p50 * 1e6:.1f} us, p99 {p99 * 1e6:.1f} us of {budget * 1e6:.0f} us "
+        f"({p99 / cfg.run.period_s:.1%} of the period)",
     ))  # fmt: skip
     ride = max((f.clamp_s for f in flown), default=0.0)
     checks.append(Check(
