@@ -45,8 +45,10 @@ class CheckedController:
     """`ctrl` held to the contract. `budget_s`: a step longer is an overrun, and
     `overruns` of them in a row a fault. `watchdog_s`: a step longer than the rig's
     watchdog is a fault when it returns (the watchdog has cut the amplifiers by then).
-    `timeout_s`: a step that long is interrupted by SIGALRM and a fault, when this runs
-    on the main thread (a step stuck in C code that holds the GIL is not). `durations`,
+    `timeout_s`: a step that long is interrupted and a fault, when this runs on the main
+    thread: a SIGALRM every quarter of the timeout looks at how long the step in
+    progress has run (two stores a step, no system call; a step stuck in C code that
+    holds the GIL is not interrupted). `durations`,
     if given, records every step's time (s) for the preflight."""
 
     def __init__(
@@ -67,11 +69,14 @@ class CheckedController:
         self.overruns = 0  # steps over budget, all told
         self._in_a_row = 0
         self._names: tuple[str, ...] | None = None
+        self._since: float | None = None  # when the step in progress began
 
     def __enter__(self) -> CheckedController:
         """Arm the step timeout's SIGALRM handler (main thread only)."""
         if self._timeout is not None and threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGALRM, self._alarm)
+            tick = self._timeout / 4
+            signal.setitimer(signal.ITIMER_REAL, tick, tick)
         else:
             self._timeout = None
         return self
@@ -81,9 +86,10 @@ class CheckedController:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, self._old)
 
-    @staticmethod
-    def _alarm(signum: int, frame: object) -> None:
-        raise _Blocked
+    def _alarm(self, signum: int, frame: object) -> None:
+        since, timeout = self._since, self._timeout
+        if since is not None and timeout is not None and time.perf_counter() - since >= timeout:
+            raise _Blocked
 
     def fault(self, what: str, t: float) -> ControllerFault:
         return ControllerFault(f"controller '{self.name}' {what} at t = {t:.3f} s")
@@ -98,20 +104,17 @@ class CheckedController:
         self._in_a_row = 0
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
-        timeout = self._timeout
         t0 = time.perf_counter()
-        try:
-            if timeout is not None:
-                signal.setitimer(signal.ITIMER_REAL, timeout)
+        try:  # an alarm in the inner finally is caught here too
+            self._since = t0
             try:
                 u = self.ctrl.step(t, y, ref, u_prev)
             finally:
-                if timeout is not None:
-                    signal.setitimer(signal.ITIMER_REAL, 0.0)
+                self._since = None
         except _Blocked:
             raise self.fault(
-                f"blocked in step for {timeout:g} s (service.controller_timeout_s): "
-                "interrupted", t,
+                f"blocked in step for {time.perf_counter() - t0:.1f} s, past "
+                f"service.controller_timeout_s ({self._timeout:g} s): interrupted", t,
             ) from None  # fmt: skip
         except Exception as exc:
             raise self.fault(f"raised {type(exc).__name__}: {exc}{_where(exc)}", t) from None

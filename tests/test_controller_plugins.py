@@ -35,7 +35,7 @@ MISBEHAVIOURS = [
     ("ReturnsNone", "returned None, not two volts"),
     ("Slow", "overran its budget 5 steps in a row"),
     ("BlocksPastWatchdog", "blocked in step for 1.5"),
-    ("BlocksForever", "blocked in step for 2 s (service.controller_timeout_s): interrupted"),
+    ("BlocksForever", "past service.controller_timeout_s (2 s): interrupted"),
     ("RenamesInternals", "changed its internals' names"),
 ]
 UNBUILDABLE = [

@@ -59,11 +59,14 @@ class RunSpec:
 
 
 def _names(text: str, known: Sequence[str], what: str) -> list[str]:
-    if text == "all":
-        return list(known)
-    out = []
+    """The comma-separated names of `text`, `all` standing for every known one; a
+    controller may be any --controller spec (docs/controllers.md)."""
+    out: list[str] = []
     for name in text.split(","):
         name = name.strip()
+        if name == "all":
+            out += [k for k in known if k not in out]
+            continue
         if what == "controller":
             controller_class(name)  # a spec that names nothing ends here, before any run
         elif name not in known:
@@ -161,7 +164,7 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     scenarios, for both starts and every seed of experiment.seeds (J_IAE as the median
     with its min-max band); figures, claims and robustness from the configured start."""
     out: Path = args.out
-    ctrls, e = list(CONTROLLER_NAMES), cfg.experiment
+    ctrls, e = _names(args.controller, CONTROLLER_NAMES, "controller"), cfg.experiment
     seed0 = cfg.run.seed
     specs = [RunSpec(c, "step", s, seed0, "rest") for s in ("nominal", "uncertain") for c in ctrls]
     specs += [
@@ -322,6 +325,11 @@ def parser() -> argparse.ArgumentParser:
         parents=[common],
     )
     pp.add_argument("--out", type=Path, required=True, help="folder for the report")
+    pp.add_argument(
+        "--controller", default="all",
+        help="all (the paper's five, the default) or a list of --controller specs, e.g. "
+        "all,./my_ctrl.py:MyPD",
+    )  # fmt: skip
     f = sub.add_parser(
         "faults", help="inject every device fault during a HIL flight and tabulate detection",
         description="Inject every device fault during a HIL flight and tabulate its detection.",
