@@ -39,6 +39,8 @@ case "$cmd" in
            # here, the kernel_can tests run in a qemu guest (tools/kernel_vm.py) beside the
            # parallel phase: never beside the realtime one (an emulator's load stalls it)
            guest=; rc3=0
+           # the Foxglove apps' code for tests/test_foxglove_apps.py, from the npm registry
+           if command -v npm >/dev/null; then tests/node/setup.sh; fi
            if [ "${HELI_KERNEL_VM:-0}" = 1 ] && [ ! -e /sys/class/net/vcan0 ]; then
                # the guest writes no bytecode into the shared tree: compile it here, once
                "$VENV/bin/python" -m compileall -q heli_hil controllers device_sim tools >/dev/null

@@ -135,30 +135,26 @@ class Service:
         key = (self.sup.state, self.sup.fault, st.enabled, st.watchdog_expired, st.saturated)
         if force or key != self._last_status:
             self._last_status = key
-            self.tel.publish(
-                "status",
-                {
-                    "state": self.sup.state.value,
-                    "fault": self.sup.fault,
-                    "detection": None
-                    if self.detection is None
-                    else {"check": self.detection.check, "figures": self.detection.figures},
-                    "controller": self.ctrl.name,
-                    "rig_still_driven": self.still_driven is not None,
-                    "device": {
-                        "enabled": st.enabled,
-                        "watchdog_expired": st.watchdog_expired,
-                        "saturated": list(st.saturated),
-                        "motor_volts": list(st.motor_volts),
-                        "rejected": st.rejected,
-                        "dropped": st.dropped,
-                        "heartbeat_age_s": st.heartbeat_age_s
-                        if math.isfinite(st.heartbeat_age_s)
-                        else None,
-                    },
-                },
-                reliable=reliable,
-            )
+            device = {
+                "enabled": st.enabled, "watchdog_expired": st.watchdog_expired,
+                "saturated": list(st.saturated), "motor_volts": list(st.motor_volts),
+                "rejected": st.rejected, "dropped": st.dropped,
+            }  # fmt: skip
+            if math.isfinite(st.heartbeat_age_s):  # absent before the first heartbeat
+                device["heartbeat_age_s"] = st.heartbeat_age_s
+            payload = {
+                "state": self.sup.state.value,
+                "fault": self.sup.fault or "",  # empty: no fault (docs/telemetry.md)
+                "controller": self.ctrl.name,
+                "rig_still_driven": self.still_driven is not None,
+                "device": device,
+            }
+            if self.detection is not None:  # absent while no health check has tripped
+                payload["detection"] = {
+                    "check": self.detection.check,
+                    "figures": [{"name": n, "value": v} for n, v in self.detection.figures.items()],
+                }
+            self.tel.publish("status", payload, reliable=reliable)
 
     # -- the loop --------------------------------------------------------------------------
     def run(self) -> RunResult:

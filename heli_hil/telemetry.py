@@ -10,9 +10,12 @@ the service's state machine is published on the status stream when it is entered
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 import time
+from collections.abc import Iterable
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +24,7 @@ import zenoh
 from heli_hil.config import TelemetryConfig
 from heli_hil.errors import HeliError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: every field typed, no null, no $ref (the Foxglove app's reader)
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
 STREAMS = ("state", "status", "timing")
 TX_QUEUE_BATCHES = 16
@@ -84,11 +87,37 @@ def schema_name(stream: str) -> str:
     return f"heli_hil.{stream}"
 
 
-def stream_schema(stream: str) -> dict[str, Any]:
-    """The JSON Schema of one stream, self-contained (its definitions included): what
-    MCAP recordings and the Foxglove bridge attach to the stream's channel."""
-    defs = json.loads(SCHEMA_PATH.read_text())["$defs"]
-    return {**defs[stream], "$defs": defs}
+@cache
+def _defs() -> dict[str, Any]:
+    return json.loads(SCHEMA_PATH.read_text())["$defs"]
+
+
+def stream_schema(stream: str, internals: Iterable[str] = ()) -> dict[str, Any]:
+    """The JSON Schema of one stream, self-contained: what MCAP recordings and the
+    Foxglove bridge attach to the stream's channel (the one source of both). For the
+    state stream, `internals` names the flying controller's internals (the keys of a
+    state sample's `internals`), each a number."""
+    schema = copy.deepcopy(_defs()[stream])
+    if stream == "state":
+        schema["properties"]["internals"]["properties"] = {n: {"type": "number"} for n in internals}
+    return schema
+
+
+def stream_schema_bytes(stream: str, internals: Iterable[str] = ()) -> bytes:
+    """stream_schema as a channel's schema data."""
+    return json.dumps(stream_schema(stream, internals)).encode()
+
+
+def sample_internals(stream: str, payload: bytes) -> list[str]:
+    """The internals' names of a state sample (empty for another stream, or a sample
+    that is not a JSON object with them)."""
+    if stream != "state":
+        return []
+    try:
+        internals = json.loads(payload).get("internals", {})
+    except (ValueError, AttributeError):
+        return []
+    return list(internals) if isinstance(internals, dict) else []
 
 
 def encoding(stream: str) -> zenoh.Encoding:

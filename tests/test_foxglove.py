@@ -52,16 +52,13 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
             subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=30,
         ) as ws:  # fmt: skip
             channels = {}
-            while len(channels) < 3:  # serverInfo, then the advertised channels
+            while len(channels) < 2:  # serverInfo, then status and timing advertised
                 msg = json.loads(ws.recv(timeout=30))
                 if msg["op"] == "advertise":
                     channels |= {c["topic"]: c for c in msg["channels"]}
-            state, status = channels[f"heli/{rig}/state"], channels[f"heli/{rig}/status"]
-            assert state["encoding"] == "json" and state["schemaName"] == "heli_hil.state"
-            assert state["schemaEncoding"] == "jsonschema"
-            required = json.loads(state["schema"])["required"]
-            subs = [{"id": 1, "channelId": state["id"]}, {"id": 2, "channelId": status["id"]}]
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            status = channels[f"heli/{rig}/status"]
+            sub = {"id": 2, "channelId": status["id"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
 
             out: dict = {}
             flight = threading.Thread(target=fly, args=(zport, rig, out))
@@ -72,7 +69,20 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
                 if isinstance(data, bytes) and data[0] == 0x01:  # MessageData
                     sub_id, _ = struct.unpack_from("<IQ", data, 1)
                     got[sub_id].append(json.loads(data[13:]))
+                elif isinstance(data, str) and (msg := json.loads(data))["op"] == "advertise":
+                    # the state channel comes with the first state sample: its schema
+                    # lists the controller's internals
+                    state = next(c for c in msg["channels"] if c["topic"] == f"heli/{rig}/state")
+                    sub = {"id": 1, "channelId": state["id"]}
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
             flight.join(timeout=60)
+            assert state["encoding"] == "json" and state["schemaName"] == "heli_hil.state"
+            assert state["schemaEncoding"] == "jsonschema"
+            schema = json.loads(state["schema"])
+            required = schema["required"]
+            assert set(schema["properties"]["internals"]["properties"]) == set(
+                got[1][0]["internals"]
+            )  # iPD's own internals, in the channel's schema
         assert out["result"].state is State.SAFE
         assert got[1] and all(set(required) <= set(s) for s in got[1])
         assert [s["seq"] for s in got[1]] == sorted(s["seq"] for s in got[1])

@@ -393,8 +393,8 @@ def test_a_detection_is_published_on_the_status_key(netns, tmp_path):
         dev.stop()
     assert proc.returncode == 1, out + err
     assert final["detection"]["check"] == "actuator"
-    assert final["detection"]["figures"]["pitch_applied_v"] == 0.0
-    assert final["detection"]["figures"]["pitch_commanded_v"] > 5.0
+    figures = {f["name"]: f["value"] for f in final["detection"]["figures"]}
+    assert figures["pitch_applied_v"] == 0.0 and figures["pitch_commanded_v"] > 5.0
     assert not final["rig_still_driven"]
 
 

@@ -6,21 +6,20 @@ the paper's plots."""
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 
 import foxglove
 import zenoh
 
-from heli_hil.telemetry import STREAMS, key, schema_name, stream_schema
+from heli_hil.telemetry import STREAMS, key, sample_internals, schema_name, stream_schema_bytes
 
 
-def _channel(topic: str, stream: str) -> foxglove.Channel:
+def _channel(topic: str, stream: str, payload: bytes) -> foxglove.Channel:
     schema = foxglove.Schema(
         name=schema_name(stream),
         encoding="jsonschema",
-        data=json.dumps(stream_schema(stream)).encode(),
+        data=stream_schema_bytes(stream, sample_internals(stream, payload)),
     )
     return foxglove.Channel(topic, message_encoding="json", schema=schema)
 
@@ -32,7 +31,10 @@ class FoxgloveBridge:
         self.server = foxglove.start_server(name=f"heli_hil {rig}", host=host, port=port)
         self.count = dict.fromkeys(STREAMS, 0)
         self._lock = threading.Lock()
-        self._channels = {s: _channel(key(rig, s), s) for s in STREAMS}
+        self._rig = rig
+        # the state channel is advertised with the first state sample: its schema lists
+        # that controller's internals
+        self._channels = {s: _channel(key(rig, s), s, b"") for s in STREAMS if s != "state"}
         self._subs = [
             session.declare_subscriber(key(rig, s), lambda smp, s=s: self._relay(s, smp))
             for s in STREAMS
@@ -43,9 +45,13 @@ class FoxgloveBridge:
         return self.server.port
 
     def _relay(self, stream: str, sample: zenoh.Sample) -> None:
-        self._channels[stream].log(sample.payload.to_bytes(), log_time=time.time_ns())
+        payload = sample.payload.to_bytes()
         with self._lock:
+            channel = self._channels.get(stream)
+            if channel is None:
+                channel = self._channels[stream] = _channel(key(self._rig, stream), stream, payload)
             self.count[stream] += 1
+        channel.log(payload, log_time=time.time_ns())
 
     def close(self) -> None:
         for s in self._subs:

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from heli_hil.errors import HeliError
-from heli_hil.telemetry import STREAMS, schema_name, stream_schema
+from heli_hil.telemetry import STREAMS, sample_internals, schema_name, stream_schema_bytes
 
 
 class RecordingError(HeliError, ValueError):
@@ -27,19 +27,28 @@ class Recorder:
         self._fh: BinaryIO = path.open("wb")
         self._w = Writer(self._fh)
         self._w.start(profile="", library="heli_hil")
-        self._ch = {}
+        self._rig = rig
+        self._ch: dict[str, int] = {}
         for stream in STREAMS:
-            schema = stream_schema(stream)
-            sid = self._w.register_schema(
-                name=schema_name(stream), encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            self._ch[stream] = self._w.register_channel(
-                topic=f"heli/{rig}/{stream}", message_encoding="json", schema_id=sid
-            )
+            if stream != "state":  # the state channel's schema needs the first sample's
+                self._channel(stream, b"")  # internals: it is registered with it
         self.count = dict.fromkeys(STREAMS, 0)
         self.missing = dict.fromkeys(STREAMS, 0)
         self.invalid = 0
         self._last: dict[str, int] = {}
+
+    def _channel(self, stream: str, payload: bytes) -> int:
+        """The stream's channel, registered with the schema both the recordings and the
+        live bridge use (heli_hil.telemetry.stream_schema)."""
+        if stream not in self._ch:
+            sid = self._w.register_schema(
+                name=schema_name(stream), encoding="jsonschema",
+                data=stream_schema_bytes(stream, sample_internals(stream, payload)),
+            )  # fmt: skip
+            self._ch[stream] = self._w.register_channel(
+                topic=f"heli/{self._rig}/{stream}", message_encoding="json", schema_id=sid
+            )
+        return self._ch[stream]
 
     def add(self, stream: str, payload: bytes, t_ns: int) -> None:
         try:
@@ -52,9 +61,8 @@ class Recorder:
             self.missing[stream] += seq - last - 1
         self._last[stream] = seq
         self.count[stream] += 1
-        self._w.add_message(
-            self._ch[stream], log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq
-        )
+        channel = self._channel(stream, payload)
+        self._w.add_message(channel, log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq)
 
     def close(self) -> None:
         self._w.finish()
