@@ -101,6 +101,30 @@ experiment:              # heli-experiment run and paper: how runs start and are
   direction: forward     # forward | reverse: circle, square and harmonic traversed backwards, y_d(-t)
   seeds: [2024, 1, 2, 3, 4]   # noise and disturbance seeds of the paper report's bands (min-max); run uses run.seed
 
+montecarlo:              # heli-experiment montecarlo (docs/campaigns.md): the plant's uncertainty as data
+  uncertainty:           # per parameter {uniform: [low, high]} or {normal: [mean, sd]}, in this file's units; the simulated rig only (the controllers keep rig.params, the nominal model)
+    plant.m_heli: {uniform: [1.318, 1.457]}      # kg, Table 1 +-5 %
+    plant.l_cm: {uniform: [0.1767, 0.1953]}      # m, +-5 %
+    plant.j_eq_p: {uniform: [0.0346, 0.0422]}    # kg m^2, +-10 %
+    plant.j_eq_y: {uniform: [0.0389, 0.0475]}    # kg m^2, +-10 %
+    plant.k_pp: {uniform: [0.1734, 0.2346]}      # N m/V, +-15 % (thrust gains)
+    plant.k_py: {uniform: [0.0048, 0.0088]}      # N m/V, +-30 % (cross-coupling)
+    plant.k_yp: {uniform: [0.0153, 0.0285]}      # N m/V, +-30 %
+    plant.k_yy: {uniform: [0.0612, 0.0828]}      # N m/V, +-15 %
+    plant.b_p: {uniform: [0.64, 0.96]}           # N m s/rad, +-20 % (friction)
+    plant.b_y: {uniform: [0.254, 0.382]}         # N m s/rad, +-20 %
+    gain_error.g11: {uniform: [-0.1, 0.1]}       # input-gain deltas of Section V-C, beyond Table 1's thrust gains
+    gain_error.g12: {uniform: [-0.2, 0.2]}
+    gain_error.g21: {uniform: [-0.2, 0.2]}
+    gain_error.g22: {uniform: [-0.1, 0.1]}
+    disturbance_mean.pitch: {uniform: [-0.3, 0.3]}      # Delta f mean, rad/s^2 (Section V-C: 0.14)
+    disturbance_mean.yaw: {uniform: [-0.4, 0.4]}        # (0.31)
+    disturbance_variance.pitch: {uniform: [0.0, 0.4]}   # (rad/s^2)^2 (0.27)
+    disturbance_variance.yaw: {uniform: [0.0, 0.4]}     # (0.23)
+    sensor_noise_variance_deg2: {uniform: [0.0, 0.02]}  # deg^2 (0.0141)
+    amplifier_error.pitch: {uniform: [-0.05, 0.05]}     # relative error of the amplifier's gain
+    amplifier_error.yaw: {uniform: [-0.05, 0.05]}
+
 mfdc:                    # Section IV / V-B: data collection and off-policy IRL training
   collect:
     scenario: uncertain  # the "real" plant the compensator is learned on

@@ -33,7 +33,7 @@ class Plant:
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
         return cls(
-            cfg.rig.params.to_params(),
+            scenario.params(cfg.rig.params),
             Uncertainty.from_config(scenario),
             cfg.rig.si("pitch_stops_deg"),
             cfg.rig.si("rest_pose_deg"),

@@ -20,7 +20,8 @@ _BLOCK = 4096
 
 @dataclass(frozen=True, slots=True)
 class Uncertainty:
-    """Multipliers (1 + delta_ij) on g_11, g_12, g_21, g_22 and the Delta f statistics."""
+    """Multipliers (1 + delta_ij) on g_11, g_12, g_21, g_22 (times 1 + the amplifier
+    gain error of the column's motor) and the Delta f statistics."""
 
     gain_scale: tuple[float, float, float, float]
     dist_mean: tuple[float, float]
@@ -29,9 +30,10 @@ class Uncertainty:
 
     @classmethod
     def from_config(cls, cfg: ScenarioConfig) -> Uncertainty:
-        g = cfg.gain_error
+        g, a = cfg.gain_error, cfg.amplifier_error
+        ap, ay = 1.0 + a.pitch, 1.0 + a.yaw
         return cls(
-            (1.0 + g.g11, 1.0 + g.g12, 1.0 + g.g21, 1.0 + g.g22),
+            ((1.0 + g.g11) * ap, (1.0 + g.g12) * ay, (1.0 + g.g21) * ap, (1.0 + g.g22) * ay),
             cfg.disturbance_mean,
             (math.sqrt(cfg.disturbance_variance[0]), math.sqrt(cfg.disturbance_variance[1])),
             math.sqrt(cfg.si("sensor_noise_variance_deg2")),

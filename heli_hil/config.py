@@ -7,6 +7,7 @@ field (e.g. ``controllers.ipd.alpha: Field required``).
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -153,11 +154,41 @@ class GainError(_Strict):
     g22: float = 0.0
 
 
+class PlantParams(_Strict):
+    """Table 1 as the simulated rig has it, where it differs from `rig.params` (the
+    nominal model the controllers know): a Monte Carlo draw's plant (docs/campaigns.md)."""
+
+    m_heli: Pos | None = None
+    l_cm: Pos | None = None
+    j_eq_p: Pos | None = None
+    j_eq_y: Pos | None = None
+    k_pp: Pos | None = None
+    k_py: float | None = None
+    k_yp: float | None = None
+    k_yy: Pos | None = None
+    b_p: NonNeg | None = None
+    b_y: NonNeg | None = None
+
+
+class AmplifierError(_Strict):
+    """Relative errors of the amplifiers' gains: the motors get (1 + e) x the volts meant."""
+
+    pitch: Annotated[float, Field(gt=-1.0)] = 0.0
+    yaw: Annotated[float, Field(gt=-1.0)] = 0.0
+
+
 class ScenarioConfig(_Strict):
     gain_error: GainError = GainError()
     disturbance_mean: Pair = (0.0, 0.0)
     disturbance_variance: tuple[NonNeg, NonNeg] = (0.0, 0.0)
     sensor_noise_variance_deg2: NonNeg = 0.0
+    plant: PlantParams = PlantParams()  # the simulated rig's Table 1, where not nominal
+    amplifier_error: AmplifierError = AmplifierError()
+
+    def params(self, nominal: ParamsConfig) -> HeliParams:
+        """The simulated rig's Table 1: `nominal` with this scenario's plant values."""
+        own = {k: v for k, v in self.plant.model_dump().items() if v is not None}
+        return nominal.model_copy(update=own).to_params()
 
 
 class FilterConfig(_Strict):
@@ -286,6 +317,101 @@ class ExperimentConfig(_Strict):
     settle_s: NonNeg
     direction: Literal["forward", "reverse"]
     seeds: Annotated[list[int], Field(min_length=1)]
+
+
+@dataclass(frozen=True)
+class UncertainParameter:
+    """One axis of the plant's uncertainty (docs/campaigns.md): where it goes in a
+    scenario, its column in a campaign's rows (SI), and the values it may take."""
+
+    column: str
+    unit: str
+    low: float | None = None  # the values must stay above this (exclusive)
+    low_inclusive: bool = False
+    si_scale: float = 1.0  # config unit -> SI (deg^2 -> rad^2)
+
+
+def _plant(col: str, unit: str, positive: bool = True) -> UncertainParameter:
+    return UncertainParameter(col, unit, 0.0 if positive else None)
+
+
+# every plant term the simulated rig models and a draw may change, by its path in a
+# scenario (ScenarioConfig); Table 1 as absolute values, the rest as in the config
+UNCERTAIN_PARAMETERS: dict[str, UncertainParameter] = {
+    "plant.m_heli": _plant("m_heli", "kg"),
+    "plant.l_cm": _plant("l_cm", "m"),
+    "plant.j_eq_p": _plant("j_eq_p", "kg m^2"),
+    "plant.j_eq_y": _plant("j_eq_y", "kg m^2"),
+    "plant.k_pp": _plant("k_pp", "N m/V"),
+    "plant.k_py": _plant("k_py", "N m/V", positive=False),
+    "plant.k_yp": _plant("k_yp", "N m/V", positive=False),
+    "plant.k_yy": _plant("k_yy", "N m/V"),
+    "plant.b_p": UncertainParameter("b_p", "N m s/rad", 0.0, low_inclusive=True),
+    "plant.b_y": UncertainParameter("b_y", "N m s/rad", 0.0, low_inclusive=True),
+    **{f"gain_error.g{ij}": UncertainParameter(f"delta_{ij}", "1", -1.0)
+       for ij in ("11", "12", "21", "22")},
+    "disturbance_mean.pitch": UncertainParameter("df_mean_pitch", "rad/s^2"),
+    "disturbance_mean.yaw": UncertainParameter("df_mean_yaw", "rad/s^2"),
+    "disturbance_variance.pitch": UncertainParameter("df_var_pitch", "(rad/s^2)^2", 0.0, True),
+    "disturbance_variance.yaw": UncertainParameter("df_var_yaw", "(rad/s^2)^2", 0.0, True),
+    "sensor_noise_variance_deg2": UncertainParameter(
+        "noise_var_rad2", "rad^2", 0.0, True, si_scale=deg2_to_rad2(1.0)
+    ),
+    "amplifier_error.pitch": UncertainParameter("amp_error_pitch", "1", -1.0),
+    "amplifier_error.yaw": UncertainParameter("amp_error_yaw", "1", -1.0),
+}  # fmt: skip
+NORMAL_REACH = 6.0  # a normal's mean less this many deviations must stay within bounds
+
+
+class Distribution(_Strict):
+    """One parameter's distribution: `uniform: [low, high]` or `normal: [mean, sd]`."""
+
+    uniform: tuple[float, float] | None = None
+    normal: tuple[float, float] | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> Distribution:
+        if (self.uniform is None) == (self.normal is None):
+            raise ValueError("give one of uniform: [low, high] or normal: [mean, sd]")
+        if self.uniform is not None and self.uniform[1] < self.uniform[0]:
+            raise ValueError(f"uniform {list(self.uniform)}: high is below low")
+        if self.normal is not None and self.normal[1] < 0.0:
+            raise ValueError(f"normal {list(self.normal)}: the standard deviation is negative")
+        return self
+
+    def lowest(self) -> float:
+        """The lowest value a draw can take (a normal: NORMAL_REACH deviations down)."""
+        if self.uniform is not None:
+            return self.uniform[0]
+        assert self.normal is not None
+        return self.normal[0] - NORMAL_REACH * self.normal[1]
+
+
+class MonteCarloConfig(_Strict):
+    """heli-experiment montecarlo (docs/campaigns.md): the plant's uncertainty as data."""
+
+    uncertainty: dict[str, Distribution]
+
+    @model_validator(mode="after")
+    def _known_and_within_bounds(self) -> MonteCarloConfig:
+        for key, dist in self.uncertainty.items():
+            par = UNCERTAIN_PARAMETERS.get(key)
+            if par is None:
+                raise ValueError(
+                    f"uncertainty.{key}: unknown parameter (known: "
+                    f"{', '.join(UNCERTAIN_PARAMETERS)})"
+                )
+            low = dist.lowest()
+            below = par.low is not None and (
+                low < par.low or (low == par.low and not par.low_inclusive)
+            )
+            if below:
+                what = "at or below" if not par.low_inclusive else "below"
+                raise ValueError(
+                    f"uncertainty.{key}: draws could reach {low:g}, {what} {par.low:g}, which "
+                    f"{key.rsplit('.', 1)[-1]} cannot be"
+                )
+        return self
 
 
 class MfdcChecksConfig(_Strict):
@@ -483,6 +609,7 @@ class Config(_Strict):
     controllers: ControllersConfig
     references: ReferencesConfig
     experiment: ExperimentConfig
+    montecarlo: MonteCarloConfig
     mfdc: MfdcConfig
     device: DeviceConfig
     service: ServiceConfig
@@ -529,6 +656,10 @@ class Config(_Strict):
                 )
         return self
 
+    def with_scenario(self, name: str, scenario: ScenarioConfig) -> Config:
+        """This config with one more (validated) scenario: a Monte Carlo draw's."""
+        return self.model_copy(update={"scenarios": {**self.scenarios, name: scenario}})
+
     def scenario(self, name: str) -> ScenarioConfig:
         """The named scenario, or a ConfigError listing the known ones."""
         try:
@@ -546,12 +677,22 @@ class Config(_Strict):
         return validate_config(merge(self.model_dump(), overrides), self.source_dir)
 
 
-def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """`over` merged into a copy of `base`, key by key at every depth."""
+WHOLE_ENTRIES = ("montecarlo", "uncertainty")  # a mapping whose entries replace, not merge
+
+
+def merge(
+    base: dict[str, Any], over: dict[str, Any], _path: tuple[str, ...] = ()
+) -> dict[str, Any]:
+    """`over` merged into a copy of `base`, key by key at every depth; but an entry of
+    montecarlo.uncertainty replaces the one below it whole (a `normal` over a `uniform`),
+    and a null there removes it."""
     out = copy.deepcopy(base)
+    whole = _path == WHOLE_ENTRIES
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
+        if whole and value is None:
+            out.pop(key, None)
+        elif not whole and isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value, (*_path, key))
         else:
             out[key] = value
     return out
@@ -579,7 +720,8 @@ def _describe(err: ValidationError) -> str:
     loc = ".".join(str(p) for p in first["loc"] if not str(p).startswith("function-after"))
     more = len(err.errors()) - 1
     suffix = f" (and {more} more)" if more else ""
-    return f"{loc or 'config'}: {first['msg']}{suffix}"
+    msg = first["msg"].removeprefix("Value error, ")  # a validator's own message
+    return f"{loc or 'config'}: {msg}{suffix}"
 
 
 PATH_KEYS = (("controllers", "ipd_mfdc", "weights"), ("telemetry", "config_file"))

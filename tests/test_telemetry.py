@@ -83,7 +83,7 @@ def test_a_plain_subscriber_sees_json_with_schemas_and_every_state():
             "(listen ['bogus'], connect []): Endpoints must be of the form",
         ),
         (["--zenoh-listen", "tcp/999.1.1.1:80"], "failed to lookup address information"),
-        (["--zenoh-connect", "tcp/127.0.0.1:99999"], "telemetry.connect: Value error, endpoint"),
+        (["--zenoh-connect", "tcp/127.0.0.1:99999"], "telemetry.connect: endpoint"),
         (["--zenoh-listen", "tcp/127.0.0.1"], "needs HOST:PORT"),
     ],
 )

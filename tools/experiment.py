@@ -3,6 +3,7 @@
 heli-experiment run --controller ipd --reference circle --scenario uncertain --out DIR
 heli-experiment paper --out DIR
 heli-experiment preflight --controller ./my_ctrl.py:MyPD
+heli-experiment montecarlo --controller all --reference circle --draws 100 --out DIR
 """
 
 from __future__ import annotations
@@ -349,6 +350,32 @@ def parser() -> argparse.ArgumentParser:
         "(80 s each) and report any check that trips",
     )  # fmt: skip
     f.add_argument("--out", type=Path, help="write the table here (markdown)")
+    mc = sub.add_parser(
+        "montecarlo", help="every controller on the same random plants: J_IAE's distribution",
+        description="A Monte Carlo campaign over the plant's uncertainty (montecarlo.uncertainty "
+        "of the config, docs/campaigns.md): every controller flies the same draws offline, "
+        "through the clamps and the health checks; rows to DIR/draws.csv as they are flown, "
+        "then DIR/summary.md and figures.",
+        parents=[common],
+    )  # fmt: skip
+    mc.add_argument(
+        "--controller", default="all", help=f"all (the paper's five), a list; {SPEC_HELP}"
+    )
+    mc.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
+    mc.add_argument("--draws", type=int, default=100, help="plants to draw (default 100)")
+    mc.add_argument("--seed", type=int, default=1, help="the campaign's seed (default 1)")
+    mc.add_argument(
+        "--point", help="fly one named scenario (nominal, uncertain: Section V-C) instead of draws"
+    )
+    mc.add_argument("--out", type=Path, required=True, help="folder for draws.csv and summary.md")
+    mc.add_argument(
+        "--healthy", action="store_true",
+        help="report the health checks' false alarms (every flight is supervised and none "
+        "has a fault) and exit 1 if there is one",
+    )  # fmt: skip
+    mc.add_argument(
+        "--resume", action="store_true", help="continue the campaign in --out: fly what is missing"
+    )
     pf = sub.add_parser(
         "preflight", help="check a controller offline before it goes near hardware",
         description="Fly a controller offline on every reference in both scenarios through "
@@ -360,6 +387,67 @@ def parser() -> argparse.ArgumentParser:
         "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
     )
     return p
+
+
+def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
+    from heli_hil.tools import campaign_report as cr
+    from heli_hil.tools import montecarlo as mc
+
+    if args.reference not in REFERENCE_NAMES:
+        raise ConfigError(f"unknown reference '{args.reference}' (choose from "
+                          f"{', '.join(REFERENCE_NAMES)})")  # fmt: skip
+    if args.point is not None:
+        cfg.scenario(args.point)  # an unknown name ends here
+    c = mc.campaign(_names(args.controller, CONTROLLER_NAMES, "controller"), args.reference,
+                    args.seed, args.draws, args.point)  # fmt: skip
+    done = mc.prepare(args.out, cfg, c, args.resume)
+    have = {(r["draw"], r["controller"]) for r in done}
+    todo = [j for j in c.jobs() if j not in have]
+    rows = list(done)
+    writer = mc.RowWriter(args.out / mc.ROWS)
+    t0 = time.perf_counter()
+    try:
+        with Progress(console=console, transient=True) as bar:
+            task = bar.add_task(f"{len(todo)} flights ({len(done)} done before)", total=len(todo))
+
+            def on_row(row: dict) -> None:
+                writer.add(row)
+                rows.append(row)
+                bar.advance(task)
+
+            mc.fly(cfg, c, todo, args.jobs, on_row)
+    except KeyboardInterrupt:
+        console.print(f"interrupted: {len(rows)} of {len(c.jobs())} rows kept in "
+                      f"{args.out / mc.ROWS}; --resume flies the rest")  # fmt: skip
+        return 130
+    finally:
+        writer.close()
+    elapsed = time.perf_counter() - t0
+    wanted = set(c.jobs())
+    rows = [r for r in rows if (r["draw"], r["controller"]) in wanted]
+    st = cr.stats(rows, args.seed)
+    what = f"point {args.point}" if args.point else f"{args.draws} draws, seed {args.seed}"
+    summary = cr.write_summary(
+        args.out, rows, st, f"Monte Carlo campaign: {args.reference}, {what}"
+    )
+    t = Table(title=f"J_IAE [deg] over {what} ({args.reference})")
+    for col in ("controller", "median", "p5", "p95", "CVaR95", "wins vs iPD", "ends"):
+        t.add_column(col, justify="left" if col in ("controller", "ends") else "right")
+    for s in st:
+        win = "-" if s.win is None else f"{s.win[0]:.0%} [{s.win[1]:.0%}, {s.win[2]:.0%}]"
+        ends = ", ".join(f"{k} {v}" for k, v in sorted(s.ends.items()))
+        t.add_row(figures.label(s.name), cr.deg(s.median), cr.deg(s.p5), cr.deg(s.p95),
+                  cr.deg(s.cvar95), win, ends)  # fmt: skip
+    console.print(t)
+    x, n, upper, trips = cr.false_alarms(rows)
+    console.print(f"health checks on healthy plants: {x} false alarm(s) in {n} flights, rate at "
+                  f"most {upper:.2%} (95 % upper bound)", highlight=False)  # fmt: skip
+    for line in trips:
+        console.print(f"  {line}", highlight=False)
+    rate = len(todo) / elapsed if elapsed > 0 else float("nan")
+    console.print(f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {args.jobs} jobs); "
+                  f"{summary}")  # fmt: skip
+    return 1 if args.healthy and x else 0
 
 
 def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:
@@ -457,6 +545,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "paper": cmd_paper,
             "faults": cmd_faults,
             "preflight": cmd_preflight,
+            "montecarlo": cmd_montecarlo,
         }
         cmd = cmds[args.command]
         return cmd(args, cfg)

@@ -1,0 +1,120 @@
+"""`heli-experiment montecarlo` (docs/campaigns.md): the uncertainty model as data, draws
+reproducible from (seed, index), a paired campaign whose rows do not depend on the jobs,
+Section V-C as a named point equal to `heli-experiment run --scenario uncertain`, an
+interrupted campaign that keeps its rows and resumes, and the summary."""
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from heli_hil.config import load_config
+from heli_hil.tools import experiment
+from heli_hil.tools.montecarlo import Flyer, campaign, read_rows
+from heli_hil.tools.simulate import simulate
+from heli_hil.tools.uncertainty import draw
+
+SHORT = ["--duration", "4"]  # scored seconds after the 10 s settle: enough to compare rows
+
+
+def rows_of(folder) -> list[dict]:
+    return sorted(read_rows(folder / "draws.csv"), key=lambda r: (str(r["draw"]), r["controller"]))
+
+
+@pytest.mark.parametrize(
+    "over, says",
+    [
+        ({"disturbance_variance.pitch": {"normal": [0.2, -0.1]}}, "standard deviation is negative"),
+        ({"plant.mass": {"uniform": [1.0, 2.0]}}, "uncertainty.plant.mass: unknown parameter"),
+        ({"plant.m_heli": {"uniform": [-0.2, 1.5]}}, "plant.m_heli: draws could reach -0.2"),
+        ({"plant.j_eq_p": {"normal": [0.04, 0.01]}}, "plant.j_eq_p: draws could reach"),
+        ({"gain_error.g11": {"uniform": [0.2, -0.2]}}, "high is below low"),
+    ],
+)
+def test_a_bad_uncertainty_spec_is_one_line_naming_the_key(tmp_path, capsys, over, says):
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump({"montecarlo": {"uncertainty": over}}))
+    rc = experiment.main(["montecarlo", "--config", str(path), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and says in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o" / "draws.csv").exists()  # nothing flown
+
+
+def test_a_spec_entry_replaces_the_default_whole_and_null_removes_it():
+    cfg = load_config(overrides={"montecarlo": {"uncertainty": {
+        "plant.m_heli": {"normal": [1.39, 0.02]}, "plant.l_cm": None}}})  # fmt: skip
+    spec = cfg.montecarlo.uncertainty
+    assert spec["plant.m_heli"].uniform is None and spec["plant.m_heli"].normal == (1.39, 0.02)
+    assert "plant.l_cm" not in spec
+
+
+def test_a_draw_is_reproducible_from_seed_and_index_alone():
+    cfg = load_config()
+    a = draw(cfg, 7, 3)
+    assert draw(cfg, 7, 3) == a  # again, after any other draws
+    assert draw(cfg, 7, 4) != a and draw(cfg, 8, 3) != a
+    cols = a.columns(cfg.rig.params)
+    lo, hi = cfg.montecarlo.uncertainty["plant.m_heli"].uniform
+    assert lo <= cols["m_heli"] <= hi and cols["m_heli"] != cfg.rig.params.m_heli
+    # a parameter taken out of the spec stays nominal, and the others keep their values
+    fewer = load_config(overrides={"montecarlo": {"uncertainty": {"plant.b_y": None}}})
+    assert draw(fewer, 7, 3).columns(fewer.rig.params)["b_y"] == cfg.rig.params.b_y
+
+
+def test_section_v_c_as_a_point_is_heli_experiment_run_uncertain():
+    """Issue bar: the draw at Section V-C's point equals the run of that scenario, 1e-6."""
+    cfg = load_config(overrides={"run": {"duration_s": 6.0}})
+    c = campaign(["lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc"], "circle", 1, 1, "uncertain")
+    flyer = Flyer(cfg, c)
+    for name in c.specs:
+        row = flyer(("uncertain", name))
+        run = simulate(cfg, name, experiment.reference_of(cfg, "circle"), "uncertain",
+                       settle_s=cfg.experiment.settle_s)  # fmt: skip
+        assert row["end"] == "tracked" and row["j_iae_rad"] == pytest.approx(run.j_iae(), rel=1e-6)
+
+
+def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path):
+    common = ["montecarlo", "--controller", "ipd,lqr", "--draws", "3", "--seed", "5", *SHORT]
+    assert experiment.main([*common, "--jobs", "1", "--out", str(tmp_path / "a")]) == 0
+    assert experiment.main([*common, "--jobs", "2", "--out", str(tmp_path / "b")]) == 0
+    a, b = rows_of(tmp_path / "a"), rows_of(tmp_path / "b")
+    assert len(a) == 6 and a == b
+    assert {r["controller"] for r in a} == {"ipd", "lqr"}
+    assert sorted({r["draw"] for r in a}) == [0, 1, 2]  # paired: both flew every draw
+    summary = (tmp_path / "a" / "summary.md").read_text()
+    assert "| iPD |" in summary and "Sensitivity" in summary and "false alarm" in summary
+    assert (tmp_path / "a" / "ecdf.png").stat().st_size > 0
+    assert (tmp_path / "a" / "sensitivity.png").stat().st_size > 0
+
+
+def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
+    out = tmp_path / "mc"
+    args = [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",
+            "ipd", "--draws", "8", "--seed", "3", "--jobs", "1", "--out", str(out),
+            *SHORT]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows = out / "draws.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not rows.exists() or len(read_rows(rows)) < 2):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    text, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (text, err)
+    kept = read_rows(rows)
+    assert 2 <= len(kept) < 8 and "--resume flies the rest" in text
+    # a last line cut short (kill -9 mid-write) is dropped, not misread
+    with rows.open("a") as fh:
+        fh.write("7,ipd,12")
+    assert read_rows(rows) == kept
+    rows.write_text(rows.read_text()[: -len("7,ipd,12")])
+    # the same folder again without --resume, or resumed with another seed, is refused
+    argv = args[3:]
+    assert experiment.main(argv) == 2
+    assert experiment.main([*argv, "--resume", "--seed", "4"]) == 2
+    assert experiment.main([*argv, "--resume"]) == 0
+    whole = [*argv[: argv.index("--out")], "--out", str(tmp_path / "whole"), *SHORT]
+    assert experiment.main(whole) == 0
+    assert rows_of(out) == rows_of(tmp_path / "whole")
