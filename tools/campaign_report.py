@@ -82,7 +82,8 @@ def stats(rows: list[dict[str, Any]], seed: int) -> list[ControllerStats]:
             if finite.sum() > 2:
                 r = spearmanr(x[finite], j[finite]).statistic
                 rho[p] = float(r) if np.isfinite(r) else 0.0
-        p5, med, p95 = np.percentile(j, (5, 50, 95)) if common else (math.nan,) * 3
+        qs = (0.05, 0.5, 0.95)  # empirical (inverted CDF): an inf is never interpolated
+        p5, med, p95 = np.quantile(j, qs, method="inverted_cdf") if common else (math.nan,) * 3
         out.append(ControllerStats(name, len(common), ends, float(med), float(p5), float(p95),
                                    _cvar(j), win, rho))  # fmt: skip
     return out
@@ -118,7 +119,8 @@ def write_summary(out: Path, rows: list[dict[str, Any]], st: list[ControllerStat
     lines = [f"# {title}", "",
              f"{st[0].n if st else 0} draws, every controller on the same draws. J_IAE "
              "(eq. 63, true angles) in degrees; a flight a health check ended counts as "
-             "inf (worse than any that tracked). CVaR95: the mean of the worst 5 %.", "",
+             "inf (worse than any that tracked). CVaR95: the mean of the worst 5 %. "
+             "Quantiles are empirical (the inverted CDF: an inf is never interpolated).", "",
              "| controller | median | p5 | p95 | CVaR95 | ends | wins against iPD (95 % CI) |",
              "|---|---|---|---|---|---|---|"]  # fmt: skip
     for s in st:
