@@ -15,8 +15,10 @@ rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
   chance p, a run of n repeats has chance p^n, a fault below `frozen_chance`. That
   holds for a channel whose changes are noise, not motion: only where at least
   NOISE_REVERSALS of its latest changes reversed the one before (noise reverses two
-  in three; a quantised moving arm hardly ever), otherwise it is left to the volts.
-- `coast`: a noiseless channel that was moving steadily (its latest COAST_CHANGES
+  in three; a quantised moving arm hardly ever), and where p is at most
+  NOISE_MAX_REPEAT (noise of a count or more), otherwise it is left to the volts.
+- `coast`: a noiseless channel (no flicker, a change undone at the next sample, in its
+  latest NOISE_SAMPLES) that was moving steadily (its latest COAST_CHANGES
   changes one way, at most COAST_REVERSALS turns in its latest COAST_WINDOW) and then
   reads constant for longer than the arm could take to stop short of its next count:
   under the braking eq. (2)'s nominal model gives for the volts applied since, plus
@@ -75,6 +77,11 @@ class HealthFault(SafetyFault):
 
 NOISE_SAMPLES = 400  # the latest samples (2 s at 5 ms) a channel's repeat chance is taken over
 NOISE_REVERSALS = 0.4  # share of its latest changes that reversed: a channel's changes are noise
+# the noise test's largest repeat chance: noise of about a count or more. Below that, a
+# reading flickers near a count's edge and holds far from it, so its repeats depend on
+# where the arm sits in a count, which p^n does not model (Monte Carlo false alarms at
+# p = 0.55-0.84, docs/campaigns.md); such a channel is left to the volts
+NOISE_MAX_REPEAT = 0.4
 COAST_CHANGES = 4  # changes one way that make a channel's speed (one count each, noiseless)
 COAST_WINDOW = 20  # ... among its latest this many changes, of which at most COAST_REVERSALS
 COAST_REVERSALS = 2  # reversed the one before (noise: two in three; a moving arm: at turns)
@@ -113,6 +120,8 @@ class _Axis:
         default_factory=lambda: deque(maxlen=COAST_CHANGES + 1)
     )
     turns: _Window = field(default_factory=lambda: _Window(COAST_WINDOW))  # per change
+    # per sample: a change that undid the one of the sample before (A, B, A): noise
+    flickers: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))
     one_way: int = 0  # changes in a row the same way as the latest
     speed: float | None = None  # rad/s, from its latest changes: `_speed`
     brake: float = 0.0  # the most braking the model gave since the latest change, rad/s^2
@@ -129,8 +138,14 @@ def _speed(ax: _Axis) -> float | None:
     turns = ax.turns
     if len(turns) < COAST_WINDOW or turns.yes > COAST_REVERSALS or ax.one_way < COAST_CHANGES:
         return None
-    (t0, y0), (t1, y1) = ax.changes[0], ax.changes[-1]
-    return (y1 - y0) / (t1 - t0)
+    if ax.flickers.yes:  # it flickered within its last NOISE_SAMPLES: noise, if under a
+        return None  # count (docs/campaigns.md); its readings lag the arm by up to one
+    (t0, y0), (tm, ym), (t1, y1) = ax.changes[0], ax.changes[-3], ax.changes[-1]
+    # over its latest changes, or its last two where slower: an arm braking toward a
+    # turn is slower than its older changes show (Monte Carlo false alarms at the
+    # turns of iPD-MFSMC's yaw, docs/campaigns.md)
+    v, recent = (y1 - y0) / (t1 - t0), (y1 - ym) / (t1 - tm)
+    return v if abs(v) <= abs(recent) else recent
 
 
 def _log_repeat_chance(ax: _Axis) -> float:
@@ -140,7 +155,8 @@ def _log_repeat_chance(ax: _Axis) -> float:
     repeats, rev = ax.repeats, ax.reversals
     if len(repeats) < NOISE_SAMPLES or len(rev) < 50 or rev.yes < NOISE_REVERSALS * len(rev):
         return 0.0
-    return math.log((repeats.yes + 1) / (len(repeats) + 2))
+    p = (repeats.yes + 1) / (len(repeats) + 2)
+    return math.log(p) if p <= NOISE_MAX_REPEAT else 0.0
 
 
 class _Residual:
@@ -356,21 +372,25 @@ class HealthMonitor:
                     {f"{name}_step_deg": deg, "dt_s": dt},
                 )  # fmt: skip
         changed = ax.last_y is None or y != ax.last_y
+        flicker = False
         if changed:
             if ax.last_y is not None:
                 rising = y > ax.last_y
                 turn = rising != ax.rising
+                flicker = turn and bool(ax.changes) and ax.changes[-1][0] == ax.last_t
                 ax.reversals.push(turn)
                 ax.turns.push(turn)
                 ax.one_way = 1 if turn else ax.one_way + 1
                 ax.rising = rising
             ax.same_since = t
+            ax.flickers.push(flicker)
             ax.changes.append((t, y))
             ax.speed = _speed(ax) if self._coast is not None else None
             ax.volts = (math.inf, -math.inf)
             ax.log_p, ax.run = _log_repeat_chance(ax), 0
         else:
             ax.run += 1
+            ax.flickers.push(False)
         ax.last_y, ax.last_t = y, t
         if abs(self._pitch - self._rest) < self._rest_margin:
             ax.run = 0  # on the rest stop a constant reading is right: no run counts

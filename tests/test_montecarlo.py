@@ -118,3 +118,16 @@ def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     whole = [*argv[: argv.index("--out")], "--out", str(tmp_path / "whole"), *SHORT]
     assert experiment.main(whole) == 0
     assert rows_of(out) == rows_of(tmp_path / "whole")
+
+
+@pytest.mark.parametrize(
+    "index, controller",
+    [(24, "lqr"), (92, "lqr"), (70, "oflc"), (81, "ipd_mfsmc"), (24, "oflc"), (88, "oflc")],
+)
+def test_healthy_draws_that_raised_false_alarms_now_fly(index, controller):
+    """The first 100-draw campaign (seed 11) found `frozen` and `coast` tripping on healthy
+    plants whose sensor noise is under a count (docs/campaigns.md); these are the draws
+    whose false alarm came in the first seconds. The checks were fixed, not the draws."""
+    cfg = load_config(overrides={"run": {"duration_s": 3.0}})
+    row = Flyer(cfg, campaign([controller], "circle", 11, 100, None))((index, controller))
+    assert row["end"] in ("tracked", "stop"), row["end"]
