@@ -193,8 +193,13 @@ def test_preflight_passes_a_shipped_controller(capsys):
      ("SlowButWithinBudget", "step p99 within 10%"), ("RidesTheClamp", "clamps not ridden")],
 )  # fmt: skip
 def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
-    """(BlocksForever: the same interrupt as the service's, tested there.)"""
-    _, checks = preflight(load_config(overrides={"run": {"duration_s": 2.0}}), f"{BAD}:{cls}")
+    """(BlocksForever: the same interrupt as the service's, tested there.) The 0.7 ms
+    step is judged with a 4 ms budget: on a loaded machine five 0.7 ms sleeps in a row
+    can outlast the default 1 ms, and then the contract, not the p99, would fail it."""
+    over = {"run": {"duration_s": 2.0}}
+    if cls == "SlowButWithinBudget":
+        over["service"] = {"controller_budget_s": 0.004}
+    _, checks = preflight(load_config(overrides=over), f"{BAD}:{cls}")
     failed = [c.name for c in checks if c.passed is False]
     assert failed and failed[0].startswith(check), checks  # the first to fail is its own
 

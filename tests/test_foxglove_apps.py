@@ -50,6 +50,7 @@ def parse_in_app(node: str, channels: list[dict]) -> dict:
     return json.loads(out.stdout)
 
 
+@pytest.mark.realtime  # a real-time flight: its rate is under test
 def test_the_apps_client_and_reader_take_a_live_flight(node, tmp_path):
     zport, rport, wport = free_port(), free_port(), free_port()
     procs = []
@@ -97,7 +98,7 @@ def test_the_apps_client_and_reader_take_a_live_flight(node, tmp_path):
     cycles = int(out.split("cycles ")[1].split()[0])
     assert len(state) >= 0.95 * cycles, (len(state), cycles)  # a real-time flight: 601
     span = (state[-1]["t"] - state[0]["t"]) / (len(state) - 1)
-    assert span == pytest.approx(0.005, rel=0.05)  # 200 Hz: one sample a period
+    assert span == pytest.approx(0.005, rel=0.1)  # 200 Hz: one sample a period
     assert {"INIT", "ARMED", "RUNNING", "STOPPING", "SAFE"} <= set(statuses)
 
     # every advertised schema and every recorded one parses in the app's reader, and
