@@ -3,10 +3,15 @@ reproducible from (seed, index), a paired campaign whose rows do not depend on t
 Section V-C as a named point equal to `heli-experiment run --scenario uncertain`, an
 interrupted campaign that keeps its rows and resumes, and the summary."""
 
+import os
+import secrets
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -16,6 +21,7 @@ from heli_hil.tools import experiment
 from heli_hil.tools.montecarlo import Flyer, campaign, read_rows
 from heli_hil.tools.simulate import simulate
 from heli_hil.tools.uncertainty import draw
+from tests.harness import free_port
 
 SHORT = ["--duration", "4"]  # scored seconds after the 10 s settle: enough to compare rows
 
@@ -131,3 +137,44 @@ def test_healthy_draws_that_raised_false_alarms_now_fly(index, controller):
     cfg = load_config(overrides={"run": {"duration_s": 3.0}})
     row = Flyer(cfg, campaign([controller], "circle", 11, 100, None))((index, controller))
     assert row["end"] in ("tracked", "stop"), row["end"]
+
+
+@pytest.mark.realtime  # a Ray cluster's processes beside it would slow the parallel phase
+def test_the_ray_engine_gives_the_rows_of_the_local_one(netns, tmp_path):
+    """Issue bar: --engine ray on a local cluster of two nodes (started and stopped here,
+    on 127.0.0.1 in the test run's network namespace, with its own auth token) gives the
+    rows --engine local gives, byte for byte."""
+    ray = Path(sys.executable).with_name("ray")
+    token = tmp_path / "ray_token"
+    token.write_text(secrets.token_hex(32))
+    env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"}
+    port, temp = free_port(), Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short paths
+    ip = ["--node-ip-address", "127.0.0.1", "--num-cpus", "1"]
+    common = ["montecarlo", "--controller", "ipd,lqr", "--draws", "3", "--seed", "5", *SHORT]
+    try:
+        for cmd in (["--head", "--port", str(port), "--include-dashboard", "false",
+                     "--disable-usage-stats", "--temp-dir", str(temp)],
+                    ["--address", f"127.0.0.1:{port}"]):  # fmt: skip
+            started = subprocess.run([str(ray), "start", *cmd, *ip], env=env, text=True,
+                                     capture_output=True, timeout=180)  # fmt: skip
+            assert started.returncode == 0, started.stdout + started.stderr
+        flown = subprocess.run(
+            [sys.executable, "-m", "heli_hil.tools.experiment", *common, "--engine", "ray",
+             "--ray-address", f"127.0.0.1:{port}", "--out", str(tmp_path / "ray")],
+            env=env, text=True, capture_output=True, timeout=300,
+        )  # fmt: skip
+        assert flown.returncode == 0, flown.stdout + flown.stderr
+    finally:
+        subprocess.run([str(ray), "stop", "--force"], env=env, capture_output=True, timeout=180)
+        shutil.rmtree(temp, ignore_errors=True)
+    assert experiment.main([*common, "--jobs", "1", "--out", str(tmp_path / "local")]) == 0
+    local, remote = (tmp_path / "local" / "draws.csv"), (tmp_path / "ray" / "draws.csv")
+    assert local.read_bytes() == remote.read_bytes()
+
+
+def test_the_ray_engine_refuses_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "mc"
+    assert experiment.main(["montecarlo", "--engine", "ray", "--out", str(out)]) == 2
+    assert "--engine ray needs --ray-address" in capsys.readouterr().err
+    assert experiment.main(["montecarlo", "--ray-address", "x:1", "--out", str(out)]) == 2
+    assert not (out / "campaign.json").exists()

@@ -376,6 +376,11 @@ def parser() -> argparse.ArgumentParser:
     mc.add_argument(
         "--resume", action="store_true", help="continue the campaign in --out: fly what is missing"
     )
+    mc.add_argument(
+        "--engine", choices=("local", "ray"), default="local",
+        help="local: a process pool of --jobs (default); ray: the tasks of a Ray cluster",
+    )  # fmt: skip
+    mc.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
     pf = sub.add_parser(
         "preflight", help="check a controller offline before it goes near hardware",
         description="Fly a controller offline on every reference in both scenarios through "
@@ -400,6 +405,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         cfg.scenario(args.point)  # an unknown name ends here
     c = mc.campaign(_names(args.controller, CONTROLLER_NAMES, "controller"), args.reference,
                     args.seed, args.draws, args.point)  # fmt: skip
+    mc.check_engine(args.engine, args.ray_address)
     done = mc.prepare(args.out, cfg, c, args.resume)
     have = {(r["draw"], r["controller"]) for r in done}
     todo = [j for j in c.jobs() if j not in have]
@@ -415,7 +421,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
                 rows.append(row)
                 bar.advance(task)
 
-            mc.fly(cfg, c, todo, args.jobs, on_row)
+            mc.fly(cfg, c, todo, args.jobs, on_row, args.engine, args.ray_address)
     except KeyboardInterrupt:
         console.print(f"interrupted: {len(rows)} of {len(c.jobs())} rows kept in "
                       f"{args.out / mc.ROWS}; --resume flies the rest")  # fmt: skip
@@ -445,7 +451,8 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     for line in trips:
         console.print(f"  {line}", highlight=False)
     rate = len(todo) / elapsed if elapsed > 0 else float("nan")
-    console.print(f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {args.jobs} jobs); "
+    how = f"{args.jobs} jobs" if args.engine == "local" else f"Ray at {args.ray_address}"
+    console.print(f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {how}); "
                   f"{summary}")  # fmt: skip
     return 1 if args.healthy and x else 0
 

@@ -164,19 +164,77 @@ def prepare(out: Path, cfg: Config, c: Campaign, resume: bool) -> list[dict[str,
     return []
 
 
+ENGINES = ("local", "ray")
+
+
+def check_engine(engine: str, address: str | None) -> None:
+    """A ConfigError before anything is flown or written when `engine` cannot run."""
+    if engine != "ray":
+        if address is not None:
+            raise ConfigError("--ray-address is for --engine ray")
+        return
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise ConfigError(
+            "--engine ray needs Ray: pip install 'heli-hil[ray]' (docs/campaigns.md)"
+        ) from None
+    if address is None:
+        raise ConfigError("--engine ray needs --ray-address HOST:PORT (ray start --head prints it)")
+
+
 def fly(cfg: Config, c: Campaign, todo: list[tuple[int | str, str]], jobs: int,
-        on_row: Callable[[dict[str, Any]], None]) -> None:  # fmt: skip
-    """Fly `todo`, `jobs` at a time (a process pool), calling `on_row` in job order."""
+        on_row: Callable[[dict[str, Any]], None], engine: str = "local",
+        ray_address: str | None = None) -> None:  # fmt: skip
+    """Fly `todo` and call `on_row` with each row, in job order: `jobs` at a time on a
+    local process pool, or as tasks of the Ray cluster at `ray_address`. A flight is
+    0.3-0.4 s, so each goes out as a task of its own: well above the tens of
+    milliseconds a task needs to be worth sending."""
     flyer = Flyer(cfg, c)
     rows: Iterator[dict[str, Any]]
-    if jobs <= 1 or len(todo) <= 1:
-        for job in todo:
-            on_row(flyer(job))
+    if engine == "ray":
+        rows = _on_ray(flyer, todo, ray_address)
+    elif jobs <= 1 or len(todo) <= 1:
+        rows = (flyer(job) for job in todo)
+    else:
+        pool = get_context("fork").Pool(min(jobs, len(todo)))
+        try:
+            for row in pool.imap(flyer, todo, chunksize=1):
+                on_row(row)
+        finally:
+            pool.terminate()
         return
-    with get_context("fork").Pool(min(jobs, len(todo))) as pool:
-        rows = pool.imap(flyer, todo, chunksize=1)  # one run is ~0.3 s: no batching needed
-        for row in rows:
-            on_row(row)
+    for row in rows:
+        on_row(row)
+
+
+def _on_ray(flyer: Flyer, todo: list[tuple[int | str, str]],
+            address: str | None) -> Iterator[dict[str, Any]]:  # fmt: skip
+    """The rows of `todo` flown as tasks on a Ray cluster (the optional extra
+    heli_hil[ray]; docs/campaigns.md), in job order."""
+    check_engine("ray", address)
+    import ray
+
+    try:
+        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+    except Exception as exc:  # Ray raises ConnectionError, AuthenticationError, ...
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(
+            f"--ray-address {address}: cannot join the Ray cluster: {first}"
+        ) from None
+    try:
+        task = ray.remote(_fly_one)
+        ref = ray.put(flyer)
+        pending = [task.remote(ref, job) for job in todo]
+        for p in pending:
+            yield ray.get(p)
+    finally:
+        ray.shutdown()
+
+
+def _fly_one(flyer: Flyer, job: tuple[int | str, str]) -> dict[str, Any]:
+    """One flight on a Ray worker."""
+    return flyer(job)
 
 
 class RowWriter:
