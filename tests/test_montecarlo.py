@@ -178,3 +178,25 @@ def test_the_ray_engine_refuses_before_anything_is_written(tmp_path, capsys):
     assert "--engine ray needs --ray-address" in capsys.readouterr().err
     assert experiment.main(["montecarlo", "--ray-address", "x:1", "--out", str(out)]) == 2
     assert not (out / "campaign.json").exists()
+
+
+def test_faults_at_random_times_are_caught_through_the_services_loop(tmp_path):
+    """--faults: every encoder and amplifier fault at an onset drawn from (seed, draw,
+    fault), flown by the service over the sim backend in lockstep; a table per fault."""
+    from heli_hil.tools.fault_draws import IN_PROCESS, ONSET_S, onset
+
+    out = tmp_path / "f"
+    rc = experiment.main(["montecarlo", "--faults", "--controller", "ipd", "--draws", "1",
+                          "--seed", "4", "--out", str(out)])  # fmt: skip
+    assert rc == 0
+    rows = read_rows(out / "faults.csv")
+    assert len(rows) == len(IN_PROCESS) == 22
+    by = {r["fault"]: r for r in rows}
+    assert all(ONSET_S[0] <= r["onset_s"] <= ONSET_S[1] for r in rows)
+    assert by["encoder.pitch off"]["onset_s"] == onset(4, 0, 0)  # from (seed, draw, fault)
+    assert by["encoder.pitch off"]["end"] == "detected jump"
+    assert by["amplifier.pitch dead"]["end"] == "detected actuator"
+    assert by["amplifier.pitch dead"]["detect_s"] < 0.05
+    assert not any(r["end"].startswith("tripped before") for r in rows)
+    table = (out / "faults.md").read_text()
+    assert "| amplifier.yaw stuck | 1 | 1 | actuator 1 |" in table

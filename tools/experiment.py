@@ -377,6 +377,12 @@ def parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue the campaign in --out: fly what is missing"
     )
     mc.add_argument(
+        "--faults", action="store_true",
+        help="inject every encoder and amplifier fault of docs/faults.md at a random time "
+        "into every draw (the service's loop over the sim backend, lockstep): detection "
+        "times per check, into DIR/faults.md",
+    )  # fmt: skip
+    mc.add_argument(
         "--engine", choices=("local", "ray"), default="local",
         help="local: a process pool of --jobs (default); ray: the tasks of a Ray cluster",
     )  # fmt: skip
@@ -396,6 +402,7 @@ def parser() -> argparse.ArgumentParser:
 
 def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     from heli_hil.tools import campaign_report as cr
+    from heli_hil.tools import fault_draws as fd
     from heli_hil.tools import montecarlo as mc
 
     if args.reference not in REFERENCE_NAMES:
@@ -404,13 +411,19 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     if args.point is not None:
         cfg.scenario(args.point)  # an unknown name ends here
     c = mc.campaign(_names(args.controller, CONTROLLER_NAMES, "controller"), args.reference,
-                    args.seed, args.draws, args.point)  # fmt: skip
+                    args.seed, args.draws, args.point, args.faults)  # fmt: skip
     mc.check_engine(args.engine, args.ray_address)
     done = mc.prepare(args.out, cfg, c, args.resume)
-    have = {(r["draw"], r["controller"]) for r in done}
-    todo = [j for j in c.jobs() if j not in have]
-    rows = list(done)
-    writer = mc.RowWriter(args.out / mc.ROWS)
+    if c.faults:
+        flyer, every = fd.FaultFlyer(cfg, c.specs, c.seed), fd.jobs(c.draws, list(c.specs))
+        fault_no = {fd.label(f): k for k, f in enumerate(fd.IN_PROCESS)}
+        have = {(r["draw"], r["controller"], fault_no[r["fault"]]) for r in done}
+    else:
+        flyer, every = mc.Flyer(cfg, c), c.jobs()
+        have = {(r["draw"], r["controller"]) for r in done}
+    todo = [j for j in every if j not in have]
+    rows, path = list(done), mc.rows_path(args.out, c)
+    writer = mc.RowWriter(path)
     t0 = time.perf_counter()
     try:
         with Progress(console=console, transient=True) as bar:
@@ -421,15 +434,26 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
                 rows.append(row)
                 bar.advance(task)
 
-            mc.fly(cfg, c, todo, args.jobs, on_row, args.engine, args.ray_address)
+            mc.fly(flyer, todo, args.jobs, on_row, args.engine, args.ray_address)
     except KeyboardInterrupt:
-        console.print(f"interrupted: {len(rows)} of {len(c.jobs())} rows kept in "
-                      f"{args.out / mc.ROWS}; --resume flies the rest")  # fmt: skip
+        console.print(f"interrupted: {len(rows)} of {len(every)} rows kept in {path}; "
+                      "--resume flies the rest")  # fmt: skip
         return 130
     finally:
         writer.close()
     elapsed = time.perf_counter() - t0
-    wanted = set(c.jobs())
+    rate = len(todo) / elapsed if elapsed > 0 else float("nan")
+    how = f"{args.jobs} jobs" if args.engine == "local" else f"Ray at {args.ray_address}"
+    done_line = f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {how})"
+    if c.faults:
+        lines = fd.table(rows)
+        title = f"# Faults at random times: {args.draws} draws, seed {args.seed}"
+        (args.out / "faults.md").write_text("\n".join([title, "", *lines, ""]))
+        for line in lines:
+            console.print(line, highlight=False, soft_wrap=True)
+        console.print(f"{done_line}; {args.out / 'faults.md'}")
+        return 1 if any(r["end"].startswith("tripped before") for r in rows) else 0
+    wanted = set(every)
     rows = [r for r in rows if (r["draw"], r["controller"]) in wanted]
     st = cr.stats(rows, args.seed)
     what = f"point {args.point}" if args.point else f"{args.draws} draws, seed {args.seed}"
@@ -450,10 +474,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
                   f"most {upper:.2%} (95 % upper bound)", highlight=False)  # fmt: skip
     for line in trips:
         console.print(f"  {line}", highlight=False)
-    rate = len(todo) / elapsed if elapsed > 0 else float("nan")
-    how = f"{args.jobs} jobs" if args.engine == "local" else f"Ray at {args.ray_address}"
-    console.print(f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {how}); "
-                  f"{summary}")  # fmt: skip
+    console.print(f"{done_line}; {summary}")
     return 1 if args.healthy and x else 0
 
 

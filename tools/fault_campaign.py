@@ -96,11 +96,18 @@ def label(spec: dict[str, Any]) -> str:
 
 
 def true_peak_error(
-    cfg: Config, scenario: str, res: RunResult, spec: dict[str, Any], at: float, upto: float
+    cfg: Config,
+    scenario: str,
+    res: RunResult,
+    spec: dict[str, Any],
+    at: float,
+    upto: float,
+    seed: int | None = None,
 ) -> float:
     """The device's physics replayed from the applied volts, with the fault: the peak
-    of max(|theta - theta_d|, |psi - psi_d|) over [at, upto], degrees."""
-    dev = Device(cfg, scenario=scenario, seed=cfg.run.seed)
+    of max(|theta - theta_d|, |psi - psi_d|) over [at, upto], degrees (the plant's
+    noise and disturbance of `seed`, default run.seed)."""
+    dev = Device(cfg, scenario=scenario, seed=cfg.run.seed if seed is None else seed)
     dev.faults.add(parse_fault({**spec, "at_s": at}), 0.0)
     dev.enabled = True
     dev.sample(0.0)  # the sample a lockstep device sends on ENABLE

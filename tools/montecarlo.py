@@ -28,7 +28,7 @@ from heli_hil.tools.simulate import simulate
 from heli_hil.tools.uncertainty import Draw, draw, point
 
 FORMAT = "heli_hil.montecarlo/1"
-ROWS, CAMPAIGN = "draws.csv", "campaign.json"
+ROWS, FAULT_ROWS, CAMPAIGN = "draws.csv", "faults.csv", "campaign.json"
 STOP_MARGIN_RAD = math.radians(0.5)  # the true pitch this close to a stop: it hit one
 RESULTS = ("j_iae_rad", "peak_e_theta_rad", "peak_e_psi_rad", "peak_u_theta_v", "peak_u_psi_v")
 
@@ -43,13 +43,14 @@ class Campaign:
     seed: int
     draws: int
     point: str | None  # fly this named scenario instead of draws
+    faults: bool = False  # inject every fault kind into every draw (tools.fault_draws)
 
     def identity(self, cfg: Config) -> dict[str, Any]:
         """What must match for --resume to continue a campaign (all but `draws`)."""
         e = cfg.experiment
         return {
             "format": FORMAT, "controllers": self.specs, "reference": self.reference,
-            "seed": self.seed, "point": self.point,
+            "seed": self.seed, "point": self.point, "faults": self.faults,
             "uncertainty": cfg.montecarlo.model_dump(mode="json")["uncertainty"],
             "duration_s": cfg.run.duration_s, "period_s": cfg.run.period_s,
             "substeps": cfg.run.substeps, "start": e.start, "settle_s": e.settle_s,
@@ -63,7 +64,7 @@ class Campaign:
 
 
 def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
-             point_name: str | None) -> Campaign:  # fmt: skip
+             point_name: str | None, faults: bool = False) -> Campaign:  # fmt: skip
     """The campaign of these --controller specs; names must not clash."""
     by_name: dict[str, str] = {}
     for spec in specs:
@@ -73,7 +74,11 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
         by_name[name] = spec
     if draws < 1:
         raise ConfigError("--draws must be at least 1")
-    return Campaign(by_name, reference, seed, draws, point_name)
+    if faults and point_name is not None:
+        raise ConfigError("--faults flies draws: drop --point")
+    if faults and reference != "circle":
+        raise ConfigError("--faults flies the circle (as heli-experiment faults does)")
+    return Campaign(by_name, reference, seed, draws, point_name, faults)
 
 
 class Flyer:
@@ -130,7 +135,7 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     for r in csv.DictReader(text.splitlines()):
         out: dict[str, Any] = {}
         for k, v in r.items():
-            if k in ("controller", "end"):
+            if k in ("controller", "end", "fault"):
                 out[k] = v
             elif k == "draw":
                 out[k] = int(v) if v.lstrip("-").isdigit() else v
@@ -140,10 +145,14 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def rows_path(out: Path, c: Campaign) -> Path:
+    return out / (FAULT_ROWS if c.faults else ROWS)
+
+
 def prepare(out: Path, cfg: Config, c: Campaign, resume: bool) -> list[dict[str, Any]]:
     """The rows already flown (with --resume), after checking that DIR holds this
     campaign; a fresh campaign refuses a DIR that holds one."""
-    ident_path, rows_path = out / CAMPAIGN, out / ROWS
+    ident_path, rows = out / CAMPAIGN, rows_path(out, c)
     ident = c.identity(cfg)
     if ident_path.exists():
         if not resume:
@@ -157,7 +166,7 @@ def prepare(out: Path, cfg: Config, c: Campaign, resume: bool) -> list[dict[str,
         diff = [k for k in ident if old.get(k) != ident[k]]
         if diff:
             raise ConfigError(f"--resume: {out} holds another campaign ({', '.join(diff)} differ)")
-        return read_rows(rows_path)
+        return read_rows(rows)
     if resume:
         raise ConfigError(f"--resume: {out} holds no campaign")
     ident_path.write_text(json.dumps(ident, indent=2) + "\n")
@@ -183,14 +192,16 @@ def check_engine(engine: str, address: str | None) -> None:
         raise ConfigError("--engine ray needs --ray-address HOST:PORT (ray start --head prints it)")
 
 
-def fly(cfg: Config, c: Campaign, todo: list[tuple[int | str, str]], jobs: int,
+Job = tuple[Any, ...]
+
+
+def fly(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job], jobs: int,
         on_row: Callable[[dict[str, Any]], None], engine: str = "local",
         ray_address: str | None = None) -> None:  # fmt: skip
-    """Fly `todo` and call `on_row` with each row, in job order: `jobs` at a time on a
-    local process pool, or as tasks of the Ray cluster at `ray_address`. A flight is
-    0.3-0.4 s, so each goes out as a task of its own: well above the tens of
-    milliseconds a task needs to be worth sending."""
-    flyer = Flyer(cfg, c)
+    """Fly `todo` with `flyer` (Flyer, or fault_draws.FaultFlyer) and call `on_row` with
+    each row, in job order: `jobs` at a time on a local process pool, or as tasks of the
+    Ray cluster at `ray_address`. A flight is 0.3-0.7 s, so each goes out as a task of
+    its own: well above the tens of milliseconds a task needs to be worth sending."""
     rows: Iterator[dict[str, Any]]
     if engine == "ray":
         rows = _on_ray(flyer, todo, ray_address)
@@ -208,7 +219,7 @@ def fly(cfg: Config, c: Campaign, todo: list[tuple[int | str, str]], jobs: int,
         on_row(row)
 
 
-def _on_ray(flyer: Flyer, todo: list[tuple[int | str, str]],
+def _on_ray(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job],
             address: str | None) -> Iterator[dict[str, Any]]:  # fmt: skip
     """The rows of `todo` flown as tasks on a Ray cluster (the optional extra
     heli_hil[ray]; docs/campaigns.md), in job order."""
@@ -232,7 +243,7 @@ def _on_ray(flyer: Flyer, todo: list[tuple[int | str, str]],
         ray.shutdown()
 
 
-def _fly_one(flyer: Flyer, job: tuple[int | str, str]) -> dict[str, Any]:
+def _fly_one(flyer: Callable[[Job], dict[str, Any]], job: Job) -> dict[str, Any]:
     """One flight on a Ray worker."""
     return flyer(job)
 
@@ -250,7 +261,7 @@ class RowWriter:
             self._w = csv.DictWriter(self._fh, fieldnames=list(row), lineterminator="\n")
             if self._new:
                 self._w.writeheader()
-        self._w.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+        self._w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
         self._fh.flush()
 
     def close(self) -> None:
