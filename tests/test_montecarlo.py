@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import pytest
@@ -21,7 +20,7 @@ from heli_hil.tools import experiment
 from heli_hil.tools.montecarlo import Flyer, campaign, read_rows
 from heli_hil.tools.simulate import simulate
 from heli_hil.tools.uncertainty import draw
-from tests.harness import free_port
+from tests.harness import free_port, wait_until
 
 SHORT = ["--duration", "4"]  # scored seconds after the 10 s settle: enough to compare rows
 
@@ -99,18 +98,16 @@ def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path)
 def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     out = tmp_path / "mc"
     args = [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",
-            "ipd", "--draws", "8", "--seed", "3", "--jobs", "1", "--out", str(out),
+            "ipd", "--draws", "30", "--seed", "3", "--jobs", "1", "--out", str(out),
             *SHORT]  # fmt: skip
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rows = out / "draws.csv"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not rows.exists() or len(read_rows(rows)) < 2):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    wait_until(lambda: rows.exists() and len(read_rows(rows)) >= 2, "no rows", 120)
+    proc.send_signal(signal.SIGINT)  # Ctrl-C, with 28 flights (3 s or more) to go
     text, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (text, err)
     kept = read_rows(rows)
-    assert 2 <= len(kept) < 8 and "--resume flies the rest" in text
+    assert 2 <= len(kept) < 30 and "--resume flies the rest" in text
     # a last line cut short (kill -9 mid-write) is dropped, not misread
     with rows.open("a") as fh:
         fh.write("7,ipd,12")
