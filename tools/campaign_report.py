@@ -161,13 +161,7 @@ def _figures(out: Path, rows: list[dict[str, Any]], st: list[ControllerStats],
     for s in st:
         j = np.sort([rad2deg(r["j_iae_rad"]) for r in rows if r["controller"] == s.name])
         ax.step(j, np.arange(1, len(j) + 1) / len(j), where="post", label=label(s.name))
-    ax.set_xlabel("J_IAE [deg]")
-    ax.set_ylabel("share of draws at or below")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "ecdf.png", dpi=110)
-    plt.close(fig)
+    _finish(fig, ax, "J_IAE [deg]", "share of draws at or below", out / "ecdf.png")
     if top is None:
         return
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -175,10 +169,14 @@ def _figures(out: Path, rows: list[dict[str, Any]], st: list[ControllerStats],
         mine = [r for r in rows if r["controller"] == s.name and math.isfinite(r["j_iae_rad"])]
         ax.scatter([r[top] for r in mine], [rad2deg(r["j_iae_rad"]) for r in mine], s=8,
                    label=label(s.name))  # fmt: skip
-    ax.set_xlabel(top)
-    ax.set_ylabel("J_IAE [deg]")
+    _finish(fig, ax, top, "J_IAE [deg]", out / "sensitivity.png")
+
+
+def _finish(fig: plt.Figure, ax: plt.Axes, xlabel: str, ylabel: str, path: Path) -> None:
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "sensitivity.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
