@@ -104,6 +104,7 @@ def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     rows = out / "draws.csv"
     wait_until(lambda: rows.exists() and len(read_rows(rows)) >= 2, "no rows", 120)
     proc.send_signal(signal.SIGINT)  # Ctrl-C, with 28 flights (3 s or more) to go
+    # (under pytest-xdist the child inherits SIGINT ignored: the command installs its own)
     text, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (text, err)
     kept = read_rows(rows)

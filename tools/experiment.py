@@ -9,6 +9,7 @@ heli-experiment montecarlo --controller all --reference circle --draws 100 --out
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -424,6 +425,8 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     todo = [j for j in every if j not in have]
     rows, path = list(done), mc.rows_path(args.out, c)
     writer = mc.RowWriter(path)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # even where a parent ignored them: the rows
+        signal.signal(sig, signal.default_int_handler)  # flown so far are kept, and said so
     t0 = time.perf_counter()
     try:
         with Progress(console=console, transient=True) as bar:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -208,7 +209,7 @@ def fly(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job], jobs: int,
     elif jobs <= 1 or len(todo) <= 1:
         rows = (flyer(job) for job in todo)
     else:
-        pool = get_context("fork").Pool(min(jobs, len(todo)))
+        pool = get_context("fork").Pool(min(jobs, len(todo)), initializer=_worker_signals)
         try:
             for row in pool.imap(flyer, todo, chunksize=1):
                 on_row(row)
@@ -217,6 +218,13 @@ def fly(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job], jobs: int,
         return
     for row in rows:
         on_row(row)
+
+
+def _worker_signals() -> None:
+    """A pool worker leaves Ctrl-C to the driver (which keeps the rows and ends the pool)
+    and dies quietly when the pool is terminated."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _on_ray(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job],
