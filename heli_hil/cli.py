@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -294,10 +295,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(PROG, RuntimeError(result.fault))
         name = controller.name if args.probe is None else "mfdc_probe"
         collected = args.log if args.probe is not None else None
-        for line in summary_lines(cfg, result, name, reference.name, collected):
-            print(line, flush=True)
-        if log is not None and result.timing.cycles:
-            log.write(result.log)
+        if log is not None and result.timing.cycles:  # the data first: a reader that
+            log.write(result.log)  # went away (`| head`) must not lose it
+        try:
+            for line in summary_lines(cfg, result, name, reference.name, collected):
+                print(line, flush=True)
+        except BrokenPipeError:  # nobody reads the summary any more: the exit code says it
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return result.exit_code
 
 

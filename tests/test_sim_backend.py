@@ -98,3 +98,17 @@ def test_the_timing_says_where_each_cycle_went():
     assert all(p50 <= p99 <= top for p50, p99, top in t.stages_us.values())
     timing = t.as_dict()
     assert timing["controller_p50_us"] == t.stages_us["controller"][0]
+
+
+def test_a_reader_gone_before_the_summary_loses_no_log_and_shows_no_traceback(tmp_path):
+    """`heli-hil ... | head`: the summary comes after the disarm; a closed stdout then
+    is no error, and the --log file is written before it."""
+    from tests.harness import heli_hil
+
+    log = tmp_path / "run.csv"
+    proc = heli_hil("--backend", "sim", "--lockstep", "--controller", "ipd", "--duration", "2",
+                    "--no-telemetry", "--log", str(log))  # fmt: skip
+    proc.stdout.close()  # the reader goes away before the flight ends
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 0 and "Traceback" not in err, err
+    assert len(log.read_text().splitlines()) == 402  # header + 401 cycles
