@@ -165,6 +165,8 @@ class CheckedController:
             what = f"internals raised {type(exc).__name__}: {exc}{_where(exc)}"
             raise self.fault(what, t) from None
         if self._names is None:
+            if not all(isinstance(v, Real) and not isinstance(v, bool) for v in d.values()):
+                raise self.fault("gave internals that are not all numbers", t)
             self._names = tuple(d)
         elif len(d) != len(self._names) or tuple(d) != self._names:
             raise self.fault(f"changed its internals' names to {list(d)}", t)

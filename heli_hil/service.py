@@ -269,7 +269,10 @@ class Service:
                 log[row, :n_base] = (
                     t, k, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1]
                 )  # fmt: skip
-                log[row, n_base:] = tuple(internals.values())
+                try:
+                    log[row, n_base:] = tuple(internals.values())
+                except (TypeError, ValueError):  # not numbers: the contract's to name
+                    raise ctrl.fault("gave internals that are not all numbers", t) from None
                 self.cycles = row + 1
                 t_log = mono()
                 if tel.wants("state"):  # built only for a subscriber

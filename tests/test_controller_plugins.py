@@ -37,6 +37,7 @@ MISBEHAVIOURS = [
     ("BlocksPastWatchdog", "blocked in step for 1.5"),
     ("BlocksForever", "past service.controller_timeout_s (2 s): interrupted"),
     ("RenamesInternals", "changed its internals' names"),
+    ("WordyInternals", "gave internals that are not all numbers"),
 ]
 UNBUILDABLE = [
     ("FailsToBuild", "building it failed: RuntimeError: no calibration file"),

@@ -58,6 +58,14 @@ class SimResult:
         write_columns(path, self.data)
 
 
+def _numbers(row: tuple[object, ...]) -> bool:
+    try:
+        np.asarray(row, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def simulate(
     cfg: Config,
     controller: str | Controller | CheckedController,
@@ -131,6 +139,10 @@ def simulate(
     table = np.asarray(rows)
     data = {name: table[:, i] for i, name in enumerate(BASE_COLUMNS)}
     if extra and extra[0]:
-        ext = np.asarray(extra)
+        try:
+            ext = np.asarray(extra, dtype=float)
+        except (TypeError, ValueError):  # the contract's to name, at the first such row
+            k = next(i for i, row in enumerate(extra) if not _numbers(row))
+            raise ctrl.fault("gave internals that are not all numbers", rows[k][0]) from None
         data |= {name: ext[:, i] for i, name in enumerate(ctrl.internals())}
     return SimResult(ctrl.name, ref.name, scenario, seed, data)

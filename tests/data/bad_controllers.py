@@ -165,3 +165,15 @@ class RidesTheClamp(_Bad):
 
     def step(self, t, y, ref, u_prev):
         return (100.0, 0.0)
+
+
+class WordyInternals(_Bad):
+    """Internals that are not numbers, from the half-second on."""
+
+    name = "wordy_internals"
+
+    def internals(self):
+        return {"mode": 0.0 if self.k * 0.005 < AT_S else "hover"}
+
+    def bad(self, t):
+        return (0.0, 0.0)
