@@ -1,9 +1,10 @@
 """`heli-experiment preflight`: what a controller must pass before it goes near hardware
 (docs/controllers.md). It flies the controller offline on every reference in both
-scenarios, through the contract (heli_hil.contract), the clamps and the service's
-health checks, and checks that it raises nothing and returns finite volts, trips no
-check, is deterministic, really resets, steps within 10 % of the period (p99), and does
-not ride the clamps for long."""
+scenarios and on MC_DRAWS plants drawn from the Monte Carlo uncertainty model, through
+the contract (heli_hil.contract), the clamps and the service's health checks, and checks
+that it raises nothing and returns finite volts, trips no check, is deterministic,
+really resets, steps within 10 % of the period (p99), and does not ride the clamps for
+long."""
 
 from __future__ import annotations
 
@@ -19,9 +20,11 @@ from heli_hil.safety import AT_CLAMP, SafetyFault
 from heli_hil.supervision import HealthFault
 from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.simulate import SimResult, simulate
+from heli_hil.tools.uncertainty import draw
 from heli_hil.units import rad2deg
 
 SCENARIOS = ("nominal", "uncertain")
+MC_DRAWS, MC_SEED = 4, 1  # the Monte Carlo draws it also flies (docs/campaigns.md)
 STEP_SHARE = 0.10  # p99 of a step at most this share of the period
 CLAMP_RIDE_S = 1.0  # the longest stretch on a clamp a flight may have (the shipped: 0.04 s)
 
@@ -74,10 +77,32 @@ def _checked(cfg: Config, spec: str, steps: list[float]) -> CheckedController:
     )  # fmt: skip
 
 
-def _fly(cfg: Config, ctrl: CheckedController, flight: Flight) -> SimResult:
-    ref = reference_of(cfg, flight.reference)
+@dataclass(frozen=True)
+class Case:
+    """What one preflight flight flies: a named scenario, or a Monte Carlo draw."""
+
+    label: str  # its scenario, as the table shows it
+    cfg: Config
+    scenario: str
+    reference: str
+    seed: int | None = None
+
+
+def cases(cfg: Config) -> list[Case]:
+    """Every reference in both scenarios, then MC_DRAWS draws of montecarlo.uncertainty
+    (campaign seed MC_SEED) on the circle."""
+    out = [Case(s, cfg, s, r) for s in SCENARIOS for r in REFERENCE_NAMES]
+    for i in range(MC_DRAWS):
+        d = draw(cfg, MC_SEED, i)
+        out.append(Case(f"draw {i}", cfg.with_scenario("draw", d.scenario), "draw", "circle",
+                        d.seed))  # fmt: skip
+    return out
+
+
+def _fly(case: Case, ctrl: CheckedController) -> SimResult:
+    ref = reference_of(case.cfg, case.reference)
     with ctrl:
-        return simulate(cfg, ctrl, ref, flight.scenario, supervise=True)
+        return simulate(case.cfg, ctrl, ref, case.scenario, seed=case.seed, supervise=True)
 
 
 def preflight(cfg: Config, spec: str) -> tuple[list[Flight], list[Check]]:
@@ -91,31 +116,29 @@ def preflight(cfg: Config, spec: str) -> tuple[list[Flight], list[Check]]:
     flights: list[Flight] = []
     contract = health = None
     deterministic = resets = True
-    for scenario in SCENARIOS:
-        for reference in REFERENCE_NAMES:
-            f = Flight(scenario, reference)
-            flights.append(f)
-            ctrl = _checked(cfg, spec, f.steps)
-            try:
-                first = _fly(cfg, ctrl, f)
-                ctrl.reset()
-                again = _fly(cfg, ctrl, Flight(scenario, reference))
-                fresh = _fly(cfg, _checked(cfg, spec, []), Flight(scenario, reference))
-            except ControllerFault as exc:
-                f.end, contract = f"FAULT: {exc}", f"{scenario} {reference}: {exc}"
-                break
-            except HealthFault as exc:
-                f.end, health = f"FAULT: {exc}", f"{scenario} {reference}: {exc}"
-                continue
-            except SafetyFault as exc:  # the clamp's own refusal, below the contract
-                f.end, contract = f"FAULT: {exc}", f"{scenario} {reference}: {exc}"
-                break
-            f.j_iae_deg = rad2deg(first.j_iae())
-            f.clamp_s = _clamp_ride(cfg, first)
-            resets &= _equal(first, again)
-            deterministic &= _equal(first, fresh)
-        if contract is not None:
+    for case in cases(cfg):
+        f = Flight(case.label, case.reference)
+        flights.append(f)
+        ctrl = _checked(cfg, spec, f.steps)
+        where = f"{case.label} {case.reference}"
+        try:
+            first = _fly(case, ctrl)
+            ctrl.reset()
+            again = _fly(case, ctrl)
+            fresh = _fly(case, _checked(cfg, spec, []))
+        except ControllerFault as exc:
+            f.end, contract = f"FAULT: {exc}", f"{where}: {exc}"
             break
+        except HealthFault as exc:
+            f.end, health = f"FAULT: {exc}", f"{where}: {exc}"
+            continue
+        except SafetyFault as exc:  # the clamp's own refusal, below the contract
+            f.end, contract = f"FAULT: {exc}", f"{where}: {exc}"
+            break
+        f.j_iae_deg = rad2deg(first.j_iae())
+        f.clamp_s = _clamp_ride(cfg, first)
+        resets &= _equal(first, again)
+        deterministic &= _equal(first, fresh)
     flown = [f for f in flights if f.j_iae_deg is not None]
     ok = contract is None
     n_steps = sum(len(f.steps) for f in flights)
