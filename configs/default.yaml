@@ -208,7 +208,7 @@ supervision:             # health checks below every controller (docs/faults.md)
   frozen: true
   frozen_s: [0.2, 0.2]   # a channel exactly constant this long (pitch, yaw) ...
   frozen_volts: [3.0, 3.0]    # ... while its own volts swing this much; healthy flights: < 1.9 V
-  frozen_chance: 1.0e-9  # ... or constant longer than the channel's own noise makes this likely (0: off)
+  frozen_chance: 1.0e-12 # ... or constant longer than the channel's own noise makes this likely (0: off); 1e-9 gave 1 false alarm in 5000 Monte Carlo flights (docs/campaigns.md)
   rest_margin_deg: 5.0   # ... with the pitch this far off its rest stop (resting or lifting: constant is right)
   coast: true            # a noiseless channel moving steadily that stops dead sooner than its volts could stop it ...
   coast_margin: [8.0, 2.0]    # ... with this much braking (rad/s^2, pitch, yaw) beyond eq. (2)'s nominal model allowed

@@ -70,10 +70,10 @@ def test_a_noisy_channel_that_stops_changing_trips_within_its_noise():
     fly(m, ys, [(12.0, 0.0)] * n)  # healthy: noise alone never repeats that long
     with pytest.raises(HealthFault, match=r"frozen: pitch reads constant .* repeats\) where its "
                        r"noise repeats a reading with p = 0\.\d\d") as exc:  # fmt: skip
-        for k in range(40):  # stuck: trips in 12-13 repeats at p ~ 0.18 (1e-9)
+        for k in range(40):  # stuck: trips in 16-17 repeats at p ~ 0.18 (1e-12)
             m.check((n + k) * DT, (math.radians(ys[-1][0]), 0.0), (12.0, 0.0),
                     BackendStatus(enabled=True))  # fmt: skip
-    assert k < 20 and exc.value.figures["pitch_repeat_chance"] < 0.3
+    assert k < 25 and exc.value.figures["pitch_repeat_chance"] < 0.3
     held = monitor()
     fly(held, ys, [(12.0, 0.0)] * n)
     for k in range(40):  # the same reading held by the service (nothing new): not a run
