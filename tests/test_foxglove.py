@@ -31,7 +31,9 @@ def fly(zenoh_port: int, rig: str, out: dict) -> None:
     try:
         svc = Service(cfg, SimBackend(cfg, lockstep=True), make_controller("ipd", cfg),
                       make_reference("circle", cfg.references), telemetry,
-                      duration=1.0, lockstep=True)  # fmt: skip
+                      duration=20.0, lockstep=True)  # fmt: skip
+        # (20 s in lockstep, some 4000 samples: the state channel is advertised with the
+        # first of them, and the client subscribes after that, well before the last)
         out["result"] = svc.run()
     finally:
         telemetry.close()
