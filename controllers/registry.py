@@ -14,12 +14,12 @@ import importlib
 import importlib.util
 import re
 import sys
-import traceback
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 
 from heli_hil.config import Config, ConfigError
+from heli_hil.contract import where
 from heli_hil.controllers.base import Controller, ControllerContext
 from heli_hil.controllers.ipd import IPD
 from heli_hil.controllers.ipd_mfdc import IPDMFDC, probe_eq54
@@ -68,14 +68,6 @@ def canonical_name(name: str) -> str:
     return name
 
 
-def _where(exc: BaseException) -> str:
-    """file:line of the innermost frame of `exc`: where a user's code went wrong."""
-    tb = traceback.extract_tb(exc.__traceback__)
-    if isinstance(exc, SyntaxError) and exc.lineno is not None:
-        return f"{Path(exc.filename or '?').name}:{exc.lineno}"
-    return f"{Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else "?"
-
-
 def _import(spec: str, target: str) -> object:
     """The module of `target`: a file path or an importable module name."""
     if target.endswith(".py") or "/" in target:
@@ -92,8 +84,7 @@ def _import(spec: str, target: str) -> object:
         except Exception as exc:
             del sys.modules[module]
             raise ControllerLoadError(
-                f"controller {spec}: cannot load {target}: {type(exc).__name__}: {exc} "
-                f"({_where(exc)})"
+                f"controller {spec}: cannot load {target}: {type(exc).__name__}: {exc}{where(exc)}"
             ) from None
         return mod
     try:
@@ -104,8 +95,7 @@ def _import(spec: str, target: str) -> object:
         raise ControllerLoadError(f"controller {spec}: cannot import {target}: {exc}") from None
     except Exception as exc:
         raise ControllerLoadError(
-            f"controller {spec}: cannot import {target}: {type(exc).__name__}: {exc} "
-            f"({_where(exc)})"
+            f"controller {spec}: cannot import {target}: {type(exc).__name__}: {exc}{where(exc)}"
         ) from None
 
 
@@ -163,7 +153,7 @@ def make_controller(spec: str, cfg: Config) -> Controller:
     except Exception as exc:
         raise ControllerLoadError(
             f"controller '{cls.name}' ({spec}): building it failed: {type(exc).__name__}: "
-            f"{exc} ({_where(exc)})"
+            f"{exc}{where(exc)}"
         ) from None
     if not isinstance(ctrl, Controller):
         raise ControllerLoadError(
@@ -174,8 +164,8 @@ def make_controller(spec: str, cfg: Config) -> Controller:
         ctrl.reset()
     except Exception as exc:
         raise ControllerLoadError(
-            f"controller '{cls.name}' ({spec}): reset failed: {type(exc).__name__}: {exc} "
-            f"({_where(exc)})"
+            f"controller '{cls.name}' ({spec}): reset failed: {type(exc).__name__}: {exc}"
+            f"{where(exc)}"
         ) from None
     return ctrl
 

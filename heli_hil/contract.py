@@ -28,12 +28,13 @@ class _Blocked(BaseException):
     controller's own `except Exception` cannot swallow it."""
 
 
-def _where(exc: BaseException) -> str:
-    tb = traceback.extract_tb(exc.__traceback__)[1:]  # below CheckedController.step
-    if not tb:
-        return ""
-    f = tb[-1]
-    return f" ({Path(f.filename).name}:{f.lineno} in {f.name})"
+def where(exc: BaseException) -> str:
+    """ " (file:line in function)" of the innermost frame of `exc`, where a user's code
+    went wrong (for a SyntaxError, the line that does not parse); "" without one."""
+    if isinstance(exc, SyntaxError) and exc.lineno is not None:
+        return f" ({Path(exc.filename or '?').name}:{exc.lineno})"
+    tb = traceback.extract_tb(exc.__traceback__)
+    return f" ({Path(tb[-1].filename).name}:{tb[-1].lineno} in {tb[-1].name})" if tb else ""
 
 
 def _describe(u: object) -> str:
@@ -99,7 +100,7 @@ class CheckedController:
             self.ctrl.reset()
         except Exception as exc:
             raise ControllerFault(
-                f"controller '{self.name}' reset raised {type(exc).__name__}: {exc}{_where(exc)}"
+                f"controller '{self.name}' reset raised {type(exc).__name__}: {exc}{where(exc)}"
             ) from None
         self._in_a_row = 0
 
@@ -117,7 +118,7 @@ class CheckedController:
                 f"service.controller_timeout_s ({self._timeout:g} s): interrupted", t,
             ) from None  # fmt: skip
         except Exception as exc:
-            raise self.fault(f"raised {type(exc).__name__}: {exc}{_where(exc)}", t) from None
+            raise self.fault(f"raised {type(exc).__name__}: {exc}{where(exc)}", t) from None
         took = time.perf_counter() - t0
         if self._durations is not None:
             self._durations.append(took)
@@ -162,7 +163,7 @@ class CheckedController:
         try:
             d = self.ctrl.internals()
         except Exception as exc:
-            what = f"internals raised {type(exc).__name__}: {exc}{_where(exc)}"
+            what = f"internals raised {type(exc).__name__}: {exc}{where(exc)}"
             raise self.fault(what, t) from None
         if self._names is None:
             if not all(isinstance(v, Real) and not isinstance(v, bool) for v in d.values()):
