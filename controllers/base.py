@@ -13,7 +13,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -77,6 +77,8 @@ class Controller(ABC):
     for the log and telemetry."""
 
     name: str  # its name in logs and telemetry, and its config section controllers.<name>
+    # its step takes arrays over N draws as well as numbers, elementwise (docs/campaigns.md)
+    batchable: ClassVar[bool] = False
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> Controller:

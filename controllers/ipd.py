@@ -16,6 +16,7 @@ class IPD(Controller):
     actually applied in the previous period (after the clamps)."""
 
     name = "ipd"
+    batchable = True
 
     def __init__(self, cfg: IpdConfig, filt: FilterConfig, dt: float):
         self._alpha, self._kp, self._kd = cfg.alpha, cfg.kp, cfg.kd

@@ -32,6 +32,7 @@ class IPDMFDC(Controller):
     in the data collection of Section V-B (eq. 54)."""
 
     name = "ipd_mfdc"
+    batchable = True
 
     def __init__(
         self,

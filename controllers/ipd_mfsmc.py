@@ -6,6 +6,7 @@ from __future__ import annotations
 from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
 from heli_hil.controllers.base import Controller, ControllerContext, Pair
 from heli_hil.controllers.ipd import IPD
+from heli_hil.elementwise import clip, sign
 from heli_hil.references import RefSample
 
 
@@ -13,11 +14,10 @@ def switching_term(s: float, lam: float, e_bound: float, eta: float, phi: float)
     """K_i sat(s_i / phi_i) with K_i = max(lam E phi / |s|, lam E) + eta (eqs. 19, 24).
 
     Inside the boundary layer (|s| <= phi) the max is lam E phi / |s|, so the product is
-    lam E sign(s) + eta s / phi; written that way it is defined at s = 0 too."""
-    sign = 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
-    if abs(s) <= phi:
-        return lam * e_bound * sign + eta * s / phi
-    return (lam * e_bound + eta) * sign
+    lam E sign(s) + eta s / phi; outside it is (lam E + eta) sign(s). Both are
+    lam E sign(s) + eta sat(s / phi), which is defined at s = 0 too (and elementwise
+    over a batch of draws)."""
+    return lam * e_bound * sign(s) + eta * clip(s / phi, -1.0, 1.0)
 
 
 class IPDMFSMC(Controller):
@@ -25,6 +25,7 @@ class IPDMFSMC(Controller):
     surface s_i = e_i + lambda_i e_i' (eq. 13)."""
 
     name = "ipd_mfsmc"
+    batchable = True
 
     def __init__(self, ipd: IpdConfig, cfg: MfsmcConfig, filt: FilterConfig, dt: float):
         self.inner = IPD(ipd, filt, dt)

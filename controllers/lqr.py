@@ -23,6 +23,7 @@ class LQR(Controller):
     int psi] (eq. 46); the integral states enter as the integral of the tracking error."""
 
     name = "lqr"
+    batchable = True
 
     def __init__(self, cfg: LqrConfig, params: HeliParams, filt: FilterConfig, dt: float):
         self._gain = cfg.gain

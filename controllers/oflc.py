@@ -19,6 +19,7 @@ class OFLC(Controller):
     model (47). As written in eq. (48) there is no y_d'' feed-forward term."""
 
     name = "oflc"
+    batchable = True
 
     def __init__(self, cfg: OflcConfig, params: HeliParams, filt: FilterConfig, dt: float):
         self._gain = cfg.gain

@@ -4,10 +4,11 @@ amplifiers' rails are the rig's (heli_hil.rig, applied by device_sim.hardware)."
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 
 from heli_hil.config import Config, ScenarioConfig
 from heli_hil.device_sim.scenario import Uncertainty
+from heli_hil.elementwise import functions_for, onto_stops, stacked
 from heli_hil.model import HeliParams
 
 State = tuple[float, float, float, float]
@@ -28,7 +29,7 @@ class Plant:
         self.unc = unc
         self.pitch_stops = pitch_stops
         self.rest_pose = rest_pose
-        self.state: State = (rest_pose[0], rest_pose[1], 0.0, 0.0)
+        self.reset()
 
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
@@ -39,9 +40,20 @@ class Plant:
             cfg.rig.si("rest_pose_deg"),
         )
 
+    @classmethod
+    def batch(cls, cfg: Config, scenarios: Sequence[ScenarioConfig]) -> Plant:
+        """The plants of N scenarios flown at once: each term an array over them."""
+        return cls(
+            stacked([s.params(cfg.rig.params) for s in scenarios]),
+            stacked([Uncertainty.from_config(s) for s in scenarios]),
+            cfg.rig.si("pitch_stops_deg"),
+            cfg.rig.si("rest_pose_deg"),
+        )
+
     def reset(self) -> None:
-        """Back to rest on the lower pitch stop."""
-        self.state = (self.rest_pose[0], self.rest_pose[1], 0.0, 0.0)
+        """Back to rest on the lower pitch stop (for a batch, every draw)."""
+        zero = 0.0 * self.p.m_heli  # 0.0, or zeros over a batch's draws
+        self.state: State = (self.rest_pose[0] + zero, self.rest_pose[1] + zero, zero, zero)
 
     def advance(
         self, u: tuple[float, float], span: float, substeps: int, dist: tuple[float, float]
@@ -57,7 +69,9 @@ class Plant:
         tp = (sg11 * p.k_pp * vp + sg12 * p.k_py * vy) / l1 + dist[0]
         ty = sg21 * p.k_yp * vp + sg22 * p.k_yy * vy
         bp, by, jy, df2 = p.b_p, p.b_y, p.j_eq_y, dist[1]
-        sin, cos = math.sin, math.cos
+        fn = functions_for(tp)  # numpy for a batch of draws (docs/campaigns.md)
+        sin, cos = fn.sin, fn.cos
+        ml2x2 = 2.0 * ml2
 
         # eq. (2) inlined with the uncertainty, not through heli_hil.model.accelerations:
         # twice as fast (docs/benchmarks.md, the offline control core)
@@ -65,26 +79,25 @@ class Plant:
             s, c = sin(th), cos(th)
             sc = s * c
             ddth = tp - (ml2 * dps * dps * sc + bp * dth + mgl * c) / l1
-            ddps = (ty + 2.0 * ml2 * dth * dps * sc - by * dps) / (jy + ml2 * c * c) + df2
+            ddps = (ty + ml2x2 * dth * dps * sc - by * dps) / (jy + ml2 * c * c) + df2
             return ddth, ddps
 
         lo, hi = self.pitch_stops
         th, ps, dth, dps = self.state
         h = span / substeps
         h2, h6 = h / 2.0, h / 6.0
-        for _ in range(substeps):
+        for _ in range(substeps):  # RK4: the stages' rates, then their weighted sum
             a1, b1 = deriv(th, dth, dps)
-            a2, b2 = deriv(th + h2 * dth, dth + h2 * a1, dps + h2 * b1)
-            a3, b3 = deriv(th + h2 * (dth + h2 * a1), dth + h2 * a2, dps + h2 * b2)
-            a4, b4 = deriv(th + h * (dth + h2 * a2), dth + h * a3, dps + h * b3)
-            th += h6 * (dth + 2.0 * (dth + h2 * a1) + 2.0 * (dth + h2 * a2) + (dth + h * a3))
-            ps += h6 * (dps + 2.0 * (dps + h2 * b1) + 2.0 * (dps + h2 * b2) + (dps + h * b3))
-            dth += h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            dps += h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            # the stops are inelastic: the pitch arm stops dead on them
-            if th < lo:
-                th, dth = lo, max(dth, 0.0)
-            elif th > hi:
-                th, dth = hi, min(dth, 0.0)
+            v2, w2 = dth + h2 * a1, dps + h2 * b1
+            a2, b2 = deriv(th + h2 * dth, v2, w2)
+            v3, w3 = dth + h2 * a2, dps + h2 * b2
+            a3, b3 = deriv(th + h2 * v2, v3, w3)
+            v4, w4 = dth + h * a3, dps + h * b3
+            a4, b4 = deriv(th + h * v3, v4, w4)
+            th = th + h6 * (dth + 2.0 * v2 + 2.0 * v3 + v4)
+            ps = ps + h6 * (dps + 2.0 * w2 + 2.0 * w3 + w4)
+            dth = dth + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            dps = dps + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            th, dth = onto_stops(th, dth, lo, hi)  # the pitch arm stops dead on them
         self.state = (th, ps, dth, dps)
         return self.state

@@ -9,7 +9,9 @@ reproducible bit for bit and drawing costs nothing per step.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -41,21 +43,29 @@ class Uncertainty:
 
 
 class RandomStreams:
-    """Seeded per-period draws: drift disturbance (Delta f_1, Delta f_2) and sensor noise."""
+    """Seeded per-period draws: drift disturbance (Delta f_1, Delta f_2) and sensor noise;
+    `batch` gives those of N draws at once, each from its own generator as one run's."""
 
     def __init__(self, unc: Uncertainty, seed: int):
-        self._unc = unc
-        self._rng = np.random.default_rng(seed)
+        self._sources = [(unc, np.random.default_rng(seed))]
+        self._batched = False
         self._i = _BLOCK
-        self._block: list[tuple[float, float, float, float]] = []
+        self._block: Sequence[Any] = []
+
+    @classmethod
+    def batch(cls, uncs: Sequence[Uncertainty], seeds: Sequence[int]) -> RandomStreams:
+        """The streams of N runs (uncertainty and seed each), as arrays over the runs."""
+        streams = cls(uncs[0], seeds[0])
+        streams._sources = [(u, np.random.default_rng(s)) for u, s in zip(uncs, seeds, strict=True)]
+        streams._batched = True
+        return streams
 
     def _refill(self) -> None:
-        u = self._unc
-        z = self._rng.standard_normal((_BLOCK, 4))
-        z[:, 0] = u.dist_mean[0] + u.dist_std[0] * z[:, 0]
-        z[:, 1] = u.dist_mean[1] + u.dist_std[1] * z[:, 1]
-        z[:, 2:] *= u.noise_std
-        self._block = [tuple(row) for row in z.tolist()]
+        blocks = [_draw_block(u, rng) for u, rng in self._sources]
+        if self._batched:  # (_BLOCK, 4, N): a period's four draws, each over the runs
+            self._block = list(np.stack(blocks, axis=-1))
+        else:
+            self._block = [tuple(row) for row in blocks[0].tolist()]
         self._i = 0
 
     def next(self) -> tuple[float, float, float, float]:
@@ -65,3 +75,12 @@ class RandomStreams:
         row = self._block[self._i]
         self._i += 1
         return row
+
+
+def _draw_block(u: Uncertainty, rng: np.random.Generator) -> np.ndarray:
+    """The next _BLOCK periods' draws of one run, (Delta f_1, Delta f_2, noise, noise)."""
+    z = rng.standard_normal((_BLOCK, 4))
+    z[:, 0] = u.dist_mean[0] + u.dist_std[0] * z[:, 0]
+    z[:, 1] = u.dist_mean[1] + u.dist_std[1] * z[:, 1]
+    z[:, 2:] *= u.noise_std
+    return z

@@ -14,6 +14,8 @@ import traceback
 from numbers import Real
 from pathlib import Path
 
+import numpy as np
+
 from heli_hil.controllers.base import Controller, Pair
 from heli_hil.references import RefSample
 from heli_hil.safety import SafetyFault
@@ -172,3 +174,31 @@ class CheckedController:
         elif len(d) != len(self._names) or tuple(d) != self._names:
             raise self.fault(f"changed its internals' names to {list(d)}", t)
         return d
+
+
+class CheckedBatch:
+    """The contract for a controller that flies N draws at once (`Controller.batchable`,
+    docs/campaigns.md): its step gets arrays over the draws and must return two of them
+    (or numbers, the same for all). An exception is a ControllerFault of the batch,
+    which is then flown draw by draw; a draw whose volts are not finite is faulted
+    alone: from then on it gets 0 V, and `faulted_at` holds the time (else NaN)."""
+
+    def __init__(self, ctrl: Controller, draws: int):
+        self.ctrl, self.name, self._n = ctrl, ctrl.name, draws
+        self.faulted_at = np.full(draws, np.nan)
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        try:
+            a, b = self.ctrl.step(t, y, ref, u_prev)
+            a = np.broadcast_to(np.asarray(a, dtype=float), (self._n,))
+            b = np.broadcast_to(np.asarray(b, dtype=float), (self._n,))
+        except Exception as exc:
+            raise ControllerFault(
+                f"controller '{self.name}' failed on a batch at t = {t:.3f} s: "
+                f"{type(exc).__name__}: {exc}{where(exc)}"
+            ) from None
+        bad = ~(np.isfinite(a) & np.isfinite(b)) | ~np.isnan(self.faulted_at)
+        if bad.any():
+            self.faulted_at[bad & np.isnan(self.faulted_at)] = t
+            a, b = np.where(bad, 0.0, a), np.where(bad, 0.0, b)
+        return (a, b)  # type: ignore[return-value]

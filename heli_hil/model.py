@@ -6,10 +6,11 @@ the simulator adds the uncertainty of Section V-C on top, and the model-based
 controllers (LQR, OFLC) use this nominal model, as the paper does.
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from heli_hil.elementwise import cos, sin
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,16 +36,16 @@ class HeliParams:
 
     def lambda2(self, theta: float) -> float:
         """Lambda_2 = J_y + m l^2 cos^2(theta), eq. (2)."""
-        return self.j_eq_y + self.m_heli * self.l_cm**2 * math.cos(theta) ** 2
+        return self.j_eq_y + self.m_heli * self.l_cm**2 * cos(theta) ** 2
 
     def gravity_voltage(self, theta: float) -> float:
         """Pitch voltage that balances gravity at theta, m g l cos(theta) / K_pp, eq. (44)."""
-        return self.m_heli * self.gravity * self.l_cm * math.cos(theta) / self.k_pp
+        return self.m_heli * self.gravity * self.l_cm * cos(theta) / self.k_pp
 
 
 def drift(p: HeliParams, theta: float, dtheta: float, dpsi: float) -> tuple[float, float]:
     """Nominal drift accelerations (f_1, f_2) of eq. (2) without Delta f."""
-    s, c = math.sin(theta), math.cos(theta)
+    s, c = sin(theta), cos(theta)
     ml2 = p.m_heli * p.l_cm**2
     f1 = -(ml2 * dpsi * dpsi * s * c + p.b_p * dtheta + p.m_heli * p.gravity * p.l_cm * c) / (
         p.lambda1

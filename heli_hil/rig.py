@@ -8,6 +8,8 @@ and the service backends.
 import math
 from dataclasses import dataclass
 
+from heli_hil.elementwise import rounded
+
 IndexLatch = tuple[int, float]  # an encoder's index latch: (pulses seen, 1-255 cycling; rad)
 
 
@@ -24,7 +26,7 @@ class EncoderSpec:
 
     def counts(self, angle: float) -> int:
         """The count an ideal encoder shows at `angle` rad (from its zero)."""
-        return self.sign * round(angle / self.rad_per_count)
+        return self.sign * rounded(angle / self.rad_per_count)
 
     def angle(self, counts: int) -> float:
         """The angle in rad that `counts` stands for."""

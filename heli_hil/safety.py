@@ -10,6 +10,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+import numpy as np
+
 from heli_hil.errors import HeliError
 
 
@@ -30,12 +32,21 @@ class VoltageClamp:
     def apply(self, u: tuple[float, float]) -> tuple[float, float]:
         """`u` limited to the clamps; raises NonFiniteCommand on NaN or infinity."""
         up, uy = u
+        if isinstance(up, np.ndarray):  # a batch of draws (docs/campaigns.md)
+            return self._apply_batch(up, uy)
         if not (math.isfinite(up) and math.isfinite(uy)):
             raise NonFiniteCommand(f"controller output is not finite: ({up}, {uy}) V")
         pm, ym = self.pitch_max, self.yaw_max
         return (
             pm if up > pm else -pm if up < -pm else up,
             ym if uy > ym else -ym if uy < -ym else uy,
+        )
+
+    def _apply_batch(self, up: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not (np.isfinite(up).all() and np.isfinite(uy).all()):
+            raise NonFiniteCommand("controller output is not finite in a batch of draws")
+        return np.clip(up, -self.pitch_max, self.pitch_max), np.clip(
+            uy, -self.yaw_max, self.yaw_max
         )
 
 

@@ -75,7 +75,7 @@ def test_section_v_c_as_a_point_is_heli_experiment_run_uncertain():
     c = campaign(["lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc"], "circle", 1, 1, "uncertain")
     flyer = Flyer(cfg, c)
     for name in c.specs:
-        row = flyer(("uncertain", name))
+        (row,) = flyer((name, ("uncertain",)))
         run = simulate(cfg, name, experiment.reference_of(cfg, "circle"), "uncertain",
                        settle_s=cfg.experiment.settle_s)  # fmt: skip
         assert row["end"] == "tracked" and row["j_iae_rad"] == pytest.approx(run.j_iae(), rel=1e-6)
@@ -98,8 +98,8 @@ def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path)
 def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     out = tmp_path / "mc"
     args = [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",
-            "ipd", "--draws", "30", "--seed", "3", "--jobs", "1", "--out", str(out),
-            *SHORT]  # fmt: skip
+            "ipd", "--draws", "30", "--seed", "3", "--jobs", "1", "--batch", "1", "--out",
+            str(out), *SHORT]  # fmt: skip
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rows = out / "draws.csv"
     wait_until(lambda: rows.exists() and len(read_rows(rows)) >= 2, "no rows", 120)
@@ -133,7 +133,8 @@ def test_healthy_draws_that_raised_false_alarms_now_fly(index, controller):
     plants whose sensor noise is under a count (docs/campaigns.md); these are the draws
     whose false alarm came in the first seconds. The checks were fixed, not the draws."""
     cfg = load_config(overrides={"run": {"duration_s": 3.0}})
-    row = Flyer(cfg, campaign([controller], "circle", 11, 100, None))((index, controller))
+    c = campaign([controller], "circle", 11, 100, None, healthy=True)
+    (row,) = Flyer(cfg, c)((controller, (index,)))
     assert row["end"] in ("tracked", "stop"), row["end"]
 
 

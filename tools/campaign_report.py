@@ -89,6 +89,18 @@ def stats(rows: list[dict[str, Any]], seed: int) -> list[ControllerStats]:
     return out
 
 
+def supervision_lines(rows: list[dict[str, Any]], healthy: bool) -> list[str]:
+    """What the summary and the console say of the health checks: the false alarms with
+    --healthy; without it, that the checks were not flown."""
+    if not healthy:
+        return ["The health checks were not flown (they are per flight, so a campaign flies "
+                "batches without them): add --healthy for their false alarms."]  # fmt: skip
+    x, n, upper, trips = false_alarms(rows)
+    return [f"Every flight ran through the service's health checks (docs/faults.md), and no "
+            f"fault was injected: {x} false alarm(s) in {n} flights, a rate of at most "
+            f"{upper:.2%} (one-sided 95 % upper bound).", *(f"- {t}" for t in trips)]  # fmt: skip
+
+
 def false_alarms(rows: list[dict[str, Any]]) -> tuple[int, int, float, list[str]]:
     """The health checks' trips over the campaign's flights, all healthy (no fault is
     injected): how many, of how many, the one-sided 95 % upper bound on their rate
@@ -113,13 +125,14 @@ def most_influential(st: list[ControllerStats]) -> str | None:
 
 
 def write_summary(out: Path, rows: list[dict[str, Any]], st: list[ControllerStats],
-                  title: str) -> Path:  # fmt: skip
+                  title: str, healthy: bool) -> Path:  # fmt: skip
     """DIR/summary.md with the figures beside it."""
     params = drawn_columns(rows)
     lines = [f"# {title}", "",
              f"{st[0].n if st else 0} draws, every controller on the same draws. J_IAE "
-             "(eq. 63, true angles) in degrees; a flight a health check ended counts as "
-             "inf (worse than any that tracked). CVaR95: the mean of the worst 5 %. "
+             "(eq. 63, true angles) in degrees; a flight that ended early (a health check, "
+             "a controller fault) counts as inf (worse than any that tracked). CVaR95: the "
+             "mean of the worst 5 %. "
              "Quantiles are empirical (the inverted CDF: an inf is never interpolated).", "",
              "| controller | median | p5 | p95 | CVaR95 | ends | wins against iPD (95 % CI) |",
              "|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -139,12 +152,7 @@ def write_summary(out: Path, rows: list[dict[str, Any]], st: list[ControllerStat
         lines += ["", "Most influential per controller: " + ", ".join(
             f"{label(s.name)} {max(s.rho, key=lambda p: abs(s.rho[p]))}" for s in st if s.rho
         ) + "."]  # fmt: skip
-    x, n, upper, trips = false_alarms(rows)
-    lines += ["", "## Supervision on healthy plants", "",
-              f"Every flight ran through the service's health checks (docs/faults.md), and no "
-              f"fault was injected: {x} false alarm(s) in {n} flights, a rate of at most "
-              f"{upper:.2%} (one-sided 95 % upper bound).", ""]  # fmt: skip
-    lines += [f"- {t}" for t in trips]
+    lines += ["", "## Supervision on healthy plants", "", *supervision_lines(rows, healthy), ""]
     lines += ["", "![ECDF of J_IAE](ecdf.png)", ""]
     top = most_influential(st)
     if top is not None:

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rich.console import Console
@@ -43,6 +44,9 @@ from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_refer
 from heli_hil.safety import State
 from heli_hil.tools import figures, report
 from heli_hil.tools.simulate import SimResult, simulate
+
+if TYPE_CHECKING:
+    from heli_hil.tools.montecarlo import Campaign
 
 console = Console()
 STARTS = ("reference", "rest")
@@ -388,6 +392,10 @@ def parser() -> argparse.ArgumentParser:
         help="local: a process pool of --jobs (default); ray: the tasks of a Ray cluster",
     )  # fmt: skip
     mc.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
+    mc.add_argument(
+        "--batch", type=int, default=BATCH,
+        help=f"draws a task flies at once (default {BATCH}): the rows are the same for any",
+    )  # fmt: skip
     pf = sub.add_parser(
         "preflight", help="check a controller offline before it goes near hardware",
         description="Fly a controller offline on every reference in both scenarios through "
@@ -401,8 +409,10 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+BATCH = 500  # draws a Monte Carlo task flies at once (docs/campaigns.md, *Batches*)
+
+
 def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
-    from heli_hil.tools import campaign_report as cr
     from heli_hil.tools import fault_draws as fd
     from heli_hil.tools import montecarlo as mc
 
@@ -411,8 +421,10 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
                           f"{', '.join(REFERENCE_NAMES)})")  # fmt: skip
     if args.point is not None:
         cfg.scenario(args.point)  # an unknown name ends here
+    if args.batch < 1:
+        raise ConfigError("--batch must be at least 1")
     c = mc.campaign(_names(args.controller, CONTROLLER_NAMES, "controller"), args.reference,
-                    args.seed, args.draws, args.point, args.faults)  # fmt: skip
+                    args.seed, args.draws, args.point, args.faults, args.healthy)  # fmt: skip
     mc.check_engine(args.engine, args.ray_address)
     done = mc.prepare(args.out, cfg, c, args.resume)
     if c.faults:
@@ -423,6 +435,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         flyer, every = mc.Flyer(cfg, c), c.jobs()
         have = {(r["draw"], r["controller"]) for r in done}
     todo = [j for j in every if j not in have]
+    work = todo if c.faults else mc.tasks(todo, args.batch)
     rows, path = list(done), mc.rows_path(args.out, c)
     writer = mc.RowWriter(path)
     for sig in (signal.SIGINT, signal.SIGTERM):  # even where a parent ignored them: the rows
@@ -432,22 +445,36 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         with Progress(console=console, transient=True) as bar:
             task = bar.add_task(f"{len(todo)} flights ({len(done)} done before)", total=len(todo))
 
-            def on_row(row: dict) -> None:
-                writer.add(row)
-                rows.append(row)
-                bar.advance(task)
+            def on_rows(flown: list[dict]) -> None:
+                for row in flown:
+                    writer.add(row)
+                rows.extend(flown)
+                bar.advance(task, len(flown))
 
-            mc.fly(flyer, todo, args.jobs, on_row, args.engine, args.ray_address)
+            mc.fly(flyer, work, args.jobs, on_rows, args.engine, args.ray_address)
     except KeyboardInterrupt:
         console.print(f"interrupted: {len(rows)} of {len(every)} rows kept in {path}; "
                       "--resume flies the rest")  # fmt: skip
         return 130
     finally:
         writer.close()
-    elapsed = time.perf_counter() - t0
-    rate = len(todo) / elapsed if elapsed > 0 else float("nan")
+    try:
+        return _campaign_report(args, c, rows, every, len(todo), time.perf_counter() - t0)
+    except KeyboardInterrupt:
+        console.print(f"interrupted while writing the report: all {len(rows)} rows are in "
+                      f"{path}; --resume writes it")  # fmt: skip
+        return 130
+
+
+def _campaign_report(args: argparse.Namespace, c: Campaign, rows: list[dict], every: list,
+                     flown: int, elapsed: float) -> int:  # fmt: skip
+    """The table, DIR/summary.md (or faults.md) and the exit code of a campaign."""
+    from heli_hil.tools import campaign_report as cr
+    from heli_hil.tools import fault_draws as fd
+
+    rate = flown / elapsed if elapsed > 0 else float("nan")
     how = f"{args.jobs} jobs" if args.engine == "local" else f"Ray at {args.ray_address}"
-    done_line = f"{len(todo)} flights in {elapsed:.1f} s ({rate:.1f}/s, {how})"
+    done_line = f"{flown} flights in {elapsed:.1f} s ({rate:.1f}/s, {how})"
     if c.faults:
         lines = fd.table(rows)
         title = f"# Faults at random times: {args.draws} draws, seed {args.seed}"
@@ -461,7 +488,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     st = cr.stats(rows, args.seed)
     what = f"point {args.point}" if args.point else f"{args.draws} draws, seed {args.seed}"
     summary = cr.write_summary(
-        args.out, rows, st, f"Monte Carlo campaign: {args.reference}, {what}"
+        args.out, rows, st, f"Monte Carlo campaign: {args.reference}, {what}", c.healthy
     )
     t = Table(title=f"J_IAE [deg] over {what} ({args.reference})")
     for col in ("controller", "median", "p5", "p95", "CVaR95", "wins vs iPD", "ends"):
@@ -472,13 +499,10 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         t.add_row(figures.label(s.name), cr.deg(s.median), cr.deg(s.p5), cr.deg(s.p95),
                   cr.deg(s.cvar95), win, ends)  # fmt: skip
     console.print(t)
-    x, n, upper, trips = cr.false_alarms(rows)
-    console.print(f"health checks on healthy plants: {x} false alarm(s) in {n} flights, rate at "
-                  f"most {upper:.2%} (95 % upper bound)", highlight=False)  # fmt: skip
-    for line in trips:
-        console.print(f"  {line}", highlight=False)
+    for line in cr.supervision_lines(rows, c.healthy):
+        console.print(line, highlight=False, soft_wrap=True)
     console.print(f"{done_line}; {summary}")
-    return 1 if args.healthy and x else 0
+    return 1 if c.healthy and cr.false_alarms(rows)[0] else 0
 
 
 def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:

@@ -35,13 +35,13 @@ def onset(seed: int, index: int, fault_no: int) -> float:
 
 
 class FaultFlyer:
-    """Flies one (draw, controller, fault) through the service's loop and makes its row:
-    a picklable callable for the engines of tools.montecarlo."""
+    """Flies one (draw, controller, fault) through the service's loop and makes its row
+    (a task of one row): a picklable callable for the engines of tools.montecarlo."""
 
     def __init__(self, cfg: Config, specs: dict[str, str], seed: int):
         self.cfg, self.specs, self.seed = cfg, specs, seed
 
-    def __call__(self, job: tuple[int, str, int]) -> dict[str, Any]:
+    def __call__(self, job: tuple[int, str, int]) -> list[dict[str, Any]]:
         index, name, k = job
         spec = IN_PROCESS[k]
         d = draw(self.cfg, self.seed, index)
@@ -63,12 +63,12 @@ class FaultFlyer:
         else:
             end = f"detected {check}" if tripped else "not detected"
         peak = true_peak_error(cfg, "draw", res, spec, at, t_trip, seed=d.seed)
-        return {
+        return [{
             "draw": index, "controller": name, "seed": d.seed, "fault": label(spec),
             "onset_s": at, "end": end,
             "detect_s": t_trip - at if tripped and t_trip >= at else math.inf,
             "peak_error_rad": deg2rad(peak),
-        }  # fmt: skip
+        }]  # fmt: skip
 
 
 def jobs(draws: int, names: list[str]) -> list[tuple[int, str, int]]:

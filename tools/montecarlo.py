@@ -25,7 +25,7 @@ from heli_hil.controllers.registry import controller_class
 from heli_hil.supervision import HealthFault
 from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.report import TRACKING
-from heli_hil.tools.simulate import simulate
+from heli_hil.tools.simulate import BatchResult, SimResult, simulate, simulate_batch
 from heli_hil.tools.uncertainty import Draw, draw, point
 
 FORMAT = "heli_hil.montecarlo/1"
@@ -45,6 +45,7 @@ class Campaign:
     draws: int
     point: str | None  # fly this named scenario instead of draws
     faults: bool = False  # inject every fault kind into every draw (tools.fault_draws)
+    healthy: bool = False  # every flight through the health checks (one by one)
 
     def identity(self, cfg: Config) -> dict[str, Any]:
         """What must match for --resume to continue a campaign (all but `draws`)."""
@@ -52,6 +53,7 @@ class Campaign:
         return {
             "format": FORMAT, "controllers": self.specs, "reference": self.reference,
             "seed": self.seed, "point": self.point, "faults": self.faults,
+            "healthy": self.healthy,
             "uncertainty": cfg.montecarlo.model_dump(mode="json")["uncertainty"],
             "duration_s": cfg.run.duration_s, "period_s": cfg.run.period_s,
             "substeps": cfg.run.substeps, "start": e.start, "settle_s": e.settle_s,
@@ -65,7 +67,8 @@ class Campaign:
 
 
 def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
-             point_name: str | None, faults: bool = False) -> Campaign:  # fmt: skip
+             point_name: str | None, faults: bool = False, healthy: bool = False,
+             ) -> Campaign:  # fmt: skip
     """The campaign of these --controller specs; names must not clash."""
     by_name: dict[str, str] = {}
     for spec in specs:
@@ -75,15 +78,35 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
         by_name[name] = spec
     if draws < 1:
         raise ConfigError("--draws must be at least 1")
+    if faults and healthy:
+        raise ConfigError("--faults and --healthy: choose one (--faults flies no healthy plant)")
     if faults and point_name is not None:
         raise ConfigError("--faults flies draws: drop --point")
     if faults and reference != "circle":
         raise ConfigError("--faults flies the circle (as heli-experiment faults does)")
-    return Campaign(by_name, reference, seed, draws, point_name, faults)
+    return Campaign(by_name, reference, seed, draws, point_name, faults, healthy)
+
+
+Task = tuple[str, tuple[Any, ...]]  # (controller name, the draws it flies at once)
+
+
+def tasks(todo: Sequence[tuple[int | str, str]], batch: int) -> list[Task]:
+    """The (draw, controller) pairs of `todo` as tasks of up to `batch` draws of one
+    controller each, chunk by chunk of draws (each chunk's controllers together)."""
+    names = list(dict.fromkeys(name for _, name in todo))
+    by_name = {n: [i for i, name in todo if name == n] for n in names}
+    longest = max((len(v) for v in by_name.values()), default=0)
+    chunks = [(n, tuple(by_name[n][at : at + batch]))
+              for at in range(0, longest, batch) for n in names]  # fmt: skip
+    return [c for c in chunks if c[1]]
 
 
 class Flyer:
-    """Flies one (draw, controller) and makes its row: a picklable callable for the pool."""
+    """Flies a task, one controller on some draws, and makes their rows: a picklable
+    callable for the engines. A `batchable` controller flies the draws at once
+    (tools.simulate.simulate_batch), one that is not flies them one by one; the rows
+    are the same either way (tests/test_batched.py). With `healthy` every flight has
+    the health checks."""
 
     def __init__(self, cfg: Config, c: Campaign):
         self.cfg, self.c = cfg, c
@@ -93,25 +116,56 @@ class Flyer:
             return point(self.cfg, index)
         return draw(self.cfg, self.c.seed, index)
 
-    def __call__(self, job: tuple[int | str, str]) -> dict[str, Any]:
-        index, name = job
-        cfg, d = self.cfg, self.plant(index)
-        on_ref = cfg.experiment.start == "reference" and self.c.reference in TRACKING
-        row: dict[str, Any] = {"draw": index, "controller": name, "seed": d.seed,
-                               **d.columns(cfg.rig.params)}  # fmt: skip
+    def __call__(self, task: Task) -> list[dict[str, Any]]:
+        name, indices = task
+        cfg, ds = self.cfg, [self.plant(i) for i in indices]
+        spec = self.c.specs[name]
+        if controller_class(spec).batchable:
+            try:
+                res = simulate_batch(cfg, spec, reference_of(cfg, self.c.reference),
+                                     [d.scenario for d in ds], [d.seed for d in ds],
+                                     settle_s=self._settle(), supervise=self.c.healthy)  # fmt: skip
+            except ControllerFault:
+                pass  # it raised on some draw: each flies alone, and the one that raised ends
+            else:
+                return [self._batch_row(name, d, res, j) for j, d in enumerate(ds)]
+        return [self._fly_one(name, d) for d in ds]
+
+    def _batch_row(self, name: str, d: Draw, res: BatchResult, j: int) -> dict[str, Any]:
+        trip = res.tripped[j]
+        if trip is not None:
+            return self._row(name, d, None, f"tripped {trip.check}")
+        return self._row(name, d, res.run(j) if math.isnan(res.faulted_at[j]) else None)
+
+    def _settle(self) -> float:
+        on_ref = self.cfg.experiment.start == "reference" and self.c.reference in TRACKING
+        return self.cfg.experiment.settle_s if on_ref else 0.0
+
+    def _fly_one(self, name: str, d: Draw) -> dict[str, Any]:
+        cfg = self.cfg
         try:
             res = simulate(
                 cfg.with_scenario("draw", d.scenario), self.c.specs[name],
                 reference_of(cfg, self.c.reference), "draw", seed=d.seed,
-                settle_s=cfg.experiment.settle_s if on_ref else 0.0, supervise=True,
+                settle_s=self._settle(), supervise=self.c.healthy,
             )  # fmt: skip
         except HealthFault as exc:
-            return row | dict.fromkeys(RESULTS, math.inf) | {"end": f"tripped {exc.check}"}
+            return self._row(name, d, None, f"tripped {exc.check}")
         except ControllerFault:
-            return row | dict.fromkeys(RESULTS, math.inf) | {"end": "controller fault"}
+            return self._row(name, d, None)
+        return self._row(name, d, res)
+
+    def _row(self, name: str, d: Draw, res: SimResult | None,
+             end: str = "controller fault") -> dict[str, Any]:  # fmt: skip
+        """The row of draw `d`: its parameters and what `res` gave, or `end` with inf
+        figures for a flight that ended early."""
+        row: dict[str, Any] = {"draw": d.index, "controller": name, "seed": d.seed,
+                               **d.columns(self.cfg.rig.params)}  # fmt: skip
+        if res is None:
+            return row | dict.fromkeys(RESULTS, math.inf) | {"end": end}
         e_th, e_ps = res.errors()
         data = res.data
-        lo, hi = cfg.rig.si("pitch_stops_deg")
+        lo, hi = self.cfg.rig.si("pitch_stops_deg")
         th = data["theta"]
         stop = bool(np.any(th <= lo + STOP_MARGIN_RAD) or np.any(th >= hi - STOP_MARGIN_RAD))
         return row | {
@@ -194,30 +248,32 @@ def check_engine(engine: str, address: str | None) -> None:
 
 
 Job = tuple[Any, ...]
+Rows = list[dict[str, Any]]
 
 
-def fly(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job], jobs: int,
-        on_row: Callable[[dict[str, Any]], None], engine: str = "local",
+def fly(flyer: Callable[[Job], Rows], todo: Sequence[Job], jobs: int,
+        on_rows: Callable[[Rows], None], engine: str = "local",
         ray_address: str | None = None) -> None:  # fmt: skip
-    """Fly `todo` with `flyer` (Flyer, or fault_draws.FaultFlyer) and call `on_row` with
-    each row, in job order: `jobs` at a time on a local process pool, or as tasks of the
-    Ray cluster at `ray_address`. A flight is 0.3-0.7 s, so each goes out as a task of
-    its own: well above the tens of milliseconds a task needs to be worth sending."""
-    rows: Iterator[dict[str, Any]]
+    """Fly the tasks `todo` with `flyer` (Flyer, or fault_draws.FaultFlyer), which gives
+    each task's rows, and call `on_rows` with them in task order: `jobs` at a time on a
+    local process pool, or as tasks of the Ray cluster at `ray_address`. A task is one
+    flight of 0.3-0.7 s, or a batch of draws of a second or more: well above the tens of
+    milliseconds a task needs to be worth sending."""
+    out: Iterator[Rows]
     if engine == "ray":
-        rows = _on_ray(flyer, todo, ray_address)
+        out = _on_ray(flyer, todo, ray_address)
     elif jobs <= 1 or len(todo) <= 1:
-        rows = (flyer(job) for job in todo)
+        out = (flyer(job) for job in todo)
     else:
         pool = get_context("fork").Pool(min(jobs, len(todo)), initializer=_worker_signals)
         try:
-            for row in pool.imap(flyer, todo, chunksize=1):
-                on_row(row)
+            for rows in pool.imap(flyer, todo, chunksize=1):
+                on_rows(rows)
         finally:
             pool.terminate()
         return
-    for row in rows:
-        on_row(row)
+    for rows in out:
+        on_rows(rows)
 
 
 def _worker_signals() -> None:
@@ -227,10 +283,10 @@ def _worker_signals() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _on_ray(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job],
-            address: str | None) -> Iterator[dict[str, Any]]:  # fmt: skip
-    """The rows of `todo` flown as tasks on a Ray cluster (the optional extra
-    heli_hil[ray]; docs/campaigns.md), in job order."""
+def _on_ray(flyer: Callable[[Job], Rows], todo: Sequence[Job],
+            address: str | None) -> Iterator[Rows]:  # fmt: skip
+    """The rows of the tasks `todo` flown on a Ray cluster (the optional extra
+    heli_hil[ray]; docs/campaigns.md), in task order."""
     check_engine("ray", address)
     import ray
 
@@ -242,7 +298,7 @@ def _on_ray(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job],
             f"--ray-address {address}: cannot join the Ray cluster: {first}"
         ) from None
     try:
-        task = ray.remote(_fly_one)
+        task = ray.remote(_fly_task)
         ref = ray.put(flyer)
         pending = [task.remote(ref, job) for job in todo]
         for p in pending:
@@ -251,8 +307,8 @@ def _on_ray(flyer: Callable[[Job], dict[str, Any]], todo: Sequence[Job],
         ray.shutdown()
 
 
-def _fly_one(flyer: Callable[[Job], dict[str, Any]], job: Job) -> dict[str, Any]:
-    """One flight on a Ray worker."""
+def _fly_task(flyer: Callable[[Job], Rows], job: Job) -> Rows:
+    """One task on a Ray worker."""
     return flyer(job)
 
 

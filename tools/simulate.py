@@ -4,16 +4,16 @@ under a seed."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from heli_hil.backends.base import BackendStatus
-from heli_hil.config import Config
-from heli_hil.contract import CheckedController
-from heli_hil.controllers.base import Controller
+from heli_hil.config import Config, ConfigError, ScenarioConfig
+from heli_hil.contract import CheckedBatch, CheckedController
+from heli_hil.controllers.base import Controller, Pair
 from heli_hil.controllers.registry import make_controller
 from heli_hil.csvio import write_columns
 from heli_hil.device_sim.hardware import EncoderIndex
@@ -22,7 +22,7 @@ from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, RefSample, make_reference
 from heli_hil.safety import VoltageClamp
-from heli_hil.supervision import HealthMonitor
+from heli_hil.supervision import HealthFault, HealthMonitor
 
 BASE_COLUMNS = (
     "t", "theta", "psi", "theta_meas", "psi_meas", "theta_ref", "psi_ref",
@@ -94,24 +94,135 @@ def simulate(
     ref = make_reference(reference, cfg.references) if isinstance(reference, str) else reference
     scen_cfg = cfg.scenario(scenario)
     seed = cfg.run.seed if seed is None else seed
+    plant = Plant.from_config(cfg, scen_cfg)
+    streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
+    health = _Supervised(cfg) if supervise else None
+    data, extra = _closed_loop(cfg, plant, streams, ctrl, ref, duration, settle_s, progress,
+                               health, skipped)  # fmt: skip
+    if extra and extra[0]:
+        try:
+            ext = np.asarray(extra, dtype=float)
+        except (TypeError, ValueError):  # the contract's to name, at the first such row
+            k = next(i for i, row in enumerate(extra) if not _numbers(row))
+            raise ctrl.fault("gave internals that are not all numbers", data["t"][k]) from None
+        data |= {name: ext[:, i] for i, name in enumerate(ctrl.internals())}
+    return SimResult(ctrl.name, ref.name, scenario, seed, data)
+
+
+@dataclass
+class BatchResult:
+    """The runs of N draws flown at once (`simulate_batch`): columns over time, those
+    that differ by draw with a second axis over the draws; `faulted_at` is when each
+    draw's controller broke its contract (NaN: it did not), and `tripped` the health
+    check that ended each draw's flight (None: none did, or it was not supervised)."""
+
+    controller: str
+    reference: str
+    seeds: Sequence[int]
+    data: dict[str, np.ndarray] = field(repr=False)
+    faulted_at: np.ndarray
+    tripped: list[HealthFault | None]
+
+    def run(self, j: int, scenario: str = "draw") -> SimResult:
+        """Draw j's run, as `simulate` gives it for that draw alone."""
+        data = {k: v if v.ndim == 1 else np.ascontiguousarray(v[:, j])
+                for k, v in self.data.items()}  # fmt: skip
+        return SimResult(self.controller, self.reference, scenario, self.seeds[j], data)
+
+
+def simulate_batch(
+    cfg: Config,
+    controller: str,
+    reference: str | Reference,
+    scenarios: Sequence[ScenarioConfig],
+    seeds: Sequence[int],
+    *,
+    duration: float | None = None,
+    settle_s: float = 0.0,
+    supervise: bool = False,
+) -> BatchResult:
+    """Fly the draws (a scenario and a seed each) at once: the same closed loop as
+    `simulate`, with every state an array over the draws (heli_hil.elementwise) for a
+    controller whose class is `batchable`. Draw j's columns equal `simulate` of that
+    draw alone (tests/test_batched.py). With `supervise`, each draw has its own health
+    checks (they are scalar: the cost of a flight alone); a draw whose check trips, or
+    whose controller faults, is no longer checked, and its flight is over."""
+    made = make_controller(controller, cfg)
+    if not made.batchable:
+        raise ConfigError(f"controller '{made.name}' does not fly batches of draws")
+    ctrl = CheckedBatch(made, len(scenarios))
+    ref = make_reference(reference, cfg.references) if isinstance(reference, str) else reference
+    plant = Plant.batch(cfg, scenarios)
+    streams = RandomStreams.batch([Uncertainty.from_config(s) for s in scenarios], seeds)
+    health = [_Supervised(cfg) for _ in scenarios] if supervise else None
+    data, _ = _closed_loop(cfg, plant, streams, ctrl, ref, duration, settle_s, health=health)
+    tripped = [h.tripped for h in health] if health is not None else [None] * len(scenarios)
+    return BatchResult(ctrl.name, ref.name, seeds, data, ctrl.faulted_at, tripped)
+
+
+class _Supervised:
+    """One flight's health checks (heli_hil.supervision) with a healthy rig's report at
+    the device's 10 Hz and its encoders' index latches."""
+
+    def __init__(self, cfg: Config):
+        self.monitor = HealthMonitor.from_config(cfg)
+        self.index = EncoderIndex(cfg)  # the simulated encoders' index pulses, for `index`
+        self.rig = cfg.rig.io()
+        self.status_every = max(1, round(0.1 / cfg.run.period_s))
+        self.report = BackendStatus()
+        self.tripped: HealthFault | None = None
+
+    def check(self, k: int, t: float, counts: tuple[int, int], y: Pair, u: Pair) -> None:
+        """Cycle k's sample; a check that trips raises HealthFault."""
+        if k % self.status_every == 0:
+            self.report = BackendStatus(k, u, enabled=True, motor_volts=self.rig.clip(u))
+        self.index.update(counts, counts)  # the counters read zero at the rest pose
+        self.monitor.check(t, y, u, self.report, index=self.index.latches())
+
+    @staticmethod
+    def check_batch(flights: list[_Supervised], faulted_at: np.ndarray, k: int, t: float,
+                    counts: Sequence[np.ndarray], y: Pair, u: Pair) -> None:  # fmt: skip
+        """Cycle k of each draw still flying (not tripped, its controller not faulted)."""
+        c0, c1, y0, y1 = (np.asarray(v).tolist() for v in (*counts, *y))
+        u0, u1 = (np.broadcast_to(v, faulted_at.shape).tolist() for v in u)
+        for j, f in enumerate(flights):
+            if f.tripped is None and faulted_at[j] != faulted_at[j]:  # NaN: not faulted
+                try:
+                    f.check(k, t, (int(c0[j]), int(c1[j])), (y0[j], y1[j]), (u0[j], u1[j]))
+                except HealthFault as exc:
+                    f.tripped = exc
+
+
+def _closed_loop(
+    cfg: Config,
+    plant: Plant,
+    streams: RandomStreams,
+    ctrl: CheckedController | CheckedBatch,
+    ref: Reference,
+    duration: float | None,
+    settle_s: float,
+    progress: Callable[[float], None] | None = None,
+    health: _Supervised | list[_Supervised] | None = None,
+    skipped: Collection[int] = (),
+) -> tuple[dict[str, np.ndarray], list[tuple[float, ...]]]:
+    """The offline cycle, for one flight (numbers) or a batch (arrays over the draws):
+    the columns of BASE_COLUMNS and the controller's internals, row by row."""
     dt, substeps = cfg.run.period_s, cfg.run.substeps
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
     n_settle = round(settle_s / dt)
     start = ref.sample(0.0)
     hold = RefSample(start.pos, (0.0, 0.0), (0.0, 0.0))
-    plant = Plant.from_config(cfg, scen_cfg)
-    streams = RandomStreams(Uncertainty.from_config(scen_cfg), seed)
     clamp = VoltageClamp(*cfg.safety.max_motor_volts)
     rig = cfg.rig.io()
+    internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
 
-    rows: list[tuple[float, ...]] = []
+    draws = np.shape(plant.state[0])  # () for one flight, (N,) for a batch
+    shared = ("t", "theta_ref", "psi_ref")  # the same for every draw of a batch
+    cols = [np.empty((n + 1, *(() if c in shared else draws))) for c in BASE_COLUMNS]
+    rows = 0
     extra: list[tuple[float, ...]] = []
     u = (0.0, 0.0)
     report_every = max(1, n // 100)
-    health = HealthMonitor.from_config(cfg) if supervise else None
-    index = EncoderIndex(cfg)  # the simulated encoders' index pulses, for `index`
-    status_every = max(1, round(0.1 / dt))
-    report = BackendStatus()
     for k in range(-n_settle, n + 1):
         t = k * dt
         df1, df2, n1, n2 = streams.next()
@@ -122,27 +233,21 @@ def simulate(
         # sensor noise acts before the counter: the encoder resolves the noisy angle
         counts = rig.counts(th + n1, ps + n2)
         y = rig.angles(*counts)
-        if health is not None:
-            if k % status_every == 0:
-                report = BackendStatus(k, u, enabled=True, motor_volts=rig.clip(u))
-            index.update(counts, counts)  # the counters read zero at the rest pose
-            health.check(t, y, u, report, index=index.latches())
+        if isinstance(health, _Supervised):
+            health.check(k, t, counts, y, u)
+        elif health is not None:
+            assert isinstance(ctrl, CheckedBatch)
+            _Supervised.check_batch(health, ctrl.faulted_at, k, t, counts, y, u)
         r = ref.sample(t) if k >= 0 else hold
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)
         if k >= 0:
-            rows.append((t, th, ps, y[0], y[1], r.pos[0], r.pos[1], *u_cmd, *u))
-            extra.append(tuple(ctrl.internals(t).values()))
+            for col, v in zip(cols, (t, th, ps, *y, *r.pos, *u_cmd, *u), strict=True):
+                col[rows] = v
+            rows += 1
+            if internals is not None:
+                extra.append(tuple(internals(t).values()))
         plant.advance(u, dt, substeps, (df1, df2))
         if progress is not None and k >= 0 and k % report_every == 0:
             progress(k / n)
-    table = np.asarray(rows)
-    data = {name: table[:, i] for i, name in enumerate(BASE_COLUMNS)}
-    if extra and extra[0]:
-        try:
-            ext = np.asarray(extra, dtype=float)
-        except (TypeError, ValueError):  # the contract's to name, at the first such row
-            k = next(i for i, row in enumerate(extra) if not _numbers(row))
-            raise ctrl.fault("gave internals that are not all numbers", rows[k][0]) from None
-        data |= {name: ext[:, i] for i, name in enumerate(ctrl.internals())}
-    return SimResult(ctrl.name, ref.name, scenario, seed, data)
+    return {c: col[:rows] for c, col in zip(BASE_COLUMNS, cols, strict=True)}, extra

@@ -1,0 +1,26 @@
+"""Controllers for tests/test_batched.py: the iPD's equations flown one draw at a time
+(not batchable), and a controller that claims to be batchable but branches on its
+input, so it fails on arrays (the campaign then flies its draws one by one)."""
+
+from heli_hil.config import IpdConfig
+from heli_hil.controllers.base import ControllerContext, Pair
+from heli_hil.controllers.ipd import IPD
+from heli_hil.references import RefSample
+
+
+class PlainIPD(IPD):
+    name = "plain_ipd"
+    batchable = False
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> IPD:
+        return cls(ctx.params(IpdConfig, "ipd"), ctx.derivative_filter, ctx.period_s)
+
+
+class ClaimsBatchable(PlainIPD):
+    name = "claims_batchable"
+    batchable = True
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        u = self.mfc(y, ref, u_prev)
+        return u if y[0] == y[0] else (0.0, 0.0)  # an `if` on an array raises

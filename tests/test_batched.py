@@ -1,0 +1,130 @@
+"""Batched flights (docs/campaigns.md, *Batches*): N draws flown at once through the same
+equations as one flight, elementwise (heli_hil.elementwise). Issue bar: for every
+controller a batch equals the flight of each of its draws alone to 1e-9; a campaign's
+rows do not depend on the batch size; a controller that cannot be batched still flies,
+one draw at a time, with the same numbers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from heli_hil.config import load_config
+from heli_hil.contract import CheckedBatch
+from heli_hil.controllers.base import Controller
+from heli_hil.tools import experiment
+from heli_hil.tools.montecarlo import read_rows
+from heli_hil.tools.simulate import BASE_COLUMNS, simulate, simulate_batch
+from heli_hil.tools.uncertainty import draw, point
+
+SHIPPED = ["lqr", "oflc", "ipd", "ipd_mfsmc", "ipd_mfdc"]
+DATA = "tests/data/batch_controllers.py"
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_batch_equals_each_draw_flown_alone(name):
+    """Three random draws and Section V-C's point, through lift-off from the rest stop
+    (the stops' branch), the settle and 3 s of the circle."""
+    cfg = load_config()
+    draws = [draw(cfg, 7, i) for i in range(3)] + [point(cfg, "uncertain")]
+    batch = simulate_batch(cfg, name, "circle", [d.scenario for d in draws],
+                           [d.seed for d in draws], duration=3.0, settle_s=2.0)  # fmt: skip
+    assert np.isnan(batch.faulted_at).all()
+    for j, d in enumerate(draws):
+        alone = simulate(cfg.with_scenario("draw", d.scenario), name, "circle", "draw",
+                         seed=d.seed, duration=3.0, settle_s=2.0)  # fmt: skip
+        got = batch.run(j)
+        for col in BASE_COLUMNS:
+            assert np.max(np.abs(got.data[col] - alone.data[col])) <= 1e-9, (col, j)
+        assert got.j_iae() == pytest.approx(alone.j_iae(), abs=1e-9)
+    # the draws differ: a batch is not one flight copied
+    assert len({float(batch.data["u_theta"][-1, j]) for j in range(len(draws))}) == len(draws)
+
+
+class _NaNOnSecondDraw(Controller):
+    name = "nan_on_second"
+    batchable = True
+
+    def __init__(self) -> None:
+        self.steps = 0
+
+    def reset(self) -> None:
+        self.steps = 0
+
+    def step(self, t, y, ref, u_prev):
+        self.steps += 1
+        a = np.full(3, 1.5)
+        if self.steps == 2:
+            a[1] = math.nan
+        return a, 2.0
+
+
+def test_a_draw_whose_volts_are_not_finite_is_faulted_alone():
+    checked = CheckedBatch(_NaNOnSecondDraw(), 3)
+    y = (np.zeros(3), np.zeros(3))
+    first = checked.step(0.0, y, None, (0.0, 0.0))
+    assert first[0].tolist() == [1.5] * 3 and first[1].tolist() == [2.0] * 3
+    assert np.isnan(checked.faulted_at).all()
+    checked.step(0.005, y, None, first)
+    third = checked.step(0.010, y, None, first)  # it gave finite volts again: still faulted
+    assert checked.faulted_at[1] == 0.005 and np.isnan(checked.faulted_at[[0, 2]]).all()
+    assert third[0].tolist() == [1.5, 0.0, 1.5] and third[1].tolist() == [2.0, 0.0, 2.0]
+
+
+def _rows(out):
+    return {(r["draw"], r["controller"]): r for r in read_rows(out / "draws.csv")}
+
+
+def test_campaign_rows_do_not_depend_on_the_batch_size_and_unbatchable_ones_fly(tmp_path):
+    """The same rows for --batch 1, 2 and the default; the iPD's equations give the same
+    numbers batched, one draw at a time (not batchable), after a batch that failed on
+    arrays, and through the health checks (--healthy flies one by one)."""
+    specs = f"ipd,oflc,{DATA}:PlainIPD,{DATA}:ClaimsBatchable"
+    common = ["montecarlo", "--controller", specs, "--draws", "3", "--seed", "5",
+              "--duration", "4", "--jobs", "1"]  # fmt: skip
+    flown = {}
+    for b in ("1", "2", None):
+        out = tmp_path / f"b{b}"
+        assert experiment.main([*common, "--out", str(out), *(["--batch", b] if b else [])]) == 0
+        flown[b] = _rows(out)
+    assert flown["1"] == flown["2"] == flown[None] and len(flown[None]) == 12
+    healthy = tmp_path / "healthy"
+    assert experiment.main([*common[:2], "ipd", *common[3:], "--healthy", "--out",
+                            str(healthy)]) == 0  # fmt: skip
+    checked = _rows(healthy)
+    for i in range(3):
+        ipd = flown[None][(i, "ipd")]
+        assert ipd["end"] == "tracked"
+        for other in ("plain_ipd", "claims_batchable"):
+            row = flown[None][(i, other)]
+            assert row["j_iae_rad"] == ipd["j_iae_rad"]
+            assert row["peak_u_theta_v"] == ipd["peak_u_theta_v"]
+        assert checked[(i, "ipd")] == ipd
+
+
+def test_each_draw_of_a_supervised_batch_trips_as_it_does_alone():
+    """The health checks of a batch are each draw's own: with a jump limit that noise
+    of about a count trips, each noisy draw trips with the same check and figures as it
+    does flown alone, and the noiseless nominal point flies on."""
+    from heli_hil.supervision import HealthFault
+
+    cfg = load_config(overrides={"supervision": {"jump_margin_deg": 0.45,
+                                                 "max_rate_deg_s": [5.0, 5.0]}})  # fmt: skip
+    draws = [draw(cfg, 7, i) for i in range(4)] + [point(cfg, "nominal")]
+    batch = simulate_batch(cfg, "ipd", "circle", [d.scenario for d in draws],
+                           [d.seed for d in draws], duration=3.0, settle_s=2.0,
+                           supervise=True)  # fmt: skip
+    outcomes = []
+    for j, d in enumerate(draws):
+        try:
+            simulate(cfg.with_scenario("draw", d.scenario), "ipd", "circle", "draw",
+                     seed=d.seed, duration=3.0, settle_s=2.0, supervise=True)  # fmt: skip
+            alone = None
+        except HealthFault as exc:
+            alone = exc
+        got = batch.tripped[j]
+        assert (got is None) == (alone is None), j
+        if alone is not None:
+            assert (str(got), got.figures) == (str(alone), alone.figures)
+        outcomes.append(alone is None)
+    assert outcomes[-1] and not all(outcomes)  # the nominal point flew; some draw tripped
