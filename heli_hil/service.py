@@ -27,6 +27,7 @@ from heli_hil.errors import (
     EXIT_SAFE,
     EXIT_STILL_DRIVEN,
 )
+from heli_hil.flightlog import LOG_COLUMNS
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
 from heli_hil.rt import (
@@ -40,19 +41,6 @@ from heli_hil.rt import (
 from heli_hil.safety import Guard, SafetyFault, State, Supervisor, VoltageClamp
 from heli_hil.supervision import HealthFault, HealthMonitor
 from heli_hil.telemetry import NoTelemetry, Telemetry
-
-LOG_COLUMNS = (  # then the controller's internals, by name
-    "t",
-    "k",
-    "theta",
-    "psi",
-    "theta_ref",
-    "psi_ref",
-    "u_cmd_theta",
-    "u_cmd_psi",
-    "u_theta",
-    "u_psi",
-)
 
 
 @dataclass

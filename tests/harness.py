@@ -101,6 +101,6 @@ def jiae_against_offline(
     run = simulate(load_config(config), controller, reference, scenario,
                    duration=float(t["t"][-1]), skipped=skipped)  # fmt: skip
     d = run.data
-    j_sim = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    j_sim = j_iae(run.t, d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"])
     j_hil = j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
     return j_hil, j_sim, len(skipped)

@@ -53,7 +53,7 @@ def test_same_seed_same_run_other_seed_other_noise(cfg):
     c = simulate(cfg, "ipd", "circle", "uncertain", duration=3.0, seed=8)
     for key in a.data:
         assert np.array_equal(a.data[key], b.data[key]), key
-    assert not np.array_equal(a.data["theta_meas"], c.data["theta_meas"])
+    assert not np.array_equal(a.data["theta"], c.data["theta"])
 
 
 def test_ipd_estimates_h_as_eq5(cfg):
@@ -90,8 +90,8 @@ def test_skipped_cycles_hold_their_volts_and_are_not_recorded(cfg):
     run = simulate(cfg, "ipd", "circle", "uncertain", **fly, skipped=gap)
     k = np.rint(run.t / cfg.run.period_s).astype(int)
     assert len(run.t) == len(full.t) - len(gap) and not set(gap) & set(k.tolist())
-    before = {n: run.data[n][k < 200] for n in ("theta_meas", "u_theta")}
+    before = {n: run.data[n][k < 200] for n in ("theta", "u_theta")}
     assert all(np.array_equal(v, full.data[n][: len(v)]) for n, v in before.items())
     # the arm flew on under the held volts: the first sample after the gap differs
     after = int(np.searchsorted(k, 220))
-    assert run.data["theta"][after] != full.data["theta"][220]
+    assert run.data["theta_true"][after] != full.data["theta_true"][220]

@@ -42,7 +42,7 @@ def test_a_settled_run_starts_on_the_reference_and_scores_only_after(cfg):
 
 def _run(ctrl, seed, value):
     t = np.linspace(0.0, 1.0, 11)
-    d = {"t": t, "theta": np.full(11, math.radians(value)), "psi": np.zeros(11),
+    d = {"t": t, "theta_true": np.full(11, math.radians(value)), "psi_true": np.zeros(11),
          "theta_ref": np.zeros(11), "psi_ref": np.zeros(11)}  # fmt: skip
     return SimResult(ctrl, "circle", "uncertain", seed, d)
 

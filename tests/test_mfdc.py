@@ -201,7 +201,7 @@ def test_a_gap_outside_the_window_is_named_and_trains(recorded, data_file, tmp_p
 def test_closed_loop_data_is_refused(cfg, tmp_path):
     """A flight of ipd_mfdc itself: its behaviour input is its own compensator."""
     run = simulate(cfg, "ipd_mfdc", "circle", "uncertain", duration=21.0)
-    d = {**run.data, "theta": run.data["theta_meas"], "psi": run.data["psi_meas"]}
+    d = run.data
     data = tmp_path / "flight.npz"
     save_training_data(data, d, {})
     out = tmp_path / "w.yaml"

@@ -37,7 +37,7 @@ def test_lockstep_through_the_service_is_the_offline_simulation():
     assert res.state is State.SAFE, res.fault
     run = simulate(cfg, "ipd", "circle", "uncertain", duration=20.0)
     d = run.data
-    j_off = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    j_off = j_iae(run.t, d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"])
     assert res.j_iae() == pytest.approx(j_off, rel=1e-6)
 
 

@@ -147,7 +147,7 @@ def test_lockstep_chain_over_vcan0_matches_offline_and_logs_with_python_can(tmp_
     j_hil = j_iae(t["t"], t["theta"] - t["theta_ref"], t["psi"] - t["psi_ref"])
     run = simulate(load_config(), "ipd_mfdc", "circle", "uncertain", duration=seconds)
     d = run.data
-    j_sim = j_iae(run.t, d["theta_meas"] - d["theta_ref"], d["psi_meas"] - d["psi_ref"])
+    j_sim = j_iae(run.t, d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"])
     assert j_hil == pytest.approx(j_sim, rel=0.02)
 
     db = cantools.database.load_file(str(DBC_PATH), strict=True)

@@ -54,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in CONTROLLER_NAMES:
         run_s = best_of(args.repeat, lambda name=name: simulate(cfg, name, "circle", "uncertain"))
         trace = simulate(cfg, name, "circle", "uncertain")
-        ys = list(zip(trace.data["theta_meas"], trace.data["psi_meas"], strict=True))
+        ys = list(zip(trace.data["theta"], trace.data["psi"], strict=True))
         us = list(zip(trace.data["u_theta"], trace.data["u_psi"], strict=True))
         refs = [ref.sample(k * dt) for k in range(n + 1)]
         ctrl = make_controller(name, cfg)

@@ -137,8 +137,7 @@ def collect_simulated(cfg: Config, seed: int | None = None) -> dict[str, np.ndar
     run = simulate(
         cfg, ctrl, ref, c.scenario, duration=c.duration_s, seed=c.seed if seed is None else seed
     )
-    d = {**run.data, "theta": run.data["theta_meas"], "psi": run.data["psi_meas"]}
-    return {name: d[name] for name in COLUMNS}
+    return {name: run.data[name] for name in COLUMNS}
 
 
 def save_training_data(path: Path, columns: dict[str, np.ndarray], meta: dict[str, Any]) -> None:

@@ -166,7 +166,7 @@ class Flyer:
         e_th, e_ps = res.errors()
         data = res.data
         lo, hi = self.cfg.rig.si("pitch_stops_deg")
-        th = data["theta"]
+        th = data["theta_true"]
         stop = bool(np.any(th <= lo + STOP_MARGIN_RAD) or np.any(th >= hi - STOP_MARGIN_RAD))
         return row | {
             "j_iae_rad": res.j_iae(),

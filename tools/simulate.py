@@ -19,15 +19,13 @@ from heli_hil.csvio import write_columns
 from heli_hil.device_sim.hardware import EncoderIndex
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
+from heli_hil.flightlog import LOG_COLUMNS, TRUE_COLUMNS
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, RefSample, make_reference
 from heli_hil.safety import VoltageClamp
 from heli_hil.supervision import HealthFault, HealthMonitor
 
-BASE_COLUMNS = (
-    "t", "theta", "psi", "theta_meas", "psi_meas", "theta_ref", "psi_ref",
-    "u_cmd_theta", "u_cmd_psi", "u_theta", "u_psi",
-)  # fmt: skip
+BASE_COLUMNS = (*LOG_COLUMNS, *TRUE_COLUMNS)  # the one log schema, and the true angles
 
 
 @dataclass
@@ -47,7 +45,7 @@ class SimResult:
     def errors(self) -> tuple[np.ndarray, np.ndarray]:
         """True tracking errors (theta - theta_d, psi - psi_d), rad."""
         d = self.data
-        return d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"]
+        return d["theta_true"] - d["theta_ref"], d["psi_true"] - d["psi_ref"]
 
     def j_iae(self) -> float:
         """Eq. (63) on the true angles, rad."""
@@ -217,7 +215,7 @@ def _closed_loop(
     internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
 
     draws = np.shape(plant.state[0])  # () for one flight, (N,) for a batch
-    shared = ("t", "theta_ref", "psi_ref")  # the same for every draw of a batch
+    shared = ("t", "k", "theta_ref", "psi_ref")  # the same for every draw of a batch
     cols = [np.empty((n + 1, *(() if c in shared else draws))) for c in BASE_COLUMNS]
     rows = 0
     extra: list[tuple[float, ...]] = []
@@ -242,7 +240,7 @@ def _closed_loop(
         u_cmd = ctrl.step(t, y, r, u)
         u = clamp.apply(u_cmd)
         if k >= 0:
-            for col, v in zip(cols, (t, th, ps, *y, *r.pos, *u_cmd, *u), strict=True):
+            for col, v in zip(cols, (t, k, *y, *r.pos, *u_cmd, *u, th, ps), strict=True):
                 col[rows] = v
             rows += 1
             if internals is not None:
