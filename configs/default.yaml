@@ -124,6 +124,10 @@ montecarlo:              # heli-experiment montecarlo (docs/campaigns.md): the p
     sensor_noise_variance_deg2: {uniform: [0.0, 0.02]}  # deg^2 (0.0141)
     amplifier_error.pitch: {uniform: [-0.05, 0.05]}     # relative error of the amplifier's gain
     amplifier_error.yaw: {uniform: [-0.05, 0.05]}
+    encoder_offset_deg.pitch: {uniform: [-0.1, 0.1]}    # deg the encoders read off the true angle (zeroed off the rest pose)
+    encoder_offset_deg.yaw: {uniform: [-0.1, 0.1]}
+    transport_delay_s: {uniform: [0.0, 0.001]}          # s from the sample to its command acting (HIL: compute and bus)
+    transport_jitter_s: {uniform: [0.0, 0.0005]}        # s, plus a uniform draw in [0, this) each period
 
 mfdc:                    # Section IV / V-B: data collection and off-policy IRL training
   collect:

@@ -76,8 +76,10 @@ class Hardware:
         if now >= self._next_dist_t - 1e-12:  # Delta f is held for one control period
             self._dist = (df1, df2)
             self._next_dist_t += self.period
-        raw = self._raw(n1, n2)
-        pc, yc = raw[0] - self.zero[0], raw[1] - self.zero[1]
+        raw = self._raw(n1, n2)  # where the shaft is: its index pulse is there
+        off = self.plant.unc.encoder_offset  # the scenario's: the counters read off it
+        read = raw if off == (0.0, 0.0) else self._raw(n1 + off[0], n2 + off[1])
+        pc, yc = read[0] - self.zero[0], read[1] - self.zero[1]
         self._remember(now, pc, yc)
         f = self.faults
         if not f.idle:

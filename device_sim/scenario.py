@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from heli_hil.config import ScenarioConfig
+from heli_hil.units import deg2rad
 
 _BLOCK = 4096
 
@@ -29,6 +30,9 @@ class Uncertainty:
     dist_mean: tuple[float, float]
     dist_std: tuple[float, float]
     noise_std: float  # rad, on theta and psi
+    encoder_offset: tuple[float, float] = (0.0, 0.0)  # rad, on what the encoders read
+    delay_s: float = 0.0  # offline: a command takes effect this long after its sample
+    jitter_s: float = 0.0  # ... plus a uniform draw in [0, this) each period
 
     @classmethod
     def from_config(cls, cfg: ScenarioConfig) -> Uncertainty:
@@ -39,6 +43,9 @@ class Uncertainty:
             cfg.disturbance_mean,
             (math.sqrt(cfg.disturbance_variance[0]), math.sqrt(cfg.disturbance_variance[1])),
             math.sqrt(cfg.si("sensor_noise_variance_deg2")),
+            (deg2rad(cfg.encoder_offset_deg.pitch), deg2rad(cfg.encoder_offset_deg.yaw)),
+            cfg.transport_delay_s,
+            cfg.transport_jitter_s,
         )
 
 
@@ -48,17 +55,35 @@ class RandomStreams:
 
     def __init__(self, unc: Uncertainty, seed: int):
         self._sources = [(unc, np.random.default_rng(seed))]
+        self._seeds = [seed]
         self._batched = False
         self._i = _BLOCK
         self._block: Sequence[Any] = []
+        self._jitter: tuple[list[np.random.Generator], list[Any]] | None = None
+        self._j = _BLOCK
 
     @classmethod
     def batch(cls, uncs: Sequence[Uncertainty], seeds: Sequence[int]) -> RandomStreams:
         """The streams of N runs (uncertainty and seed each), as arrays over the runs."""
         streams = cls(uncs[0], seeds[0])
         streams._sources = [(u, np.random.default_rng(s)) for u, s in zip(uncs, seeds, strict=True)]
+        streams._seeds = list(seeds)
         streams._batched = True
         return streams
+
+    def jitter(self) -> float:
+        """A uniform draw in [0, 1) for the next period's transport jitter, from a
+        generator of its own (seeded with (seed, 1)), so the other draws stay as they
+        are whether a run has jitter or not."""
+        if self._jitter is None:
+            self._jitter = ([np.random.default_rng([s, 1]) for s in self._seeds], [])
+        gens, block = self._jitter
+        if self._j >= _BLOCK:
+            draws = np.stack([g.random(_BLOCK) for g in gens], axis=-1)
+            block[:] = list(draws) if self._batched else draws[:, 0].tolist()
+            self._j = 0
+        self._j += 1
+        return block[self._j - 1]
 
     def _refill(self) -> None:
         blocks = [_draw_block(u, rng) for u, rng in self._sources]

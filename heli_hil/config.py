@@ -177,6 +177,14 @@ class AmplifierError(_Strict):
     yaw: Annotated[float, Field(gt=-1.0)] = 0.0
 
 
+class EncoderOffset(_Strict):
+    """How far each encoder reads off the true angle, deg: its zero was set with the arm
+    that far off its rest pose (a real rig's encoders zero wherever the arm rests)."""
+
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+
 class ScenarioConfig(_Strict):
     gain_error: GainError = GainError()
     disturbance_mean: Pair = (0.0, 0.0)
@@ -184,6 +192,12 @@ class ScenarioConfig(_Strict):
     sensor_noise_variance_deg2: NonNeg = 0.0
     plant: PlantParams = PlantParams()  # the simulated rig's Table 1, where not nominal
     amplifier_error: AmplifierError = AmplifierError()
+    encoder_offset_deg: EncoderOffset = EncoderOffset()
+    # offline runs only (the device simulator's chain has its own, real, delays): a
+    # command takes effect this long after its sample was taken, plus a uniform draw
+    # in [0, jitter) every cycle; together under one period (docs/campaigns.md)
+    transport_delay_s: NonNeg = 0.0
+    transport_jitter_s: NonNeg = 0.0
 
     def params(self, nominal: ParamsConfig) -> HeliParams:
         """The simulated rig's Table 1: `nominal` with this scenario's plant values."""
@@ -359,6 +373,12 @@ UNCERTAIN_PARAMETERS: dict[str, UncertainParameter] = {
     ),
     "amplifier_error.pitch": UncertainParameter("amp_error_pitch", "1", -1.0),
     "amplifier_error.yaw": UncertainParameter("amp_error_yaw", "1", -1.0),
+    "encoder_offset_deg.pitch": UncertainParameter("enc_offset_pitch_rad", "rad",
+                                                   si_scale=deg2rad(1.0)),
+    "encoder_offset_deg.yaw": UncertainParameter("enc_offset_yaw_rad", "rad",
+                                                 si_scale=deg2rad(1.0)),
+    "transport_delay_s": UncertainParameter("transport_delay_s", "s", 0.0, True),
+    "transport_jitter_s": UncertainParameter("transport_jitter_s", "s", 0.0, True),
 }  # fmt: skip
 NORMAL_REACH = 6.0  # a normal's mean less this many deviations must stay within bounds
 
@@ -378,6 +398,13 @@ class Distribution(_Strict):
         if self.normal is not None and self.normal[1] < 0.0:
             raise ValueError(f"normal {list(self.normal)}: the standard deviation is negative")
         return self
+
+    def highest(self) -> float:
+        """The highest value a draw can take (a normal: NORMAL_REACH deviations up)."""
+        if self.uniform is not None:
+            return self.uniform[1]
+        assert self.normal is not None
+        return self.normal[0] + NORMAL_REACH * self.normal[1]
 
     def lowest(self) -> float:
         """The lowest value a draw can take (a normal: NORMAL_REACH deviations down)."""

@@ -128,3 +128,47 @@ def test_each_draw_of_a_supervised_batch_trips_as_it_does_alone():
             assert (str(got), got.figures) == (str(alone), alone.figures)
         outcomes.append(alone is None)
     assert outcomes[-1] and not all(outcomes)  # the nominal point flew; some draw tripped
+
+
+def test_transport_delay_shifts_the_flight_and_encoder_offsets_read_off_the_truth():
+    """A command acts transport_delay_s after its sample: under constant volts from the
+    first cycle, the delayed flight is the prompt one later by the delay. The encoders
+    read encoder_offset_deg off the true angle (to a count)."""
+    cfg = load_config()
+    spec = f"{DATA}:ConstantVolts"
+
+    def fly(**scenario):
+        c = cfg.with_scenario("s", cfg.scenario("nominal").model_copy(update=scenario))
+        return simulate(c, spec, "circle", "s", duration=0.5)
+
+    prompt, late = fly(), fly(transport_delay_s=0.002)
+    t = prompt.t[50:]  # after lift-off
+    shifted = np.interp(t - 0.002, prompt.t, prompt.data["psi_true"])
+    assert np.max(np.abs(late.data["psi_true"][50:] - shifted)) < 1e-5
+    assert np.max(np.abs(late.data["psi_true"][50:] - prompt.data["psi_true"][50:])) > 1e-4
+    from heli_hil.config import EncoderOffset
+
+    off = fly(encoder_offset_deg=EncoderOffset(pitch=0.5, yaw=-0.3))
+    count = cfg.rig.io().pitch_encoder.rad_per_count
+    read = off.data["theta"] - off.data["theta_true"]
+    assert np.all(np.abs(read - math.radians(0.5)) <= count)
+    read_yaw = off.data["psi"] - off.data["psi_true"]
+    assert np.all(np.abs(read_yaw + math.radians(0.3)) <= count)
+
+
+def test_an_encoder_offset_past_the_index_tolerance_is_the_index_checks_fault():
+    """The counters read the offset; the index pulse fires where the shaft is. So a
+    healthy offset (inside supervision.index_tolerance_deg) flies, a larger one is the
+    `index` check's fault, in one flight and in a batch alike."""
+    from heli_hil.config import EncoderOffset
+    from heli_hil.supervision import HealthFault
+
+    cfg = load_config()
+    scenarios = [cfg.scenario("uncertain").model_copy(
+        update={"encoder_offset_deg": EncoderOffset(pitch=o)}) for o in (0.3, 1.0)]  # fmt: skip
+    fly = {"duration": 10.0, "settle_s": 10.0, "supervise": True}
+    simulate(cfg.with_scenario("s", scenarios[0]), "ipd", "circle", "s", **fly)  # flies
+    with pytest.raises(HealthFault, match="index: pitch reads its index pulse"):
+        simulate(cfg.with_scenario("s", scenarios[1]), "ipd", "circle", "s", **fly)
+    batch = simulate_batch(cfg, "ipd", "circle", scenarios, [cfg.run.seed] * 2, **fly)
+    assert batch.tripped[0] is None and batch.tripped[1].check == "index"

@@ -37,6 +37,14 @@ def rows_of(folder) -> list[dict]:
         ({"plant.m_heli": {"uniform": [-0.2, 1.5]}}, "plant.m_heli: draws could reach -0.2"),
         ({"plant.j_eq_p": {"normal": [0.04, 0.01]}}, "plant.j_eq_p: draws could reach"),
         ({"gain_error.g11": {"uniform": [0.2, -0.2]}}, "high is below low"),
+        (
+            {
+                "transport_delay_s": {"uniform": [0.0, 0.004]},
+                "transport_jitter_s": {"normal": [0.001, 0.0001]},
+            },
+            "transport_delay_s + transport_jitter_s could reach 0.0056 s",
+        ),
+        ({"transport_jitter_s": {"uniform": [-0.001, 0.001]}}, "transport_jitter_s: draws could"),
     ],
 )
 def test_a_bad_uncertainty_spec_is_one_line_naming_the_key(tmp_path, capsys, over, says):

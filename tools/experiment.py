@@ -415,6 +415,7 @@ BATCH = 500  # draws a Monte Carlo task flies at once (docs/campaigns.md, *Batch
 def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     from heli_hil.tools import fault_draws as fd
     from heli_hil.tools import montecarlo as mc
+    from heli_hil.tools.uncertainty import check_delays
 
     if args.reference not in REFERENCE_NAMES:
         raise ConfigError(f"unknown reference '{args.reference}' (choose from "
@@ -426,6 +427,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     c = mc.campaign(_names(args.controller, CONTROLLER_NAMES, "controller"), args.reference,
                     args.seed, args.draws, args.point, args.faults, args.healthy)  # fmt: skip
     mc.check_engine(args.engine, args.ray_address)
+    check_delays(cfg)
     done = mc.prepare(args.out, cfg, c, args.resume)
     if c.faults:
         flyer, every = fd.FaultFlyer(cfg, c.specs, c.seed), fd.jobs(c.draws, list(c.specs))

@@ -170,23 +170,27 @@ class _Supervised:
         self.report = BackendStatus()
         self.tripped: HealthFault | None = None
 
-    def check(self, k: int, t: float, counts: tuple[int, int], y: Pair, u: Pair) -> None:
-        """Cycle k's sample; a check that trips raises HealthFault."""
+    def check(self, k: int, t: float, raw: tuple[int, int], counts: tuple[int, int], y: Pair,
+              u: Pair) -> None:  # fmt: skip
+        """Cycle k's sample (`raw`: where the shaft is, in counts from the rest pose, and
+        `counts` what the counters read); a check that trips raises HealthFault."""
         if k % self.status_every == 0:
             self.report = BackendStatus(k, u, enabled=True, motor_volts=self.rig.clip(u))
-        self.index.update(counts, counts)  # the counters read zero at the rest pose
+        self.index.update(raw, counts)
         self.monitor.check(t, y, u, self.report, index=self.index.latches())
 
     @staticmethod
     def check_batch(flights: list[_Supervised], faulted_at: np.ndarray, k: int, t: float,
-                    counts: Sequence[np.ndarray], y: Pair, u: Pair) -> None:  # fmt: skip
+                    raw: Sequence[np.ndarray], counts: Sequence[np.ndarray], y: Pair,
+                    u: Pair) -> None:  # fmt: skip
         """Cycle k of each draw still flying (not tripped, its controller not faulted)."""
-        c0, c1, y0, y1 = (np.asarray(v).tolist() for v in (*counts, *y))
+        r0, r1, c0, c1, y0, y1 = (np.asarray(v).tolist() for v in (*raw, *counts, *y))
         u0, u1 = (np.broadcast_to(v, faulted_at.shape).tolist() for v in u)
         for j, f in enumerate(flights):
             if f.tripped is None and faulted_at[j] != faulted_at[j]:  # NaN: not faulted
                 try:
-                    f.check(k, t, (int(c0[j]), int(c1[j])), (y0[j], y1[j]), (u0[j], u1[j]))
+                    f.check(k, t, (int(r0[j]), int(r1[j])), (int(c0[j]), int(c1[j])),
+                            (y0[j], y1[j]), (u0[j], u1[j]))  # fmt: skip
                 except HealthFault as exc:
                     f.tripped = exc
 
@@ -213,6 +217,13 @@ def _closed_loop(
     clamp = VoltageClamp(*cfg.safety.max_motor_volts)
     rig = cfg.rig.io()
     internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
+    unc = plant.unc
+    off_th, off_ps = unc.encoder_offset
+    offset = bool(np.any(np.asarray(off_th) != 0.0) or np.any(np.asarray(off_ps) != 0.0))
+    delayed = bool(np.any(np.asarray(unc.delay_s) > 0) or np.any(np.asarray(unc.jitter_s) > 0))
+    if np.any(np.asarray(unc.delay_s) + np.asarray(unc.jitter_s) >= dt):
+        raise ConfigError(f"transport_delay_s + transport_jitter_s must stay under the period "
+                          f"({dt:g} s)")  # fmt: skip
 
     draws = np.shape(plant.state[0])  # () for one flight, (N,) for a batch
     shared = ("t", "k", "theta_ref", "psi_ref")  # the same for every draw of a batch
@@ -228,24 +239,31 @@ def _closed_loop(
             plant.advance(u, dt, substeps, (df1, df2))
             continue
         th, ps = plant.state[0], plant.state[1]
-        # sensor noise acts before the counter: the encoder resolves the noisy angle
-        counts = rig.counts(th + n1, ps + n2)
+        # sensor noise acts before the counter: the encoder resolves the noisy angle; the
+        # counters read the encoders' offset off it, their index pulses where the shaft is
+        raw = rig.counts(th + n1, ps + n2)
+        counts = rig.counts(th + n1 + off_th, ps + n2 + off_ps) if offset else raw
         y = rig.angles(*counts)
         if isinstance(health, _Supervised):
-            health.check(k, t, counts, y, u)
+            health.check(k, t, raw, counts, y, u)
         elif health is not None:
             assert isinstance(ctrl, CheckedBatch)
-            _Supervised.check_batch(health, ctrl.faulted_at, k, t, counts, y, u)
+            _Supervised.check_batch(health, ctrl.faulted_at, k, t, raw, counts, y, u)
         r = ref.sample(t) if k >= 0 else hold
         u_cmd = ctrl.step(t, y, r, u)
-        u = clamp.apply(u_cmd)
+        u_before, u = u, clamp.apply(u_cmd)
         if k >= 0:
             for col, v in zip(cols, (t, k, *y, *r.pos, *u_cmd, *u, th, ps), strict=True):
                 col[rows] = v
             rows += 1
             if internals is not None:
                 extra.append(tuple(internals(t).values()))
-        plant.advance(u, dt, substeps, (df1, df2))
+        if delayed:  # the last command acts until this one arrives: one RK4 step over it
+            d = unc.delay_s + unc.jitter_s * streams.jitter()
+            plant.advance(u_before, d, 1, (df1, df2))
+            plant.advance(u, dt - d, substeps, (df1, df2))
+        else:
+            plant.advance(u, dt, substeps, (df1, df2))
         if progress is not None and k >= 0 and k % report_every == 0:
             progress(k / n)
     return {c: col[:rows] for c, col in zip(BASE_COLUMNS, cols, strict=True)}, extra

@@ -64,6 +64,19 @@ def _set(tree: dict[str, Any], key: str, v: float) -> None:
         tree.setdefault(section, {})[name] = v
 
 
+def check_delays(cfg: Config) -> None:
+    """A ConfigError unless every draw's transport delay and jitter stay under the
+    control period (a command acts within the period of its sample)."""
+    spec = cfg.montecarlo.uncertainty
+    keys = [k for k in ("transport_delay_s", "transport_jitter_s") if spec.get(k) is not None]
+    reach = sum(spec[k].highest() for k in keys)
+    if reach >= cfg.run.period_s:
+        raise ConfigError(
+            f"montecarlo.uncertainty: {' + '.join(keys)} could reach {reach:g} s, not under "
+            f"the control period (run.period_s {cfg.run.period_s:g} s)"
+        )
+
+
 def draw(cfg: Config, seed: int, index: int) -> Draw:
     """Draw `index` of the campaign with seed `seed`: its own generator, seeded with
     (seed, index), gives first the run's noise seed, then each parameter of

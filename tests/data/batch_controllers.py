@@ -24,3 +24,13 @@ class ClaimsBatchable(PlainIPD):
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         u = self.mfc(y, ref, u_prev)
         return u if y[0] == y[0] else (0.0, 0.0)  # an `if` on an array raises
+
+
+class ConstantVolts(PlainIPD):
+    """12 V on pitch, 3 V on yaw, from the first cycle: an open-loop push off the stop."""
+
+    name = "constant_volts"
+    batchable = True
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        return (12.0, 3.0)
