@@ -30,6 +30,15 @@ class Plant:
         self.pitch_stops = pitch_stops
         self.rest_pose = rest_pose
         self.reset()
+        # eq. (2)'s terms that a run does not change, once: the device advances its plant
+        # thousands of times a second
+        p, (sg11, sg12, sg21, sg22) = params, unc.gain_scale
+        ml2 = p.m_heli * p.l_cm * p.l_cm
+        self._terms = (ml2, 2.0 * ml2, p.m_heli * p.gravity * p.l_cm, p.lambda1,
+                       p.b_p, p.b_y, p.j_eq_y)  # fmt: skip
+        self._gains = (sg11 * p.k_pp, sg12 * p.k_py, sg21 * p.k_yp, sg22 * p.k_yy)
+        fn = functions_for(p.m_heli)  # numpy for a batch of draws (docs/campaigns.md)
+        self._trig = (fn.sin, fn.cos)
 
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
@@ -60,18 +69,13 @@ class Plant:
     ) -> State:
         """Integrate for `span` s with motor voltages `u` held and drift disturbance `dist`."""
         vp, vy = u
-        p = self.p
-        sg11, sg12, sg21, sg22 = self.unc.gain_scale
-        ml2 = p.m_heli * p.l_cm * p.l_cm
-        mgl = p.m_heli * p.gravity * p.l_cm
-        l1 = p.lambda1
+        ml2, ml2x2, mgl, l1, bp, by, jy = self._terms
+        g11, g12, g21, g22 = self._gains
         # eq. (2): constant parts of the pitch row
-        tp = (sg11 * p.k_pp * vp + sg12 * p.k_py * vy) / l1 + dist[0]
-        ty = sg21 * p.k_yp * vp + sg22 * p.k_yy * vy
-        bp, by, jy, df2 = p.b_p, p.b_y, p.j_eq_y, dist[1]
-        fn = functions_for(tp)  # numpy for a batch of draws (docs/campaigns.md)
-        sin, cos = fn.sin, fn.cos
-        ml2x2 = 2.0 * ml2
+        tp = (g11 * vp + g12 * vy) / l1 + dist[0]
+        ty = g21 * vp + g22 * vy
+        df2 = dist[1]
+        sin, cos = self._trig
 
         # eq. (2) inlined with the uncertainty, not through heli_hil.model.accelerations:
         # twice as fast (docs/benchmarks.md, the offline control core)
