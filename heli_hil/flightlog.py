@@ -2,6 +2,14 @@
 offline runs (`heli-experiment run --out`, the campaigns' flights) and the MFDDC
 training data read from either (docs/service.md, *The log*). SI units, rad."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from heli_hil.controllers.base import Pair
+    from heli_hil.references import RefSample
+
 LOG_COLUMNS = (  # every log; then the controller's internals, by name
     "t",  # the cycle's time, s: k times the period
     "k",  # the cycle's index (a real-time loop's missed cycles have no row)
@@ -15,3 +23,8 @@ LOG_COLUMNS = (  # every log; then the controller's internals, by name
     "u_psi",
 )
 TRUE_COLUMNS = ("theta_true", "psi_true")  # offline only: the plant's true angles
+
+
+def log_row(t: float, k: int, y: Pair, r: RefSample, u_cmd: Pair, u: Pair) -> tuple[float, ...]:
+    """A cycle's row of LOG_COLUMNS."""
+    return (t, k, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1])

@@ -6,13 +6,20 @@ service adds `Guard` (clamp, slew rate, sample freshness) and the `Supervisor` s
 machine on top of it.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from heli_hil.elementwise import clip
 from heli_hil.errors import HeliError
+
+if TYPE_CHECKING:
+    from heli_hil.config import Config
 
 
 class NonFiniteCommand(HeliError, RuntimeError):
@@ -118,6 +125,13 @@ class Guard:
         self.max_age_s = 0.0  # the oldest sample flown on
         self.last = (0.0, 0.0)
 
+    @classmethod
+    def from_config(cls, cfg: Config) -> Guard:
+        """The guard of cfg: its clamps (safety), slew limit and freshness (service)."""
+        s = cfg.service
+        return cls(VoltageClamp(*cfg.safety.max_motor_volts), cfg.run.period_s,
+                   s.stale_limit_s, s.slew_rate_v_per_s)  # fmt: skip
+
     def check_sample(self, counter: int, age_s: float) -> bool:
         """Ride through a sample that is not new (hold the last value, counted) while
         its age, measured from when the device took it, is within the limit; past the
@@ -144,7 +158,6 @@ class Guard:
             raise SafetyFault(str(exc)) from None
         if self._max_step is not None:
             s, (lp, ly) = self._max_step, self.last
-            up = min(lp + s, max(lp - s, up))
-            uy = min(ly + s, max(ly - s, uy))
+            up, uy = clip(up, lp - s, lp + s), clip(uy, ly - s, ly + s)
         self.last = (up, uy)
         return self.last

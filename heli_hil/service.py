@@ -20,6 +20,7 @@ from heli_hil.backends.base import Backend, BackendError, BackendRefused, RigSti
 from heli_hil.config import Config
 from heli_hil.contract import CheckedController
 from heli_hil.controllers.base import Controller
+from heli_hil.cycle import Cycle
 from heli_hil.errors import (
     EXIT_FAULT,
     EXIT_INTERNAL,
@@ -27,7 +28,7 @@ from heli_hil.errors import (
     EXIT_SAFE,
     EXIT_STILL_DRIVEN,
 )
-from heli_hil.flightlog import LOG_COLUMNS
+from heli_hil.flightlog import LOG_COLUMNS, log_row
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
 from heli_hil.rt import (
@@ -38,7 +39,7 @@ from heli_hil.rt import (
     sleep_until,
     undo_realtime,
 )
-from heli_hil.safety import Guard, SafetyFault, State, Supervisor, VoltageClamp
+from heli_hil.safety import Guard, SafetyFault, State, Supervisor
 from heli_hil.supervision import HealthFault, HealthMonitor
 from heli_hil.telemetry import NoTelemetry, Telemetry
 
@@ -104,12 +105,9 @@ class Service:
         self.tel, self.duration, self.lockstep = telemetry, duration, lockstep
         self.clear_watchdog = clear_watchdog
         self.period = cfg.run.period_s
-        s = cfg.service
-        self.guard = Guard(
-            VoltageClamp(*cfg.safety.max_motor_volts), self.period,
-            s.stale_limit_s, s.slew_rate_v_per_s,
-        )  # fmt: skip
+        self.guard = Guard.from_config(cfg)
         self.health = HealthMonitor.from_config(cfg)
+        self.cycle = Cycle(reference, self.checked, self.guard, self.health)
         self.detection: HealthFault | None = None
         self.sup = Supervisor()
         self.stop = threading.Event()
@@ -198,8 +196,8 @@ class Service:
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
         period, spin = self.period, self.cfg.service.realtime.spin_s
-        backend, guard, ctrl, ref, tel = self.backend, self.guard, self.checked, self.ref, self.tel
-        health = self.health
+        backend, guard, ctrl, tel = self.backend, self.guard, self.checked, self.tel
+        cycle = self.cycle
         n_max, n_base = len(log), len(LOG_COLUMNS)
         status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
         timing_every = max(1, round(1.0 / (self.cfg.telemetry.timing_rate_hz * period)))
@@ -240,23 +238,15 @@ class Service:
                 # the checks run on the time the sample was taken: a late frame was taken
                 # earlier than this cycle (in lockstep or on the rig's clock, it was not)
                 taken = t if self.lockstep or paced else t_read - t0 - sample.age_s
-                health.check(taken, sample.angles, u, backend.status(), new=new,
-                             index=sample.index)  # fmt: skip
-                t_checks = mono()
-                r = ref.sample(t)
-                t_ref = mono()
-                u_cmd = ctrl.step(t, sample.angles, r, u)
-                t_ctrl = mono()
-                u = guard.command(u_cmd)
-                t_guard = mono()
+                r, u_cmd, u = cycle.run(t, taken, sample.angles, u, backend.status(), new,
+                                        sample.index)  # fmt: skip
+                t_checks, t_ref, t_ctrl, t_guard = cycle.stamps
                 backend.write(u)
                 done = mono()
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
                 internals = ctrl.internals(t)
-                log[row, :n_base] = (
-                    t, k, y[0], y[1], r.pos[0], r.pos[1], u_cmd[0], u_cmd[1], u[0], u[1]
-                )  # fmt: skip
+                log[row, :n_base] = log_row(t, k, y, r, u_cmd, u)
                 try:
                     log[row, n_base:] = tuple(internals.values())
                 except (TypeError, ValueError):  # not numbers: the contract's to name

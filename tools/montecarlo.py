@@ -28,7 +28,7 @@ from heli_hil.tools.report import TRACKING
 from heli_hil.tools.simulate import BatchResult, SimResult, simulate, simulate_batch
 from heli_hil.tools.uncertainty import Draw, draw, point
 
-FORMAT = "heli_hil.montecarlo/1"
+FORMAT = "heli_hil.montecarlo/2"  # 2: batches, --healthy, the delay and offset columns
 ROWS, FAULT_ROWS, CAMPAIGN = "draws.csv", "faults.csv", "campaign.json"
 STOP_MARGIN_RAD = math.radians(0.5)  # the true pitch this close to a stop: it hit one
 RESULTS = ("j_iae_rad", "peak_e_theta_rad", "peak_e_psi_rad", "peak_u_theta_v", "peak_u_psi_v")

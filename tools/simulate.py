@@ -16,13 +16,15 @@ from heli_hil.contract import CheckedBatch, CheckedController
 from heli_hil.controllers.base import Controller, Pair
 from heli_hil.controllers.registry import make_controller
 from heli_hil.csvio import write_columns
+from heli_hil.cycle import Cycle
 from heli_hil.device_sim.hardware import EncoderIndex
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
-from heli_hil.flightlog import LOG_COLUMNS, TRUE_COLUMNS
+from heli_hil.flightlog import LOG_COLUMNS, TRUE_COLUMNS, log_row
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, RefSample, make_reference
-from heli_hil.safety import VoltageClamp
+from heli_hil.rig import IndexLatch
+from heli_hil.safety import Guard
 from heli_hil.supervision import HealthFault, HealthMonitor
 
 BASE_COLUMNS = (*LOG_COLUMNS, *TRUE_COLUMNS)  # the one log schema, and the true angles
@@ -158,6 +160,9 @@ def simulate_batch(
     return BatchResult(ctrl.name, ref.name, seeds, data, ctrl.faulted_at, tripped)
 
 
+Latches = tuple[IndexLatch | None, IndexLatch | None]
+
+
 class _Supervised:
     """One flight's health checks (heli_hil.supervision) with a healthy rig's report at
     the device's 10 Hz and its encoders' index latches."""
@@ -170,14 +175,15 @@ class _Supervised:
         self.report = BackendStatus()
         self.tripped: HealthFault | None = None
 
-    def check(self, k: int, t: float, raw: tuple[int, int], counts: tuple[int, int], y: Pair,
-              u: Pair) -> None:  # fmt: skip
-        """Cycle k's sample (`raw`: where the shaft is, in counts from the rest pose, and
-        `counts` what the counters read); a check that trips raises HealthFault."""
+    def inputs(self, k: int, raw: tuple[int, int], counts: tuple[int, int],
+               u: Pair) -> tuple[BackendStatus, Latches]:  # fmt: skip
+        """The rig's self-report and index latches at cycle k, for the checks (`raw`:
+        where the shaft is, in counts from the rest pose; `counts`: what the counters
+        read; `u`: the volts in force)."""
         if k % self.status_every == 0:
             self.report = BackendStatus(k, u, enabled=True, motor_volts=self.rig.clip(u))
         self.index.update(raw, counts)
-        self.monitor.check(t, y, u, self.report, index=self.index.latches())
+        return self.report, self.index.latches()
 
     @staticmethod
     def check_batch(flights: list[_Supervised], faulted_at: np.ndarray, k: int, t: float,
@@ -188,11 +194,24 @@ class _Supervised:
         u0, u1 = (np.broadcast_to(v, faulted_at.shape).tolist() for v in u)
         for j, f in enumerate(flights):
             if f.tripped is None and faulted_at[j] != faulted_at[j]:  # NaN: not faulted
+                uj = (u0[j], u1[j])
+                status, index = f.inputs(k, (int(r0[j]), int(r1[j])), (int(c0[j]), int(c1[j])), uj)
                 try:
-                    f.check(k, t, (int(r0[j]), int(r1[j])), (int(c0[j]), int(c1[j])),
-                            (y0[j], y1[j]), (u0[j], u1[j]))  # fmt: skip
+                    f.monitor.check(t, (y0[j], y1[j]), uj, status, index=index)
                 except HealthFault as exc:
                     f.tripped = exc
+
+
+class _Settled:
+    """The reference, but holding its start point at rest before t = 0 (the settling
+    before a run's recorded part, `settle_s`)."""
+
+    def __init__(self, ref: Reference):
+        self.ref, self.name = ref, ref.name
+        self._hold = RefSample(ref.sample(0.0).pos, (0.0, 0.0), (0.0, 0.0))
+
+    def sample(self, t: float) -> RefSample:
+        return self.ref.sample(t) if t >= 0.0 else self._hold
 
 
 def _closed_loop(
@@ -207,14 +226,14 @@ def _closed_loop(
     health: _Supervised | list[_Supervised] | None = None,
     skipped: Collection[int] = (),
 ) -> tuple[dict[str, np.ndarray], list[tuple[float, ...]]]:
-    """The offline cycle, for one flight (numbers) or a batch (arrays over the draws):
-    the columns of BASE_COLUMNS and the controller's internals, row by row."""
+    """The offline loop, for one flight (numbers) or a batch (arrays over the draws): the
+    simulated plant's samples through the service's cycle (heli_hil.cycle); the columns
+    of BASE_COLUMNS and the controller's internals, row by row."""
     dt, substeps = cfg.run.period_s, cfg.run.substeps
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
     n_settle = round(settle_s / dt)
-    start = ref.sample(0.0)
-    hold = RefSample(start.pos, (0.0, 0.0), (0.0, 0.0))
-    clamp = VoltageClamp(*cfg.safety.max_motor_volts)
+    one = health if isinstance(health, _Supervised) else None
+    cycle = Cycle(_Settled(ref), ctrl, Guard.from_config(cfg), one.monitor if one else None)
     rig = cfg.rig.io()
     internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
     unc = plant.unc
@@ -244,16 +263,14 @@ def _closed_loop(
         raw = rig.counts(th + n1, ps + n2)
         counts = rig.counts(th + n1 + off_th, ps + n2 + off_ps) if offset else raw
         y = rig.angles(*counts)
-        if isinstance(health, _Supervised):
-            health.check(k, t, raw, counts, y, u)
-        elif health is not None:
+        status, index = one.inputs(k, raw, counts, u) if one else (None, (None, None))
+        if isinstance(health, list):  # a batch: each draw's own checks
             assert isinstance(ctrl, CheckedBatch)
             _Supervised.check_batch(health, ctrl.faulted_at, k, t, raw, counts, y, u)
-        r = ref.sample(t) if k >= 0 else hold
-        u_cmd = ctrl.step(t, y, r, u)
-        u_before, u = u, clamp.apply(u_cmd)
+        r, u_cmd, u_new = cycle.run(t, t, y, u, status, True, index)
+        u_before, u = u, u_new
         if k >= 0:
-            for col, v in zip(cols, (t, k, *y, *r.pos, *u_cmd, *u, th, ps), strict=True):
+            for col, v in zip(cols, (*log_row(t, k, y, r, u_cmd, u), th, ps), strict=True):
                 col[rows] = v
             rows += 1
             if internals is not None:

@@ -1,0 +1,62 @@
+"""The control cycle, once for every loop (docs/service.md, *The loop*): the health
+checks on the sample, the reference, the controller held to its contract, the guard
+below it, and the log row. The service runs it on a backend's samples
+(heli_hil/service.py), the offline loop on the simulated plant's (tools/simulate.py:
+`heli-experiment run`, the campaigns, the preflight)."""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+from heli_hil.backends.base import BackendStatus
+from heli_hil.controllers.base import Pair
+from heli_hil.references import Reference, RefSample
+from heli_hil.rig import IndexLatch
+from heli_hil.safety import Guard
+from heli_hil.supervision import HealthMonitor
+
+
+class Stepper(Protocol):
+    """A controller held to its contract (heli_hil.contract): one flight's or a batch's."""
+
+    name: str
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair: ...
+
+
+class Cycle:
+    """One cycle of the read-update-write loop, between the read of a sample and the
+    write of the volts: `run` gives the reference sample, the controller's volts and
+    the guarded volts, and leaves the stages' end times (time.monotonic) in `stamps`
+    for the service's budget (docs/benchmarks.md)."""
+
+    def __init__(self, ref: Reference, ctrl: Stepper, guard: Guard,
+                 health: HealthMonitor | None = None):  # fmt: skip
+        self.ref, self.ctrl, self.guard, self.health = ref, ctrl, guard, health
+        self.stamps = (0.0, 0.0, 0.0, 0.0)  # after the checks, reference, controller, guard
+
+    def run(
+        self,
+        t: float,
+        taken: float,
+        y: Pair,
+        u_prev: Pair,
+        status: BackendStatus | None = None,
+        new: bool = True,
+        index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
+    ) -> tuple[RefSample, Pair, Pair]:
+        """Cycle at time t on sample y, taken at `taken` (s; `new` false: held, the rig
+        sent nothing since), with the volts u_prev in force and the rig's self-report
+        and index latches for the health checks (a HealthFault ends the run)."""
+        mono = time.monotonic
+        if self.health is not None:
+            self.health.check(taken, y, u_prev, status or BackendStatus(), new=new, index=index)
+        t_checks = mono()
+        r = self.ref.sample(t)
+        t_ref = mono()
+        u_cmd = self.ctrl.step(t, y, r, u_prev)
+        t_ctrl = mono()
+        u = self.guard.command(u_cmd)
+        self.stamps = (t_checks, t_ref, t_ctrl, mono())
+        return r, u_cmd, u
