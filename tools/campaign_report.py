@@ -93,8 +93,8 @@ def supervision_lines(rows: list[dict[str, Any]], healthy: bool) -> list[str]:
     """What the summary and the console say of the health checks: the false alarms with
     --healthy; without it, that the checks were not flown."""
     if not healthy:
-        return ["The health checks were not flown (they are per flight, so a campaign flies "
-                "batches without them): add --healthy for their false alarms."]  # fmt: skip
+        return ["The health checks were not flown (they cost about ten times a batched "
+                "flight): add --healthy for their false alarms."]  # fmt: skip
     x, n, upper, trips = false_alarms(rows)
     return [f"Every flight ran through the service's health checks (docs/faults.md), and no "
             f"fault was injected: {x} false alarm(s) in {n} flights, a rate of at most "

@@ -1,6 +1,7 @@
-"""Offline closed loop without a bus: plant, encoders, controller (held to its contract,
-heli_hil.contract) and the safety clamp, one control period at a time, deterministic
-under a seed."""
+"""Offline closed loop without a bus: the simulated plant and its encoders around the
+service's own cycle (heli_hil.cycle: health checks, reference, controller held to its
+contract, guard, log row), one control period at a time, deterministic under a seed;
+for one flight, or for a batch of draws at once (docs/campaigns.md, *Batches*)."""
 
 from __future__ import annotations
 
