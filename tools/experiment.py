@@ -359,8 +359,9 @@ def parser() -> argparse.ArgumentParser:
         "montecarlo", help="every controller on the same random plants: J_IAE's distribution",
         description="A Monte Carlo campaign over the plant's uncertainty (montecarlo.uncertainty "
         "of the config, docs/campaigns.md): every controller flies the same draws offline, "
-        "through the clamps and the health checks; rows to DIR/draws.csv as they are flown, "
-        "then DIR/summary.md and figures.",
+        "--batch of them at once, through the contract and the clamps (and with --healthy "
+        "every health check); rows to DIR/draws.csv as they are flown, then DIR/summary.md "
+        "and figures.",
         parents=[common],
     )  # fmt: skip
     mc.add_argument(
@@ -375,8 +376,8 @@ def parser() -> argparse.ArgumentParser:
     mc.add_argument("--out", type=Path, required=True, help="folder for draws.csv and summary.md")
     mc.add_argument(
         "--healthy", action="store_true",
-        help="report the health checks' false alarms (every flight is supervised and none "
-        "has a fault) and exit 1 if there is one",
+        help="fly every health check too (no fault is injected) and report their false "
+        "alarms; exit 1 if there is one",
     )  # fmt: skip
     mc.add_argument(
         "--resume", action="store_true", help="continue the campaign in --out: fly what is missing"

@@ -1,9 +1,9 @@
 """`heli-experiment montecarlo` (docs/campaigns.md): every controller flies the same
-draws of the plant's uncertainty (a paired design), offline, through the contract, the
-clamps and the service's health checks; one row per (draw, controller) goes to
-DIR/draws.csv as it is flown, so an interrupted campaign keeps its rows and `--resume`
-flies only what is missing. The rows depend on (seed, draw, controller) alone: the same
-whatever the number of jobs."""
+draws of the plant's uncertainty (a paired design), offline, in batches of draws at once
+through the service's cycle (the contract, the guard, and with --healthy every health
+check); the rows of each task go to DIR/draws.csv as it ends, so an interrupted campaign
+keeps its rows and `--resume` flies only what is missing. The rows depend on (seed,
+draw, controller) alone: the same whatever the batch size, the jobs or the engine."""
 
 from __future__ import annotations
 
