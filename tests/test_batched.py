@@ -71,6 +71,18 @@ def test_a_draw_whose_volts_are_not_finite_is_faulted_alone():
     assert third[0].tolist() == [1.5, 0.0, 1.5] and third[1].tolist() == [2.0, 0.0, 2.0]
 
 
+def test_long_runs_fly_fewer_draws_a_task():
+    """A task's time series stay under montecarlo.TASK_BYTES: an hour at 5 ms is not 500
+    draws at once (3.5 GB), and at 1 ms fewer still."""
+    from heli_hil.tools.montecarlo import batch_size
+
+    assert batch_size(load_config(), 500) == 500
+    hour = batch_size(load_config(overrides={"run": {"duration_s": 3600.0}}), 500)
+    fast = batch_size(load_config(overrides={"run": {"duration_s": 3600.0, "period_s": 0.001}}),
+                      500)  # fmt: skip
+    assert 1 <= fast < hour < 500
+
+
 def _rows(out):
     return {(r["draw"], r["controller"]): r for r in read_rows(out / "draws.csv")}
 

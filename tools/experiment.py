@@ -438,7 +438,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         flyer, every = mc.Flyer(cfg, c), c.jobs()
         have = {(r["draw"], r["controller"]) for r in done}
     todo = [j for j in every if j not in have]
-    work = todo if c.faults else mc.tasks(todo, args.batch)
+    work = todo if c.faults else mc.tasks(todo, mc.batch_size(cfg, args.batch))
     rows, path = list(done), mc.rows_path(args.out, c)
     writer = mc.RowWriter(path)
     for sig in (signal.SIGINT, signal.SIGTERM):  # even where a parent ignored them: the rows

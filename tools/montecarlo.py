@@ -25,7 +25,13 @@ from heli_hil.controllers.registry import controller_class
 from heli_hil.supervision import HealthFault
 from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.report import TRACKING
-from heli_hil.tools.simulate import BatchResult, SimResult, simulate, simulate_batch
+from heli_hil.tools.simulate import (
+    BASE_COLUMNS,
+    BatchResult,
+    SimResult,
+    simulate,
+    simulate_batch,
+)
 from heli_hil.tools.uncertainty import Draw, draw, point
 
 FORMAT = "heli_hil.montecarlo/2"  # 2: batches, --healthy, the delay and offset columns
@@ -88,6 +94,15 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
 
 
 Task = tuple[str, tuple[Any, ...]]  # (controller name, the draws it flies at once)
+TASK_BYTES = 1 << 30  # a task's time series stay under this (each draw's until it ends)
+
+
+def batch_size(cfg: Config, batch: int) -> int:
+    """`batch`, or fewer draws a task where their time series would pass TASK_BYTES
+    (long runs): the rows are the same for any batch size."""
+    periods = (cfg.run.duration_s + cfg.experiment.settle_s) / cfg.run.period_s + 1
+    per_draw = 8 * len(BASE_COLUMNS) * periods  # float64, every column (some are shared)
+    return max(1, min(batch, int(TASK_BYTES // per_draw)))
 
 
 def tasks(todo: Sequence[tuple[int | str, str]], batch: int) -> list[Task]:
