@@ -132,6 +132,49 @@ def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     assert rows_of(out) == rows_of(tmp_path / "whole")
 
 
+def _cpu_s(pid: int) -> float:
+    try:
+        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0]) * 1e-9
+    except (OSError, ValueError):
+        return 0.0
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                stat = (proc / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(proc.name))
+    return found
+
+
+def test_a_killed_campaign_leaves_no_worker_flying(tmp_path):
+    """kill -9 of the driver mid-campaign: its pool workers die with it at once (they
+    would fly their batch on for seconds, for nobody, a task of 20 draws being about 7 s
+    here), and no row of an unfinished task is written."""
+    out = tmp_path / "mc"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",
+         "ipd", "--draws", "40", "--batch", "20", "--jobs", "2", "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        wait_until(lambda: len(_children(proc.pid)) >= 2, "no pool workers", 60)
+        workers = _children(proc.pid)
+        # both are flying their first task (the pool is not merely started)
+        wait_until(lambda: all(_cpu_s(w) > 0.5 for w in workers), "workers idle", 60)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    wait_until(lambda: not any(Path(f"/proc/{w}").exists() for w in workers),
+               "pool workers outlived the driver", 2.0)  # fmt: skip
+    assert read_rows(out / "draws.csv") == []  # 80 s runs: no task had ended
+
+
 @pytest.mark.parametrize(
     "index, controller",
     [(24, "lqr"), (92, "lqr"), (70, "oflc"), (81, "ipd_mfsmc"), (24, "oflc"), (88, "oflc")],

@@ -23,6 +23,7 @@ from heli_hil.config import Config, ConfigError
 from heli_hil.contract import ControllerFault
 from heli_hil.controllers.registry import controller_class
 from heli_hil.supervision import HealthFault
+from heli_hil.tools.devclient import die_with_parent
 from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.report import TRACKING
 from heli_hil.tools.simulate import (
@@ -292,10 +293,12 @@ def fly(flyer: Callable[[Job], Rows], todo: Sequence[Job], jobs: int,
 
 
 def _worker_signals() -> None:
-    """A pool worker leaves Ctrl-C to the driver (which keeps the rows and ends the pool)
-    and dies quietly when the pool is terminated."""
+    """A pool worker leaves Ctrl-C to the driver (which keeps the rows and ends the pool),
+    dies quietly when the pool is terminated, and dies with the driver (kill -9 of the
+    driver leaves no worker flying its batch on)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    die_with_parent()
 
 
 def _on_ray(flyer: Callable[[Job], Rows], todo: Sequence[Job],
