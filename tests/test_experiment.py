@@ -94,3 +94,14 @@ def test_options_work_before_and_after_the_subcommand(argv, capsys):
     assert "started at rest on the stop" in out and "1 run(s)" in out
     args = experiment.parse(argv)
     assert args.duration == 1.0 and args.start == "rest" and args.jobs == 2
+
+
+def test_a_run_without_true_angles_is_scored_on_the_measured_ones():
+    """A HIL recording (heli-telemetry plot) has the measured angles only; an offline run
+    has the true ones too and is scored on them (docs/service.md, *The log*)."""
+    t = np.linspace(0.0, 1.0, 11)
+    hil = {"t": t, "theta": np.full(11, 0.1), "psi": np.zeros(11), "theta_ref": np.zeros(11),
+           "psi_ref": np.zeros(11)}  # fmt: skip
+    assert SimResult("ipd", "recording", "hil", 0, hil).j_iae() == pytest.approx(0.1)
+    offline = hil | {"theta_true": np.full(11, 0.3), "psi_true": np.zeros(11)}
+    assert SimResult("ipd", "circle", "uncertain", 0, offline).j_iae() == pytest.approx(0.3)

@@ -45,11 +45,11 @@ def tracking_figure(runs: Sequence[SimResult], path: Path) -> Path:
         rad2deg(ref["psi_ref"]), rad2deg(ref["theta_ref"]), "k--", lw=1, label="reference"
     )
     for r in runs:
-        d, name = r.data, label(r.controller)
+        (th, ps), name = (rad2deg(a) for a in r.angles()), label(r.controller)
         et, ep = (rad2deg(e) for e in r.errors())
-        ax[0, 0].plot(r.t, rad2deg(d["theta_true"]), lw=1, label=name)
-        ax[0, 1].plot(r.t, rad2deg(d["psi_true"]), lw=1, label=name)
-        ax[1, 0].plot(rad2deg(d["psi_true"]), rad2deg(d["theta_true"]), lw=0.8, label=name)
+        ax[0, 0].plot(r.t, th, lw=1, label=name)
+        ax[0, 1].plot(r.t, ps, lw=1, label=name)
+        ax[1, 0].plot(ps, th, lw=0.8, label=name)
         ax[1, 1].plot(r.t, et, lw=0.8, label=f"{name} pitch")
         ax[2, 0].plot(r.t, ep, lw=0.8, label=f"{name} yaw")
         ax[2, 1].plot(r.t, j_e(et, ep), lw=0.6, label=name)
@@ -97,7 +97,7 @@ def step_figure(runs: Sequence[SimResult], path: Path, signal: str) -> Path:
         row = names.index(r.controller)
         d = r.data
         if signal == "output":
-            series = (rad2deg(d["theta_true"]), rad2deg(d["psi_true"]))
+            series = tuple(rad2deg(a) for a in r.angles())
             refs = (rad2deg(d["theta_ref"]), rad2deg(d["psi_ref"]))
             for col in (0, 1):
                 ax[row, col].plot(r.t, refs[col], "b-", lw=0.8)

@@ -45,10 +45,16 @@ class SimResult:
     def t(self) -> np.ndarray:
         return self.data["t"]
 
-    def errors(self) -> tuple[np.ndarray, np.ndarray]:
-        """True tracking errors (theta - theta_d, psi - psi_d), rad."""
+    def angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """(theta, psi), rad: the true angles where the run knows them (offline), else the
+        measured ones (a HIL recording, heli-telemetry plot)."""
         d = self.data
-        return d["theta_true"] - d["theta_ref"], d["psi_true"] - d["psi_ref"]
+        return (d["theta_true"], d["psi_true"]) if "theta_true" in d else (d["theta"], d["psi"])
+
+    def errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tracking errors (theta - theta_d, psi - psi_d) of `angles`, rad."""
+        th, ps = self.angles()
+        return th - self.data["theta_ref"], ps - self.data["psi_ref"]
 
     def j_iae(self) -> float:
         """Eq. (63) on the true angles, rad."""
