@@ -89,20 +89,24 @@ COAST_SPEED = 0.7  # the speed the changes show, times this: a lower bound (5 ms
 
 
 class _Window:
-    """The latest `size` yes/no outcomes and how many were yes, kept as they come."""
+    """The latest `size` yes/no outcomes and how many were yes (`yes`, of `n`), kept as
+    they come in a ring (this runs for every sample of every channel)."""
 
     def __init__(self, size: int):
-        self._items: deque[bool] = deque(maxlen=size)
+        self._items = [False] * size
+        self._size, self._at = size, 0
+        self.n = 0  # outcomes held, up to size
         self.yes = 0
 
-    def __len__(self) -> int:
-        return len(self._items)
-
     def push(self, outcome: bool) -> None:
-        if len(self._items) == self._items.maxlen:
-            self.yes -= self._items[0]
-        self._items.append(outcome)
+        at = self._at
+        if self.n == self._size:
+            self.yes -= self._items[at]
+        else:
+            self.n += 1
+        self._items[at] = outcome
         self.yes += outcome
+        self._at = at + 1 if at + 1 < self._size else 0
 
 
 @dataclass
@@ -136,7 +140,7 @@ def _speed(ax: _Axis) -> float | None:
     one that is not: too few changes, a turn among them, or a channel whose changes
     reverse (noise)."""
     turns = ax.turns
-    if len(turns) < COAST_WINDOW or turns.yes > COAST_REVERSALS or ax.one_way < COAST_CHANGES:
+    if turns.n < COAST_WINDOW or turns.yes > COAST_REVERSALS or ax.one_way < COAST_CHANGES:
         return None
     if ax.flickers.yes:  # it flickered within its last NOISE_SAMPLES: noise, if under a
         return None  # count (docs/campaigns.md); its readings lag the arm by up to one
@@ -153,9 +157,9 @@ def _log_repeat_chance(ax: _Axis) -> float:
     (Laplace's rule); 0 (certainty) until the window is full, or where the channel's
     changes are not noise."""
     repeats, rev = ax.repeats, ax.reversals
-    if len(repeats) < NOISE_SAMPLES or len(rev) < 50 or rev.yes < NOISE_REVERSALS * len(rev):
+    if repeats.n < NOISE_SAMPLES or rev.n < 50 or rev.yes < NOISE_REVERSALS * rev.n:
         return 0.0
-    p = (repeats.yes + 1) / (len(repeats) + 2)
+    p = (repeats.yes + 1) / (repeats.n + 2)
     return math.log(p) if p <= NOISE_MAX_REPEAT else 0.0
 
 
