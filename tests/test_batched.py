@@ -112,6 +112,9 @@ def test_campaign_rows_do_not_depend_on_the_batch_size_and_unbatchable_ones_fly(
             assert row["j_iae_rad"] == ipd["j_iae_rad"]
             assert row["peak_u_theta_v"] == ipd["peak_u_theta_v"]
         assert checked[(i, "ipd")] == ipd
+    # the same equations tie with iPD on every draw: half a win each, not a loss
+    summary = (tmp_path / "bNone" / "summary.md").read_text()
+    assert "| plain_ipd |" in summary and "50.0% (50.0% to 50.0%)" in summary
 
 
 def test_each_draw_of_a_supervised_batch_trips_as_it_does_alone():

@@ -45,7 +45,7 @@ def _cvar(j: np.ndarray, q: float = 0.95) -> float:
 
 
 def _win(j: np.ndarray, base: np.ndarray, seed: int) -> tuple[float, float, float]:
-    wins = (j < base).astype(float)
+    wins = (j < base) + 0.5 * (j == base)  # a tie (equal J, or both ended early): half
     rng = np.random.default_rng(seed)
     boot = wins[rng.integers(0, len(wins), (BOOTSTRAP, len(wins)))].mean(axis=1)
     lo, hi = np.percentile(boot, (2.5, 97.5))
