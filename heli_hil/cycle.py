@@ -1,6 +1,7 @@
 """The control cycle, once for every loop (docs/service.md, *The loop*): the health
-checks on the sample, the reference, the controller held to its contract, the guard
-below it, and the log row. The service runs it on a backend's samples
+checks on the sample, the reference, the controller held to its contract and the guard
+below it (the row it logs is heli_hil.flightlog.log_row). The service runs it on a
+backend's samples
 (heli_hil/service.py), the offline loop on the simulated plant's (tools/simulate.py:
 `heli-experiment run`, the campaigns, the preflight)."""
 
@@ -15,6 +16,8 @@ from heli_hil.references import Reference, RefSample
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import Guard
 from heli_hil.supervision import HealthMonitor
+
+NO_REPORT = BackendStatus()  # where no health check reads one (an unsupervised offline run)
 
 
 class Stepper(Protocol):
@@ -42,7 +45,7 @@ class Cycle:
         taken: float,
         y: Pair,
         u_prev: Pair,
-        status: BackendStatus | None = None,
+        status: BackendStatus = NO_REPORT,
         new: bool = True,
         index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
     ) -> tuple[RefSample, Pair, Pair]:
@@ -51,7 +54,7 @@ class Cycle:
         and index latches for the health checks (a HealthFault ends the run)."""
         mono = time.monotonic
         if self.health is not None:
-            self.health.check(taken, y, u_prev, status or BackendStatus(), new=new, index=index)
+            self.health.check(taken, y, u_prev, status, new=new, index=index)
         t_checks = mono()
         r = self.ref.sample(t)
         t_ref = mono()

@@ -77,6 +77,20 @@ def assert_device_safe(dev) -> dict:
     return st
 
 
+def children_of(pid):
+    """PIDs whose parent is `pid` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
 def wait_until(pred, what: str, timeout: float = WAIT_S):
     """The first truthy value of pred(), polled; TimeoutError naming `what`."""
     deadline = time.monotonic() + timeout

@@ -17,10 +17,11 @@ import yaml
 
 from heli_hil.config import load_config
 from heli_hil.tools import experiment
+from heli_hil.tools.bench_service import cpu_s
 from heli_hil.tools.montecarlo import Flyer, campaign, read_rows
 from heli_hil.tools.simulate import simulate
 from heli_hil.tools.uncertainty import draw
-from tests.harness import free_port, wait_until
+from tests.harness import children_of, free_port, wait_until
 
 SHORT = ["--duration", "4"]  # scored seconds after the 10 s settle: enough to compare rows
 
@@ -132,26 +133,6 @@ def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     assert rows_of(out) == rows_of(tmp_path / "whole")
 
 
-def _cpu_s(pid: int) -> float:
-    try:
-        return int(Path(f"/proc/{pid}/schedstat").read_text().split()[0]) * 1e-9
-    except (OSError, ValueError):
-        return 0.0
-
-
-def _children(pid: int) -> list[int]:
-    found = []
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                stat = (proc / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                found.append(int(proc.name))
-    return found
-
-
 def test_a_killed_campaign_leaves_no_worker_flying(tmp_path):
     """kill -9 of the driver mid-campaign: its pool workers die with it at once (they
     would fly their batch on for seconds, for nobody, a task of 20 draws being about 7 s
@@ -163,10 +144,10 @@ def test_a_killed_campaign_leaves_no_worker_flying(tmp_path):
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        wait_until(lambda: len(_children(proc.pid)) >= 2, "no pool workers", 60)
-        workers = _children(proc.pid)
+        wait_until(lambda: len(children_of(proc.pid)) >= 2, "no pool workers", 60)
+        workers = children_of(proc.pid)
         # both are flying their first task (the pool is not merely started)
-        wait_until(lambda: all(_cpu_s(w) > 0.5 for w in workers), "workers idle", 60)
+        wait_until(lambda: all(cpu_s(w) > 0.5 for w in workers), "workers idle", 60)
     finally:
         proc.kill()
         proc.wait(timeout=30)

@@ -13,7 +13,14 @@ import numpy as np
 import pytest
 
 from heli_hil import protocol as P
-from tests.harness import TOLERANT, DeviceProcess, assert_device_safe, hil, wait_until
+from tests.harness import (
+    TOLERANT,
+    DeviceProcess,
+    assert_device_safe,
+    children_of,
+    hil,
+    wait_until,
+)
 
 LONG_LIMITS = str(Path(__file__).parent / "data" / "emulated.yaml")  # host-clock limits of 30 s
 RUN = ("--controller", "ipd", "--no-telemetry", "--config", TOLERANT)
@@ -33,20 +40,6 @@ def finish(proc, timeout=60):
 
 def first_line(text):
     return text.strip().splitlines()[0] if text.strip() else ""
-
-
-def children_of(pid):
-    """PIDs whose parent is `pid` (from /proc)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
-    return out
 
 
 @pytest.mark.realtime

@@ -17,7 +17,7 @@ from heli_hil.contract import CheckedBatch, CheckedController
 from heli_hil.controllers.base import Controller, Pair
 from heli_hil.controllers.registry import make_controller
 from heli_hil.csvio import write_columns
-from heli_hil.cycle import Cycle
+from heli_hil.cycle import NO_REPORT, Cycle
 from heli_hil.device_sim.hardware import EncoderIndex
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
@@ -270,7 +270,7 @@ def _closed_loop(
         raw = rig.counts(th + n1, ps + n2)
         counts = rig.counts(th + n1 + off_th, ps + n2 + off_ps) if offset else raw
         y = rig.angles(*counts)
-        status, index = one.inputs(k, raw, counts, u) if one else (None, (None, None))
+        status, index = one.inputs(k, raw, counts, u) if one else (NO_REPORT, (None, None))
         if isinstance(health, list):  # a batch: each draw's own checks
             assert isinstance(ctrl, CheckedBatch)
             _Supervised.check_batch(health, ctrl.faulted_at, k, t, raw, counts, y, u)
