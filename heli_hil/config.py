@@ -683,6 +683,17 @@ class Config(_Strict):
                 )
         return self
 
+    @model_validator(mode="after")
+    def _delays_within_period(self) -> Config:
+        for name, sc in self.scenarios.items():
+            if sc.transport_delay_s + sc.transport_jitter_s >= self.run.period_s:
+                raise ValueError(
+                    f"scenarios.{name}: transport_delay_s + transport_jitter_s "
+                    f"({sc.transport_delay_s + sc.transport_jitter_s:g} s) must stay under "
+                    f"run.period_s ({self.run.period_s:g} s)"
+                )
+        return self
+
     def with_scenario(self, name: str, scenario: ScenarioConfig) -> Config:
         """This config with one more (validated) scenario: a Monte Carlo draw's."""
         return self.model_copy(update={"scenarios": {**self.scenarios, name: scenario}})

@@ -117,6 +117,11 @@ def test_relative_paths_keep_the_folder_of_the_file_that_wrote_them(tmp_path):
         ({"run": {"period_s": 1e-7}}, "run.period_s: Input should be greater than or equal"),
         ({"device": {"watchdog_timeout_s": 0.01}}, "watchdog must outlast 3 periods"),
         ({"device": {"session_lease_s": 0.5}}, "session_lease_s must be longer than both"),
+        # a command acts within the period of its sample (offline transport delay)
+        (
+            {"scenarios": {"slow": {"transport_delay_s": 0.004, "transport_jitter_s": 0.001}}},
+            "scenarios.slow: transport_delay_s + transport_jitter_s (0.005 s) must stay under",
+        ),
     ],
 )
 def test_config_holes_against_physics_are_closed(tmp_path, over, message):
