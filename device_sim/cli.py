@@ -33,6 +33,7 @@ from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
 from heli_hil.device_sim.runner import ControlServer, Runner, control_request, default_control_path
 from heli_hil.errors import HeliError
+from heli_hil.protocol import DEVICE_TX
 from heli_hil.rt import make_realtime
 
 PROG = "heli-devsim"
@@ -200,7 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for spec in faults:
             parse_fault(spec)
         device = Device(cfg)
-        bus = open_bus(args.bus)
+        bus = open_bus(args.bus, own=DEVICE_TX)  # its echo: dropped in the kernel
     except (HeliError, ValueError) as exc:
         return fail(PROG, exc)
     control_path = args.control or default_control_path(args.bus)

@@ -8,21 +8,27 @@
 
 Every bus is opened for CAN FD; a SocketCAN interface must have the CAN FD MTU (72).
 udp_multicast also delivers a bus's own frames back to it; `is_own_echo` recognises
-them, since every frame id of the protocol has one sender. An endpoint may pass
-receive filters (`receive=` ids): on SocketCAN the kernel drops other frames before they
-wake the reader and error frames still arrive; elsewhere python-can drops every frame
-the filters do not pass, error frames included.
+them, since every frame id of the protocol has one sender. An endpoint that sends the
+ids `own` passes them (`own=` ids): on udp_multicast a socket filter in the kernel then
+drops those frames (not error frames) before they are queued, so the echo costs it
+nothing; `is_own_echo` stays the check everywhere else. An endpoint may pass receive
+filters (`receive=` ids): on SocketCAN the kernel drops other frames before they wake
+the reader and error frames still arrive; elsewhere python-can drops every frame the
+filters do not pass, error frames included.
 """
 
 from __future__ import annotations
 
+import ctypes
 import re
 import select
 import socket
+import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import can
+from can.interfaces.udp_multicast.utils import pack_message
 
 from heli_hil.errors import HeliError
 
@@ -135,9 +141,66 @@ def _own_group_only(bus: can.BusABC) -> None:
         sock.setsockopt(socket.IPPROTO_IP, IP_MULTICAST_ALL, 0)
 
 
-def open_bus(spec: str, receive: Iterable[int] | None = None) -> can.BusABC:
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)  # <asm-generic/socket.h>
+UDP_HEADER = 8  # a UDP socket's filter sees the datagram from its UDP header on
+BPF_LD_W_ABS, BPF_LD_B_ABS, BPF_JEQ_K, BPF_RET_K = 0x20, 0x30, 0x15, 0x06  # <linux/filter.h>
+_ID_KEY, _ERROR_KEY = b"\xaearbitration_id", b"\xaeis_error_frame"  # msgpack fixstr 14
+
+
+def echo_filter(own: Iterable[int]) -> list[tuple[int, int, int, int]] | None:
+    """A classic BPF program (code, jt, jf, k) that drops udp_multicast datagrams of a
+    data frame with an id in `own`, and accepts every other. Generated from python-can's
+    own `pack_message`: a frame's id and the bytes after it sit at a fixed place of its
+    msgpack map, and so does its error flag; None when the packing does not have that
+    shape (another python-can), so that nothing is ever dropped by mistake."""
+    prog: list[tuple[int, int, int, int]] = []
+    at: int | None = None
+    for fid in sorted(own):
+        frame = pack_message(can.Message(arbitration_id=fid, is_extended_id=False, is_fd=True))
+        error = pack_message(
+            can.Message(arbitration_id=fid, is_extended_id=False, is_fd=True, is_error_frame=True)
+        )
+        i = frame.find(_ID_KEY) + len(_ID_KEY)
+        e = frame.find(_ERROR_KEY) + len(_ERROR_KEY)
+        diff = [j for j, (a, b) in enumerate(zip(frame, error, strict=True)) if a != b]
+        if min(i, e) < len(_ID_KEY) or (at is not None and at != i) or diff != [e]:
+            return None
+        at = i
+        word = int.from_bytes(frame[i : i + 4], "big")  # the id, then the next key's start
+        prog += [
+            (BPF_JEQ_K, 0, 4, word),
+            (BPF_LD_B_ABS, 0, 0, UDP_HEADER + e),
+            (BPF_JEQ_K, 0, 1, frame[e]),  # not an error frame: our own echo
+            (BPF_RET_K, 0, 0, 0),
+            (BPF_RET_K, 0, 0, 0xFFFFFFFF),
+        ]
+    if at is None:
+        return None
+    return [(BPF_LD_W_ABS, 0, 0, UDP_HEADER + at), *prog, (BPF_RET_K, 0, 0, 0xFFFFFFFF)]
+
+
+def _drop_own_echo(bus: can.BusABC, own: Iterable[int]) -> bool:
+    """Attach `echo_filter(own)` to a udp_multicast bus's socket; False where it cannot
+    be (no such socket, another packing, a kernel without socket filters)."""
+    sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
+    prog = echo_filter(own)
+    if not isinstance(sock, socket.socket) or prog is None:
+        return False
+    code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *op) for op in prog))
+    fprog = struct.pack("HP", len(prog), ctypes.addressof(code))  # struct sock_fprog
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+    except OSError:
+        return False
+    return True
+
+
+def open_bus(
+    spec: str, receive: Iterable[int] | None = None, own: Iterable[int] | None = None
+) -> can.BusABC:
     """Open the bus `spec` for CAN FD, hearing only the ids `receive` if given (see
-    the module's docstring for error frames); a BusError says what to do when it fails."""
+    the module's docstring for error frames) and, on udp_multicast, not the echo of the
+    ids `own` it sends itself; a BusError says what to do when it fails."""
     kwargs = parse_spec(spec)
     if kwargs.get("interface") == "socketcan":
         _check_mtu(str(kwargs["channel"]))
@@ -147,6 +210,8 @@ def open_bus(spec: str, receive: Iterable[int] | None = None) -> can.BusABC:
         bus = can.Bus(fd=True, **kwargs)
         if kwargs.get("interface") == "udp_multicast":
             _own_group_only(bus)
+            if own:
+                _drop_own_echo(bus, own)
         return bus
     except (OSError, can.CanError, ValueError, ImportError, NotImplementedError) as exc:
         channel = kwargs.get("channel", spec)

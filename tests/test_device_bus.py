@@ -4,6 +4,7 @@ a network namespace of the test run's own), driven by this process as the client
 import math
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -331,3 +332,51 @@ def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     monkeypatch.setattr(tempfile, "tempdir", None)  # let tempfile read TMPDIR again
     assert default_control_path("vcan0") == tmp_path / "heli-devsim-vcan0.sock"
+
+
+def test_own_echo_is_dropped_in_the_kernel_and_nothing_else(netns):
+    """The device's bus (own=DEVICE_TX) never hears its own data frames on udp_multicast,
+    but hears everything else: the service's frames, and an error frame with one of its
+    ids. Loopback delivers inside each send, so the sentinel sent last arrives last."""
+    from heli_hil.bus import open_bus
+
+    spec = fresh_bus_spec()
+    dev, svc = open_bus(spec, own=P.DEVICE_TX), open_bus(spec)
+    try:
+        frame = {"is_fd": True, "is_extended_id": False, "data": bytes(8)}
+        for fid in sorted(P.DEVICE_TX | P.SERVICE_TX):
+            dev.send(can.Message(arbitration_id=fid, **frame))
+        dev.send(can.Message(arbitration_id=P.ENC, is_error_frame=True, is_extended_id=False))
+        svc.send(can.Message(arbitration_id=P.CMD, **frame))
+        svc.send(can.Message(arbitration_id=P.CTRL, data=b"end", is_fd=True, is_extended_id=False))
+
+        def heard(bus: can.BusABC) -> list[tuple[int, bool]]:
+            out = []
+            while (msg := bus.recv(timeout=5.0)) is not None and msg.data != b"end":
+                out.append((msg.arbitration_id, msg.is_error_frame))
+            assert msg is not None, "the sentinel never came"
+            return out
+
+        ids = sorted(P.DEVICE_TX | P.SERVICE_TX)
+        assert heard(dev) == [(i, False) for i in sorted(P.SERVICE_TX)] + [
+            (P.ENC, True), (P.CMD, False),
+        ]  # fmt: skip
+        assert heard(svc) == [(i, False) for i in ids] + [(P.ENC, True), (P.CMD, False)]
+    finally:
+        dev.shutdown()
+        svc.shutdown()
+
+
+def test_echo_filter_refuses_a_packing_of_another_shape(monkeypatch):
+    """A packing without python-can's keys (another python-can's) gets no kernel filter
+    at all, rather than one that could drop the wrong frames."""
+    import msgpack
+
+    from heli_hil import bus
+
+    def other(msg: can.Message) -> bytes:
+        return msgpack.packb({"id": msg.arbitration_id, "error": msg.is_error_frame})
+
+    assert bus.echo_filter(P.DEVICE_TX) is not None
+    monkeypatch.setattr(bus, "pack_message", other)
+    assert bus.echo_filter(P.DEVICE_TX) is None
