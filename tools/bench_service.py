@@ -35,7 +35,8 @@ from heli_hil.config import CONFIG_DIR
 from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import free_port, network_namespace
 
-REPO = Path(__file__).resolve().parents[1]
+SOURCE = Path(__file__).resolve().parents[1]
+REPO = SOURCE if (SOURCE / ".git").exists() else Path.cwd()  # an installed copy: the clone here
 FIGURES = re.compile(
     r"lateness p50/p99/max (\d+)/(\d+)/(\d+) us; compute p50/p99/max (\d+)/(\d+)/(\d+) us; "
     r"overruns (\d+), missed cycles (\d+)"
