@@ -195,7 +195,7 @@ service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   controller_budget_s: 0.001    # a controller step longer than this overruns its budget (docs/controllers.md)
   controller_overruns: 5        # this many budget overruns in a row are a FAULT
   controller_timeout_s: 2.0     # a step this long is interrupted (main thread) and a FAULT; a step longer than the rig's watchdog is a FAULT when it returns
-  frames_while_waiting: true    # take the bus's frames once while waiting, a tenth of a period before the deadline: it has ~1 left to read, not 5-6 (docs/benchmarks.md)
+  frames_while_waiting: true    # take the bus's frames once while waiting, a tenth of a period before the deadline, and as they come in the last spin_s: little is left to read then (docs/protocol.md)
   realtime:
     sched_fifo_priority: 80     # used when permitted; 0 to not ask
     cpu: null                   # pin the loop to this CPU, when permitted

@@ -113,14 +113,20 @@ def idle_until(t: float) -> None:
 
 
 def sleep_until(
-    deadline: float, spin_s: float, idle: Callable[[float], None] = idle_until
+    deadline: float,
+    spin_s: float,
+    idle: Callable[[float], None] = idle_until,
+    poll: Callable[[], None] | None = None,
 ) -> float:
     """Wait until `deadline` (time.monotonic): `idle` until the last `spin_s` (a plain
-    sleep, or a backend's, which takes its frames on the way), then busy-wait; returns
-    the wake-up time."""
+    sleep, or a backend's, which takes its frames on the way), then busy-wait, calling
+    `poll` (a backend taking what arrives meanwhile) on every turn; returns the wake-up
+    time."""
     idle(deadline - spin_s)
     now = time.monotonic()
     while now < deadline:
+        if poll is not None:
+            poll()
         now = time.monotonic()
     return now
 

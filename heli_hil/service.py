@@ -230,7 +230,7 @@ class Service:
                         break
                 else:
                     deadline = t0 + k * period
-                    wake = sleep_until(deadline, spin, backend.idle_until)
+                    wake = sleep_until(deadline, spin, backend.idle_until, backend.poll)
                     sample = backend.read_sample()
                 t_read = mono()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)

@@ -115,6 +115,12 @@ class Backend(ABC):
         frames on the way, so that the next `read_sample` has little left to do."""
         idle_until(t)
 
+    def poll(self) -> None:
+        """Take what the rig sent, without blocking: called on every turn of the busy
+        wait just before a deadline (`service.realtime.spin_s`), so that a frame arriving
+        then is no work left for the deadline. A rig read on demand has nothing to take."""
+        return None
+
     @abstractmethod
     def write(self, motor_volts: tuple[float, float]) -> None:
         """Command motor volts (already clamped by the caller)."""

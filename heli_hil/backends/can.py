@@ -412,6 +412,10 @@ class CanBackend(Backend):
             self._drain()
         idle_until(t)
 
+    def poll(self) -> None:
+        if self.frames_while_waiting:
+            self._drain()
+
     def write(self, motor_volts: tuple[float, float]) -> None:
         assert self.bus is not None
         bp, by = self.rig.board_volts(motor_volts)
