@@ -163,6 +163,8 @@ def summary_lines(
             f"{t.compute_us[2]:.0f} us; overruns {t.overruns}, missed cycles {t.missed_cycles}",
             "  stages p50/p99 us: "
             + ", ".join(f"{n} {v[0]:.0f}/{v[1]:.0f}" for n, v in t.stages_us.items()),
+            f"  sample age at the read p50/p99/max {t.age_us[0]:.0f}/{t.age_us[1]:.0f}/"
+            f"{t.age_us[2]:.0f} us (from when the rig took it)",
             f"  stale-sample holds {res.holds} (oldest sample flown on: "
             f"{res.max_age_s * 1e3:.1f} ms; limit {cfg.service.stale_limit_s * 1e3:.0f} ms)",
         ]

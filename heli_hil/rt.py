@@ -148,6 +148,7 @@ class TimingSummary:
     overruns: int
     missed_cycles: int
     stages_us: dict[str, Percentiles] = field(default_factory=dict)
+    age_us: Percentiles = (0.0, 0.0, 0.0)  # of the sample each cycle flew on, at its read
 
     def as_dict(self) -> dict[str, float | int]:
         out: dict[str, float | int] = {
@@ -160,6 +161,9 @@ class TimingSummary:
             "compute_max_us": self.compute_us[2],
             "overruns": self.overruns,
             "missed_cycles": self.missed_cycles,
+            "age_p50_us": self.age_us[0],
+            "age_p99_us": self.age_us[1],
+            "age_max_us": self.age_us[2],
         }
         for name, (p50, p99, _) in self.stages_us.items():
             out[f"{name}_p50_us"], out[f"{name}_p99_us"] = p50, p99
@@ -176,23 +180,30 @@ def _quantile(x: np.ndarray, q: float) -> np.ndarray:
 
 
 class TimingStats:
-    """Wake-up lateness, compute time and each stage's time per cycle (s), one row a
-    cycle in one preallocated array, so that a summary is one percentile call."""
+    """Wake-up lateness, compute time, the sample's age and each stage's time per cycle
+    (s), one row a cycle in one preallocated array, so that a summary is one sort."""
 
     def __init__(self, capacity: int):
-        self.rows = np.zeros((capacity, 2 + len(STAGES)))  # lateness, compute, STAGES
+        self.rows = np.zeros((capacity, 3 + len(STAGES)))  # lateness, compute, age, STAGES
         self.n = 0
         self.overruns = 0
         self.missed = 0
 
-    def add(self, lateness: float, compute: float, stages: tuple[float, ...] | None = None) -> None:
-        """One cycle: its lateness and compute time, and where given the time of each
-        of STAGES (a backend that paces the loop reads before the wake-up: its read
-        stage is what is left after the wait)."""
+    def add(
+        self,
+        lateness: float,
+        compute: float,
+        stages: tuple[float, ...] | None = None,
+        age: float = 0.0,
+    ) -> None:
+        """One cycle: its lateness and compute time, where given the time of each of
+        STAGES (a backend that paces the loop reads before the wake-up: its read stage
+        is what is left after the wait), and the age of the sample it flew on when read
+        (how old the measurement the command answers is)."""
         row = self.rows[self.n % len(self.rows)]
-        row[0], row[1] = lateness, compute
+        row[0], row[1], row[2] = lateness, compute, age
         if stages is not None:
-            row[2:] = stages
+            row[3:] = stages
         self.n += 1
 
     def summary(self, last: int | None = None) -> TimingSummary:
@@ -205,5 +216,7 @@ class TimingStats:
         x = np.sort(self.rows[idx], axis=0) * 1e6  # numpy's percentile is 10x slower here
         p50, p99, top = _quantile(x, 0.5), _quantile(x, 0.99), x[-1]
         cols = [(float(a), float(b), float(c)) for a, b, c in zip(p50, p99, top, strict=True)]
-        stages = dict(zip(STAGES, cols[2:], strict=True))
-        return TimingSummary(self.n, cols[0], cols[1], self.overruns, self.missed, stages)
+        stages = dict(zip(STAGES, cols[3:], strict=True))
+        return TimingSummary(
+            self.n, cols[0], cols[1], self.overruns, self.missed, stages, age_us=cols[2]
+        )

@@ -270,6 +270,7 @@ class Service:
                     wake - deadline, done - wake,
                     (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
                      t_guard - t_ctrl, done - t_guard, t_log - done, t_tel - t_log),
+                    sample.age_s,
                 )  # fmt: skip
                 if k % timing_every == timing_every - 1:  # 1 Hz slack work, after the stages
                     tel.publish("timing", stats.summary(last=timing_every).as_dict())

@@ -43,6 +43,7 @@ FIGURES = re.compile(
 )
 STAGES = re.compile(r"stages p50/p99 us: (.*)")
 J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
+AGE = re.compile(r"sample age at the read p50/p99/max (\d+)/(\d+)/(\d+) us")
 
 
 def checkout(rev: str, into: Path) -> Path:
@@ -184,6 +185,8 @@ def fly(
         "device_cpu_per_s": dev_cpu, "service_cpu_per_s": svc_cpu,
         "j_iae_deg": float(j.group(1)) if (j := J_IAE.search(stdout)) else None,
     }  # fmt: skip
+    if (age := AGE.search(stdout)) is not None:  # a revision before it printed none
+        out["sample_age_us"] = [float(v) for v in age.groups()]
     if (st := STAGES.search(stdout)) is not None:
         out["stages_us"] = {
             name: [float(v) for v in fig.split("/")]
