@@ -165,3 +165,37 @@ def test_a_fault_under_the_loop_ends_at_zero_volts_and_disarmed(rig):
     assert len(res.log["t"]) == 200  # the NaN never reached the amplifiers
     assert rig.outputs() == [0.0, 0.0]
     assert not rig.expired()  # disarmed by the service, not by the watchdog
+
+
+def test_a_stall_inside_a_drain_does_not_age_every_later_sample():
+    """A frame that arrived during a stall of the service, after its drain began, is
+    dated by its receive timestamp, not by the drain's start: the clock map keeps the
+    smallest transit it sees, so one frame dated 10 ms early used to age every sample
+    after it by 10 ms (and trip the stale-sample limit at 1 kHz)."""
+    import time
+
+    import can
+
+    from heli_hil import protocol as P
+    from heli_hil.backends.can import CanBackend
+
+    cfg = load_config()
+    be = CanBackend("virtual", cfg.rig.io(), period=0.001, lockstep=False,
+                    heartbeat_timeout_s=1.0, silence_s=1.0)  # fmt: skip
+
+    def frame(counter: int, device_s: float) -> can.Message:
+        msg = P.encode(P.ENC, {"pitch_counts": 0, "yaw_counts": 0, "sample_counter": counter,
+                               "device_time_us": round(device_s * 1e6), "pitch_index_counts": 0,
+                               "yaw_index_counts": 0, "pitch_index_events": 0,
+                               "yaw_index_events": 0})  # fmt: skip
+        msg.timestamp = time.time()  # it arrives now, as the kernel stamps it
+        return msg
+
+    device_origin = time.monotonic() - 5.0  # the device started 5 s ago, on this clock
+    at = time.monotonic() - device_origin
+    be._take_encoder([frame(1, at)], now=time.monotonic() - 0.010)  # drain began 10 ms ago
+    age_1 = time.monotonic() - be._enc_t
+    at = time.monotonic() - device_origin
+    be._take_encoder([frame(2, at)], now=time.monotonic())
+    age_2 = time.monotonic() - be._enc_t
+    assert age_1 < 0.002 and age_2 < 0.002, (age_1, age_2)  # not the stall's 10 ms

@@ -48,6 +48,19 @@ CMD_CODEC = P.CODECS[P.CMD]
 Status = dict[str, Any]
 
 
+def arrival(msg: can.Message, drained: float) -> float:
+    """When `msg` arrived, on the monotonic clock: from its receive timestamp (the
+    kernel's, wall clock, on socketcan and udp_multicast) against both clocks read
+    together now. Not when its drain began (`drained`): a stall of this process inside
+    the drain (this VM's last 10 ms and more) would date a frame that arrived meanwhile
+    before its arrival, and the clock map, which keeps the smallest transit, would then
+    age every later sample by the stall for a minute. Without a usable timestamp:
+    `drained`."""
+    mono, wall = time.monotonic(), time.time()
+    late = wall - msg.timestamp
+    return mono - late if 0.0 <= late < 1.0 else drained
+
+
 class CanBackend(Backend):
     def __init__(
         self,
@@ -147,7 +160,7 @@ class CanBackend(Backend):
                 continue
             c = v.sample_counter
             if counter is None or (c != counter and P.seq_reached(c, counter, P.COUNTER_MODULO)):
-                best, counter = v, c
+                best, counter, newest = v, c, msg
         if best is None:
             return
         self._enc = (best.pitch_counts, best.yaw_counts, best.sample_counter)
@@ -157,7 +170,9 @@ class CanBackend(Backend):
         )  # fmt: skip
         # the newest frame's (arrival - rig time) is the smallest of the batch: the
         # others add nothing to the clock map's minimum
-        taken = self._clock.host_time(self._device_us(best.device_time_us) * 1e-6, now)
+        taken = self._clock.host_time(
+            self._device_us(best.device_time_us) * 1e-6, arrival(newest, now)
+        )
         self._enc_t = now if self.lockstep else taken
 
     def _check_device(self, device_id: int) -> None:
