@@ -540,6 +540,7 @@ class ServiceConfig(_Strict):
     slew_rate_v_per_s: Pos | None
     overrun_policy: Literal["skip", "fault"]
     frames_while_waiting: bool
+    sample_lead_s: Annotated[float, Field(ge=0.0, le=0.01)] | None
     controller_budget_s: Pos
     controller_overruns: Annotated[int, Field(ge=1)]
     controller_timeout_s: Pos

@@ -131,6 +131,24 @@ def sleep_until(
     return now
 
 
+class PhaseLock:
+    """Deadlines locked to a rig that streams its samples on a clock of its own (every
+    `interval` s): each new sample's age at the read, against the `lead` wanted, is a
+    phase error modulo the interval (a sample that came too late for this deadline is
+    one interval older, the same phase), and the deadlines move by a fraction of it,
+    at most `max_step` s a cycle. Without it the phase between the two clocks is the
+    chance of the start, and a sample 0 to 1 interval older than it need be for a whole
+    run. `shift` gives how much earlier (s) the next deadlines go."""
+
+    def __init__(self, interval: float, lead: float, gain: float = 0.05, max_step: float = 1e-5):
+        self.interval, self.lead, self.gain, self.max_step = interval, lead, gain, max_step
+
+    def shift(self, age: float) -> float:
+        half = 0.5 * self.interval
+        error = (age - self.lead + half) % self.interval - half
+        return max(-self.max_step, min(self.max_step, self.gain * error))
+
+
 STAGES = ("read", "checks", "reference", "controller", "guard", "write", "log", "telemetry")
 """Where a cycle's work goes, in order (docs/service.md): drain and decode the rig's
 frames; the freshness and health checks; the reference; the controller's step; the

@@ -33,6 +33,7 @@ from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
 from heli_hil.rt import (
     GcHold,
+    PhaseLock,
     TimingStats,
     TimingSummary,
     make_realtime,
@@ -214,6 +215,13 @@ class Service:
             k = 0
             paced = backend.owns_clock and not self.lockstep  # the rig's clock, not ours
             k0: int | None = None
+            lead, interval = self.cfg.service.sample_lead_s, backend.sample_interval_s
+            lock = (
+                PhaseLock(interval, lead)
+                if lead is not None and interval and not paced and not self.lockstep
+                else None
+            )
+            early = 0.0  # how much earlier than t0 + k * period the deadlines now are
             mono = time.monotonic
             while k < n_max and not self.stop.is_set():
                 if self.lockstep:
@@ -229,11 +237,13 @@ class Service:
                     if k >= n_max:
                         break
                 else:
-                    deadline = t0 + k * period
+                    deadline = t0 - early + k * period
                     wake = sleep_until(deadline, spin, backend.idle_until, backend.poll)
                     sample = backend.read_sample()
                 t_read = mono()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
+                if lock is not None and new:
+                    early += lock.shift(sample.age_s)  # the next deadlines, after the samples
                 t = k * period
                 # the checks run on the time the sample was taken: a late frame was taken
                 # earlier than this cycle (in lockstep or on the rig's clock, it was not)

@@ -7,7 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from heli_hil.backends.sim import SimBackend
@@ -113,23 +112,3 @@ def test_a_reader_gone_before_the_summary_loses_no_log_and_shows_no_traceback(tm
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 0 and "Traceback" not in err, err
     assert len(log.read_text().splitlines()) == 402  # header + 401 cycles
-
-
-def test_the_timing_keeps_each_samples_age():
-    """The summary's sample age is the distribution of the ages given with each cycle
-    (p50 and p99 as numpy interpolates them), beside, not among, the stages; a ring that
-    wrapped keeps the newest cycles."""
-    from heli_hil.rt import TimingStats
-
-    rng = np.random.default_rng(3)
-    ages = rng.uniform(0.0, 1e-3, 500)
-    stats = TimingStats(400)
-    for a in ages:
-        stats.add(1e-6, 50e-6, tuple(1e-6 for _ in range(8)), float(a))
-    t = stats.summary()
-    kept = ages[-400:] * 1e6
-    assert t.age_us == pytest.approx(
-        (np.percentile(kept, 50), np.percentile(kept, 99), kept.max()), rel=1e-9
-    )
-    assert t.stages_us["read"][0] == pytest.approx(1.0) and t.compute_us[0] == pytest.approx(50.0)
-    assert t.as_dict()["age_max_us"] == t.age_us[2]

@@ -84,6 +84,9 @@ class Backend(ABC):
 
     owns_clock: bool = False
     watchdog_s: float | None = None  # the rig's watchdog in force (known after open), s
+    # the interval of the samples a rig streams on a clock of its own, unpaced by the loop
+    # (known after open; None: it samples when read, or it paces the loop)
+    sample_interval_s: float | None = None
 
     def __enter__(self) -> Backend:
         return self

@@ -313,6 +313,8 @@ class CanBackend(Backend):
         )
         self._check_timing(self._status)
         self.watchdog_s = int(self._status["watchdog_ms"]) * 1e-3  # on the host clock in lockstep
+        if not self.lockstep:  # the device streams its samples at its encoder rate
+            self.sample_interval_s = 1.0 / int(self._status["encoder_rate_hz"])
 
     def _check_timing(self, st: Status) -> None:
         """BackendRefused when the device's mode, period or rates do not fit this run."""

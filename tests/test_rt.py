@@ -1,0 +1,50 @@
+"""The loop's real-time plumbing (heli_hil.rt): the timing statistics and the phase
+lock of the deadlines to a rig that streams its samples."""
+
+import numpy as np
+import pytest
+
+from heli_hil.rt import PhaseLock, TimingStats
+
+
+def test_the_timing_keeps_each_samples_age():
+    """The summary's sample age is the distribution of the ages given with each cycle
+    (p50 and p99 as numpy interpolates them), beside, not among, the stages; a ring that
+    wrapped keeps the newest cycles."""
+    rng = np.random.default_rng(3)
+    ages = rng.uniform(0.0, 1e-3, 500)
+    stats = TimingStats(400)
+    for a in ages:
+        stats.add(1e-6, 50e-6, tuple(1e-6 for _ in range(8)), float(a))
+    t = stats.summary()
+    kept = ages[-400:] * 1e6
+    assert t.age_us == pytest.approx(
+        (np.percentile(kept, 50), np.percentile(kept, 99), kept.max()), rel=1e-9
+    )
+    assert t.stages_us["read"][0] == pytest.approx(1.0) and t.compute_us[0] == pytest.approx(50.0)
+    assert t.as_dict()["age_max_us"] == t.age_us[2]
+
+
+@pytest.mark.parametrize("start_phase", [0.0, 0.2e-3, 0.49e-3, 0.51e-3, 0.9e-3])
+def test_the_deadlines_lock_after_the_samples(start_phase):
+    """A 1 kHz loop beside a rig streaming 2 kHz samples whose frames take 30-130 us
+    to arrive (seeded), from any starting phase: the deadlines settle this lead after a
+    sample, so the sample read is then about the lead old, every cycle, instead of
+    whatever the start made it; a frame late for its deadline (its transit beyond the
+    lead) leaves the previous sample, one interval older, and does not throw the lock."""
+    interval, period, lead = 0.5e-3, 1e-3, 0.15e-3
+    lock = PhaseLock(interval, lead)
+    rng = np.random.default_rng(5)
+    transit = rng.uniform(30e-6, 130e-6, 10_000)
+    early, ages = 0.0, []
+    for k in range(3000):
+        deadline = start_phase + k * period - early
+        j = int(deadline // interval)  # the newest sample taken by the deadline
+        while j * interval + transit[j % len(transit)] > deadline:
+            j -= 1  # not arrived yet: the one before
+        age = deadline - j * interval
+        ages.append(age)
+        early += lock.shift(age)
+    settled = np.array(ages[1000:])
+    assert np.median(settled) == pytest.approx(lead, abs=20e-6)
+    assert settled.max() < interval + lead  # never more than one interval late
