@@ -196,7 +196,7 @@ service:                 # heli-hil: the 5 ms loop (period: run.period_s)
   controller_overruns: 5        # this many budget overruns in a row are a FAULT
   controller_timeout_s: 2.0     # a step this long is interrupted (main thread) and a FAULT; a step longer than the rig's watchdog is a FAULT when it returns
   frames_while_waiting: true    # take the bus's frames once while waiting, a tenth of a period before the deadline, and as they come in the last spin_s: little is left to read then (docs/protocol.md)
-  sample_lead_s: 0.00015        # deadlines locked this long after the rig's samples, which it streams on its own clock: the sample is that old when read, not 0-1 encoder periods by chance (null: no lock; docs/service.md)
+  sample_lead_s: null           # s: lock the deadlines this long after the samples a rig streams on its own clock (e.g. 0.00015), so the sample read is that old, not 0-1 encoder interval by the chance of the start; off by default: it raised wake-up lateness p99 here (docs/service.md)
   realtime:
     sched_fifo_priority: 80     # used when permitted; 0 to not ask
     cpu: null                   # pin the loop to this CPU, when permitted
