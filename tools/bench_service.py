@@ -46,6 +46,11 @@ J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
 AGE = re.compile(r"sample age at the read p50/p99/max (\d+)/(\d+)/(\d+) us")
 
 
+class DidNotStart(RuntimeError):
+    """A side's heli-devsim refused to start (its stderr's line), e.g. a config that
+    revision does not know."""
+
+
 def checkout(rev: str, into: Path) -> Path:
     """REV's tree laid out as its wheel installs it (its pyproject's package-dir), for
     PYTHONPATH: the same interpreter and dependencies, that revision's code."""
@@ -139,7 +144,7 @@ def fly(
     while "ready" not in dev.stdout.readline():
         if dev.poll() is not None or time.monotonic() > deadline:
             why = dev.stderr.read() if dev.stderr else ""
-            raise RuntimeError(f"heli-devsim did not start: {why}")
+            raise DidNotStart(" ".join(why.split()) or "heli-devsim did not start")
     rec = None
     svc_port = free_port()
     args = ["--zenoh-listen", f"tcp/127.0.0.1:{svc_port}"]
@@ -233,7 +238,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.config = CONFIG_DIR / args.config  # a shipped one: rates/1khz.yaml
         sides: dict[str, Path | None] = {"this tree": None}
         if args.compare:
-            sides = {args.compare: checkout(args.compare, tmp / "rev"), "this tree": None}
+            try:
+                sides = {args.compare: checkout(args.compare, tmp / "rev"), "this tree": None}
+            except subprocess.CalledProcessError as exc:
+                why = " ".join((exc.stderr or b"").decode(errors="replace").split())
+                print(f"bench_service: cannot check out --compare {args.compare}: {why}")
+                return 2
         print(f"== bare sleep loop at {args.period * 1e3:g} ms, {args.seconds:g} s", flush=True)
         bare = bare_loop(args.period, args.seconds)
         print("  " + json.dumps(bare), flush=True)
@@ -241,8 +251,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         order = list(sides)
         for r in range(args.rounds):
             for name in order if r % 2 == 0 else order[::-1]:
-                f = fly(sides[name], tmp, args.seconds, args.period, args.config,
-                        not args.no_recorder)  # fmt: skip
+                try:
+                    f = fly(sides[name], tmp, args.seconds, args.period, args.config,
+                            not args.no_recorder)  # fmt: skip
+                except DidNotStart as exc:  # e.g. a config key that revision does not know
+                    print(f"bench_service: {name} cannot fly this run: {exc} (give --config "
+                          "a file both revisions accept)")  # fmt: skip
+                    return 2
                 flights[name].append(f)
                 print(f"  round {r + 1} {name}: " + json.dumps(f), flush=True)
         medians = {name: side_summary(fl) for name, fl in flights.items()}
