@@ -62,22 +62,29 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
             sub = {"id": 2, "channelId": status["id"]}
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
 
-            out: dict = {}
-            flight = threading.Thread(target=fly, args=(zport, rig, out))
-            flight.start()
+            # two flights: the state channel comes with the first one's first state
+            # sample (its schema lists the controller's internals) and the client
+            # subscribes then; a fast lockstep flight may end before that subscription
+            # takes, the second one flies on the channel already subscribed
             got: dict[int, list[dict]] = {1: [], 2: []}
-            while not any(s["state"] == "SAFE" for s in got[2]):
-                data = ws.recv(timeout=60)
-                if isinstance(data, bytes) and data[0] == 0x01:  # MessageData
-                    sub_id, _ = struct.unpack_from("<IQ", data, 1)
-                    got[sub_id].append(json.loads(data[13:]))
-                elif isinstance(data, str) and (msg := json.loads(data))["op"] == "advertise":
-                    # the state channel comes with the first state sample: its schema
-                    # lists the controller's internals
-                    state = next(c for c in msg["channels"] if c["topic"] == f"heli/{rig}/state")
-                    sub = {"id": 1, "channelId": state["id"]}
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
-            flight.join(timeout=60)
+            outs: list[dict] = []
+            for flights in (1, 2):
+                before = len(got[1])  # the state samples of the flights before this one
+                out: dict = {}
+                outs.append(out)
+                flight = threading.Thread(target=fly, args=(zport, rig, out))
+                flight.start()
+                while sum(s["state"] == "SAFE" for s in got[2]) < flights:
+                    data = ws.recv(timeout=60)
+                    if isinstance(data, bytes) and data[0] == 0x01:  # MessageData
+                        sub_id, _ = struct.unpack_from("<IQ", data, 1)
+                        got[sub_id].append(json.loads(data[13:]))
+                    elif isinstance(data, str) and (msg := json.loads(data))["op"] == "advertise":
+                        topic = f"heli/{rig}/state"
+                        state = next(c for c in msg["channels"] if c["topic"] == topic)
+                        sub = {"id": 1, "channelId": state["id"]}
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+                flight.join(timeout=60)
             assert state["encoding"] == "json" and state["schemaName"] == "heli_hil.state"
             assert state["schemaEncoding"] == "jsonschema"
             schema = json.loads(state["schema"])
@@ -85,9 +92,10 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
             assert set(schema["properties"]["internals"]["properties"]) == set(
                 got[1][0]["internals"]
             )  # iPD's own internals, in the channel's schema
-        assert out["result"].state is State.SAFE
-        assert got[1] and all(set(required) <= set(s) for s in got[1])
-        assert [s["seq"] for s in got[1]] == sorted(s["seq"] for s in got[1])
+        assert all(o["result"].state is State.SAFE for o in outs)
+        last = got[1][before:]  # the second flight's, every one on a channel subscribed
+        assert last and all(set(required) <= set(s) for s in got[1])
+        assert [s["seq"] for s in last] == sorted(s["seq"] for s in last)
         assert {"INIT", "RUNNING", "SAFE"} <= {s["state"] for s in got[2]}
     finally:
         bridge.terminate()
