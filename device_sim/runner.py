@@ -24,7 +24,7 @@ from typing import Any
 import can
 import numpy as np
 
-from heli_hil.bus import Pending, is_own_echo
+from heli_hil.bus import Pending, is_own_echo, received_ago
 from heli_hil.config import DeviceConfig, TimingConfig
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
@@ -257,10 +257,10 @@ class Runner:
     def _arrival(self, msg: can.Message, now: float) -> float:
         """The device time `msg` arrived, from its receive timestamp (kernel time on
         socketcan and udp_multicast), never before the physics already integrated."""
-        age = time.time() - msg.timestamp
-        if not 0.0 <= age < 1.0:  # no usable timestamp: take it as it comes
+        ago = received_ago(msg)
+        if ago is None:  # no usable timestamp: take it as it comes
             return now
-        return max(self.dev.t, now - age)
+        return max(self.dev.t, now - ago)
 
     def _samples_until(self, t: float, k: int, enc_dt: float) -> int:
         """Take the encoder samples due up to device time t; returns the next index."""

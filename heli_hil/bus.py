@@ -19,11 +19,13 @@ filters do not pass, error frames included.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import re
 import select
 import socket
 import struct
+import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -69,6 +71,14 @@ def parse_spec(spec: str) -> dict[str, object]:
         return {"interface": name, "channel": channel}
     known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
     raise BusError(f"--bus {spec}: unknown interface '{name}' (python-can knows: {known})")
+
+
+def received_ago(msg: can.Message) -> float | None:
+    """Seconds since `msg` was received, from its receive timestamp (the kernel's, wall
+    clock, on socketcan and udp_multicast); None without a usable one (not within the
+    last second)."""
+    ago = time.time() - msg.timestamp
+    return ago if 0.0 <= ago < 1.0 else None
 
 
 def is_own_echo(msg: can.Message, own_tx: frozenset[int]) -> bool:
@@ -179,20 +189,18 @@ def echo_filter(own: Iterable[int]) -> list[tuple[int, int, int, int]] | None:
     return [(BPF_LD_W_ABS, 0, 0, UDP_HEADER + at), *prog, (BPF_RET_K, 0, 0, 0xFFFFFFFF)]
 
 
-def _drop_own_echo(bus: can.BusABC, own: Iterable[int]) -> bool:
-    """Attach `echo_filter(own)` to a udp_multicast bus's socket; False where it cannot
-    be (no such socket, another packing, a kernel without socket filters)."""
+def _drop_own_echo(bus: can.BusABC, own: Iterable[int]) -> None:
+    """Attach `echo_filter(own)` to a udp_multicast bus's socket where it can be (not
+    without such a socket, for another packing, or on a kernel without socket filters:
+    then `is_own_echo` alone skips the echo)."""
     sock = getattr(getattr(bus, "_multicast", None), "_socket", None)
     prog = echo_filter(own)
     if not isinstance(sock, socket.socket) or prog is None:
-        return False
+        return
     code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *op) for op in prog))
     fprog = struct.pack("HP", len(prog), ctypes.addressof(code))  # struct sock_fprog
-    try:
+    with contextlib.suppress(OSError):
         sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
-    except OSError:
-        return False
-    return True
 
 
 def open_bus(

@@ -31,7 +31,7 @@ from heli_hil.backends.base import (
     driven,
 )
 from heli_hil.backends.clock import ClockMap, Unwrap
-from heli_hil.bus import BusError, Pending, open_bus
+from heli_hil.bus import BusError, Pending, open_bus, received_ago
 from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
 from heli_hil.rt import idle_until
@@ -49,16 +49,14 @@ Status = dict[str, Any]
 
 
 def arrival(msg: can.Message, drained: float) -> float:
-    """When `msg` arrived, on the monotonic clock: from its receive timestamp (the
-    kernel's, wall clock, on socketcan and udp_multicast) against both clocks read
-    together now. Not when its drain began (`drained`): a stall of this process inside
+    """When `msg` arrived, on the monotonic clock, from its receive timestamp
+    (`bus.received_ago`). Not when its drain began (`drained`): a stall of this process inside
     the drain (this VM's last 10 ms and more) would date a frame that arrived meanwhile
     before its arrival, and the clock map, which keeps the smallest transit, would then
     age every later sample by the stall for a minute. Without a usable timestamp:
     `drained`."""
-    mono, wall = time.monotonic(), time.time()
-    late = wall - msg.timestamp
-    return mono - late if 0.0 <= late < 1.0 else drained
+    ago = received_ago(msg)
+    return drained if ago is None else time.monotonic() - ago
 
 
 class CanBackend(Backend):
