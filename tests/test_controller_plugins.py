@@ -195,13 +195,16 @@ def test_preflight_passes_a_shipped_controller(capsys):
 )  # fmt: skip
 def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
     """(BlocksForever: the same interrupt as the service's, tested there.) The 0.7 ms
-    step is judged with a 10 ms budget that must be overrun 50 times in a row: on this
-    loaded VM (the suite, the qemu guest beside it) five 0.7 ms sleeps in a row outlasted
-    even a 4 ms budget, and then the contract, not the p99, failed it; half a second of
-    stall is far beyond what the machine shows."""
+    step is judged with a 10 ms budget that must be overrun 50 times in a row, and a
+    1 s device watchdog (one step longer than the watchdog is a contract fault too): on
+    this loaded VM (the suite, the qemu guest beside it) five 0.7 ms sleeps in a row
+    outlasted even a 4 ms budget, and one stalled past the 50 ms watchdog, and then the
+    contract, not the p99, failed it; half a second of stall is far beyond what the
+    machine shows."""
     over = {"run": {"duration_s": 2.0}}
     if cls == "SlowButWithinBudget":
         over["service"] = {"controller_budget_s": 0.01, "controller_overruns": 50}
+        over["device"] = {"watchdog_timeout_s": 1.0}
     _, checks = preflight(load_config(overrides=over), f"{BAD}:{cls}")
     failed = [c.name for c in checks if c.passed is False]
     assert failed and failed[0].startswith(check), checks  # the first to fail is its own
