@@ -30,6 +30,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message
 
 from heli_hil.errors import HeliError
@@ -201,6 +202,15 @@ def _drop_own_echo(bus: can.BusABC, own: Iterable[int]) -> None:
     fprog = struct.pack("HP", len(prog), ctypes.addressof(code))  # struct sock_fprog
     with contextlib.suppress(OSError):
         sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+
+
+def rehearse_send(bus: can.BusABC, msg: can.Message) -> None:
+    """What `bus.send(msg)` does before its socket call, without sending: on
+    udp_multicast python-can's own packing (`pack_message`, which its send calls); on a
+    bus whose send has no such step, nothing. A send rehearsed just before the real one
+    finds its code and data in the caches."""
+    if isinstance(bus, UdpMulticastBus):
+        pack_message(msg)
 
 
 def open_bus(

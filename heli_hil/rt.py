@@ -117,13 +117,17 @@ def sleep_until(
     spin_s: float,
     idle: Callable[[float], None] = idle_until,
     poll: Callable[[], None] | None = None,
+    warm: Callable[[], None] | None = None,
 ) -> float:
     """Wait until `deadline` (time.monotonic): `idle` until the last `spin_s` (a plain
     sleep, or a backend's, which takes its frames on the way), then busy-wait, calling
-    `poll` (a backend taking what arrives meanwhile) on every turn; returns the wake-up
-    time."""
+    `warm` once as it begins (a backend readying its write) and `poll` (a backend taking
+    what arrives meanwhile) on every turn; returns the wake-up time."""
     idle(deadline - spin_s)
     now = time.monotonic()
+    if warm is not None and now < deadline:
+        warm()
+        now = time.monotonic()
     while now < deadline:
         if poll is not None:
             poll()

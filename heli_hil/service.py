@@ -238,7 +238,9 @@ class Service:
                         break
                 else:
                     deadline = t0 - early + k * period
-                    wake = sleep_until(deadline, spin, backend.idle_until, backend.poll)
+                    wake = sleep_until(
+                        deadline, spin, backend.idle_until, backend.poll, backend.warm
+                    )
                     sample = backend.read_sample()
                 t_read = mono()
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)

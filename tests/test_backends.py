@@ -199,3 +199,34 @@ def test_a_stall_inside_a_drain_does_not_age_every_later_sample():
     be._take_encoder([frame(2, at)], now=time.monotonic())
     age_2 = time.monotonic() - be._enc_t
     assert age_1 < 0.002 and age_2 < 0.002, (age_1, age_2)  # not the stall's 10 ms
+
+
+def test_warming_the_write_sends_nothing_and_moves_no_sequence_number():
+    """`warm` makes the last command's frame (and packs it where the bus's send packs)
+    without sending it: a listener on the bus hears only the real writes, whose
+    sequence numbers follow each other as if no warm had been."""
+    import can
+
+    from heli_hil import protocol as P
+    from heli_hil.backends.can import CanBackend
+
+    cfg = load_config()
+    be = CanBackend("virtual", cfg.rig.io(), period=0.005, lockstep=False,
+                    heartbeat_timeout_s=1.0, silence_s=1.0)  # fmt: skip
+    with can.Bus(interface="virtual", channel="warm", receive_own_messages=False) as bus, \
+            can.Bus(interface="virtual", channel="warm") as listener:  # fmt: skip
+        be.bus = bus
+        be.warm()  # no session yet: nothing to make
+        be.session = 7
+        be.warm()
+        be.write((2.0, -1.0))
+        be.warm()
+        be.warm()
+        be.write((3.0, 0.5))
+        heard = []
+        while (msg := listener.recv(timeout=0.2)) is not None:
+            heard.append(P.unpack(msg, P.SERVICE_TX))
+    assert [m.seq for m in heard] == [1, 2]
+    assert [m.pitch_board_v for m in heard] == pytest.approx(
+        [cfg.rig.io().board_volts(v)[0] for v in ((2.0, -1.0), (3.0, 0.5))], abs=1e-3
+    )

@@ -1,10 +1,35 @@
-"""The loop's real-time plumbing (heli_hil.rt): the timing statistics and the phase
-lock of the deadlines to a rig that streams its samples."""
+"""The loop's real-time plumbing (heli_hil.rt): the wait for a deadline, the timing
+statistics and the phase lock of the deadlines to a rig that streams its samples."""
+
+import time
 
 import numpy as np
 import pytest
 
-from heli_hil.rt import PhaseLock, TimingStats
+from heli_hil.rt import PhaseLock, TimingStats, idle_until, sleep_until
+
+
+def test_the_busy_wait_warms_once_as_it_begins_and_polls_each_turn():
+    """The write is readied once when the spin starts (not on every turn: its code is
+    then hot, and the spin stays fine-grained), frames are taken on every turn, and the
+    wait ends at the deadline, not before."""
+    calls: list[str] = []
+    deadline = time.monotonic() + 0.02
+    woke = sleep_until(deadline, 0.005, idle_until, lambda: calls.append("poll"),
+                       lambda: calls.append("warm"))  # fmt: skip
+    assert woke >= deadline
+    assert calls[0] == "warm" and calls.count("warm") == 1
+    assert calls.count("poll") >= 1
+
+
+def test_a_wait_already_past_its_deadline_warms_nothing():
+    """An idle that overslept the deadline (a stall) leaves no time to ready the
+    write: the cycle starts at once."""
+    calls: list[str] = []
+    deadline = time.monotonic() + 0.001
+    sleep_until(deadline, 0.0005, lambda t: idle_until(t + 0.002),
+                lambda: calls.append("poll"), lambda: calls.append("warm"))  # fmt: skip
+    assert calls == []
 
 
 def test_the_timing_keeps_each_samples_age():

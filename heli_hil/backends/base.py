@@ -124,6 +124,13 @@ class Backend(ABC):
         then is no work left for the deadline. A rig read on demand has nothing to take."""
         return None
 
+    def warm(self) -> None:
+        """Run the pure part of the next `write` once, sending nothing: called as the
+        busy wait before a deadline begins, so that the write finds its code and data
+        in the caches (on this VM a cold encode costs ten times a warm one,
+        docs/benchmarks.md). A write that is one vendor call has nothing to ready."""
+        return None
+
     @abstractmethod
     def write(self, motor_volts: tuple[float, float]) -> None:
         """Command motor volts (already clamped by the caller)."""

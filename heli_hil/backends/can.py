@@ -31,7 +31,7 @@ from heli_hil.backends.base import (
     driven,
 )
 from heli_hil.backends.clock import ClockMap, Unwrap
-from heli_hil.bus import BusError, Pending, open_bus, received_ago
+from heli_hil.bus import BusError, Pending, open_bus, received_ago, rehearse_send
 from heli_hil.config import WATCHDOG_PERIODS, Config
 from heli_hil.rig import RigIO
 from heli_hil.rt import idle_until
@@ -91,6 +91,7 @@ class CanBackend(Backend):
         self._status_serial = 0
         self._report = BackendStatus()
         self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * COMMANDS_KEPT
+        self._last_volts = (0.0, 0.0)  # the last command's, for `warm`
         self._heartbeat_t = -float("inf")
         self._heartbeats = 0
         self._device_id: int | None = None
@@ -431,15 +432,26 @@ class CanBackend(Backend):
         if self.frames_while_waiting:
             self._drain()
 
-    def write(self, motor_volts: tuple[float, float]) -> None:
-        assert self.bus is not None
+    def _command(self, motor_volts: tuple[float, float], seq: int) -> can.Message:
+        """The HELI_CMD frame for motor volts, as sequence number `seq`."""
         bp, by = self.rig.board_volts(motor_volts)
-        seq = self._next_seq()
         data = CMD_CODEC.encode(
             pitch_board_v=round(bp, 3), yaw_board_v=round(by, 3), seq=seq, session=self.session
         )
-        self.bus.send(P.message(P.CMD, data))
+        return P.message(P.CMD, data)
+
+    def warm(self) -> None:
+        """The last command's frame again, made and (on udp_multicast) packed as the
+        bus's send packs it, and thrown away (outside a session there is none to make)."""
+        if self.bus is not None and self.session:
+            rehearse_send(self.bus, self._command(self._last_volts, self._seq))
+
+    def write(self, motor_volts: tuple[float, float]) -> None:
+        assert self.bus is not None
+        seq = self._next_seq()
+        self.bus.send(self._command(motor_volts, seq))
         self._commanded[seq % COMMANDS_KEPT] = (seq, motor_volts)
+        self._last_volts = motor_volts
 
     def disarm(self) -> None:
         if self.bus is None or not self._held:
