@@ -198,28 +198,36 @@ def test_stale_samples_fault(device):
     assert_device_safe_after_clear(dev)
 
 
+# the phase lock off (the default) and on: a gap must end the same way with either
+LEADS = pytest.mark.parametrize("lead", [None, 0.00015], ids=["unlocked", "locked"])
+
+
 @pytest.mark.realtime
-def test_a_25_ms_device_gap_is_ridden_through_and_counted(device):
+@LEADS
+def test_a_25_ms_device_gap_is_ridden_through_and_counted(device, lead):
     """Nothing from the device for 25 ms (every frame lost, on the device's clock) is
     held through, counted, and the run ends SAFE. The stale limit is 50 ms here, not the
     default 40: this VM adds stalls of 15 ms and more on top of the gap (seen: 40.2 ms
     on a fresh-clone CI run), and the hold, not the default's margin, is under test. The
-    60 ms gap below faults at the default."""
+    60 ms gap below faults at the default. With the phase lock on, the gap's samples
+    (none) move no deadline, and the first one after it does not throw the lock."""
     dev, _ = device
     gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.025}
     assert dev.ask("fault", fault=gap)["ok"]
-    over = {"service": {"stale_limit_s": 0.05}}
+    over = {"service": {"stale_limit_s": 0.05, "sample_lead_s": lead}}
     res = in_process(dev, make_controller("lqr", load_config()), over, seconds=3.0)
     assert res.state is State.SAFE, res.fault
     assert res.holds >= 3 and 0.015 <= res.max_age_s < 0.05  # the gap, seen at 5 ms steps
 
 
 @pytest.mark.realtime
-def test_a_60_ms_device_gap_faults(device):
+@LEADS
+def test_a_60_ms_device_gap_faults(device, lead):
     dev, _ = device
     gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.06}
     assert dev.ask("fault", fault=gap)["ok"]
-    res = in_process(dev, make_controller("lqr", load_config()), seconds=3.0)
+    over = {"service": {"sample_lead_s": lead}}
+    res = in_process(dev, make_controller("lqr", load_config()), over, seconds=3.0)
     assert res.state is State.FAULT and "stale encoder sample" in res.fault
     # the gap starts 1.5 s after the injection, on the device's clock; the service arms
     # some time after that (up to 1 s on a loaded VM), so the fault falls in (0.5, 2.0)

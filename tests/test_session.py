@@ -208,6 +208,32 @@ def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
 
 
 @pytest.mark.realtime
+@pytest.mark.parametrize("lead", ["null", "0.00015"], ids=["unlocked", "locked"])
+def test_a_service_stalled_past_the_device_watchdog_ends_fault_at_zero_volts(
+    device, tmp_path, lead
+):
+    """A flying service stopped (SIGSTOP) until the device's watchdog (50 ms) has
+    tripped, then let go: the device zeroed its outputs and latched on its own; the
+    service, resumed, ends FAULT and exits 1 (never SAFE), the outputs stay at 0 V. With
+    the phase lock on (`sample_lead_s`) or off alike."""
+    dev, _ = device
+    lock = tmp_path / "lock.yaml"
+    lock.write_text(f"service:\n  sample_lead_s: {lead}\n")
+    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--duration", "60",
+               "--config", str(lock))  # fmt: skip
+    wait_until(lambda: flying(dev), "service never got going")
+    os.kill(proc.pid, signal.SIGSTOP)
+    try:
+        wait_until(lambda: dev.ask("status")["watchdog_expired"], "the watchdog never tripped")
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+    code, out, err = finish(proc)
+    assert code == 1 and ": FAULT" in out and ": SAFE" not in out, (out, err)
+    st = dev.ask("status")
+    assert st["watchdog_expired"] and st["motor_v"] == [0.0, 0.0], st
+
+
+@pytest.mark.realtime
 @pytest.mark.device_args("--config", TOLERANT)
 def test_a_device_taking_frames_late_within_its_watchdog_is_flown_on(device):
     """A link that holds every frame back 150 ms for 0.4 s (bus delay): the device's
