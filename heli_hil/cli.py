@@ -163,6 +163,8 @@ def summary_lines(
             f"{t.compute_us[2]:.0f} us; overruns {t.overruns}, missed cycles {t.missed_cycles}",
             "  stages p50/p99 us: "
             + ", ".join(f"{n} {v[0]:.0f}/{v[1]:.0f}" for n, v in t.stages_us.items()),
+            f"  deadline to command written p50/p99/max {t.response_us[0]:.0f}/"
+            f"{t.response_us[1]:.0f}/{t.response_us[2]:.0f} us (lateness and compute together)",
             f"  sample age at the read p50/p99/max {t.age_us[0]:.0f}/{t.age_us[1]:.0f}/"
             f"{t.age_us[2]:.0f} us (from when the rig took it)",
             f"  stale-sample holds {res.holds} (oldest sample flown on: "

@@ -171,6 +171,9 @@ class TimingSummary:
     missed_cycles: int
     stages_us: dict[str, Percentiles] = field(default_factory=dict)
     age_us: Percentiles = (0.0, 0.0, 0.0)  # of the sample each cycle flew on, at its read
+    # from each cycle's deadline to its command written: lateness and compute together,
+    # so that work moved before the deadline and spilling past it is not lost between them
+    response_us: Percentiles = (0.0, 0.0, 0.0)
 
     def as_dict(self) -> dict[str, float | int]:
         out: dict[str, float | int] = {
@@ -186,6 +189,9 @@ class TimingSummary:
             "age_p50_us": self.age_us[0],
             "age_p99_us": self.age_us[1],
             "age_max_us": self.age_us[2],
+            "response_p50_us": self.response_us[0],
+            "response_p99_us": self.response_us[1],
+            "response_max_us": self.response_us[2],
         }
         for name, (p50, p99, _) in self.stages_us.items():
             out[f"{name}_p50_us"], out[f"{name}_p99_us"] = p50, p99
@@ -235,10 +241,14 @@ class TimingStats:
         if len(idx) == 0:
             zero = (0.0, 0.0, 0.0)
             return TimingSummary(0, zero, zero, self.overruns, self.missed)
-        x = np.sort(self.rows[idx], axis=0) * 1e6  # numpy's percentile is 10x slower here
+        rows = self.rows[idx]
+        response = rows[:, 0] + rows[:, 1]  # per cycle, before the columns are sorted apart
+        # numpy's percentile is 10x slower here than one sort
+        x = np.sort(np.column_stack((rows, response)), axis=0) * 1e6
         p50, p99, top = _quantile(x, 0.5), _quantile(x, 0.99), x[-1]
         cols = [(float(a), float(b), float(c)) for a, b, c in zip(p50, p99, top, strict=True)]
-        stages = dict(zip(STAGES, cols[3:], strict=True))
+        stages = dict(zip(STAGES, cols[3:-1], strict=True))
         return TimingSummary(
-            self.n, cols[0], cols[1], self.overruns, self.missed, stages, age_us=cols[2]
-        )
+            self.n, cols[0], cols[1], self.overruns, self.missed, stages,
+            age_us=cols[2], response_us=cols[-1],
+        )  # fmt: skip

@@ -50,6 +50,26 @@ def test_the_timing_keeps_each_samples_age():
     assert t.as_dict()["age_max_us"] == t.age_us[2]
 
 
+def test_the_response_is_each_cycles_lateness_and_compute_together():
+    """Deadline to command written, per cycle, then its percentiles: not the sum of the
+    two columns' percentiles (a cycle woken late need not compute long), so work moved
+    before the deadline that spills past it shows here."""
+    rng = np.random.default_rng(4)
+    late = rng.exponential(20e-6, 1000)
+    comp = rng.uniform(40e-6, 90e-6, 1000)
+    late[::50] = 300e-6  # one cycle in fifty woken 0.3 ms late, computing as usual
+    stats = TimingStats(1000)
+    for a, b in zip(late, comp, strict=True):
+        stats.add(float(a), float(b), tuple(0.0 for _ in range(8)), 0.0)
+    t = stats.summary()
+    both = (late + comp) * 1e6
+    assert t.response_us == pytest.approx(
+        (np.percentile(both, 50), np.percentile(both, 99), both.max()), rel=1e-9
+    )
+    assert t.response_us[1] != pytest.approx(t.lateness_us[1] + t.compute_us[1], rel=1e-3)
+    assert t.as_dict()["response_p99_us"] == t.response_us[1]
+
+
 @pytest.mark.parametrize("start_phase", [0.0, 0.2e-3, 0.49e-3, 0.51e-3, 0.9e-3])
 def test_the_deadlines_lock_after_the_samples(start_phase):
     """A 1 kHz loop beside a rig streaming 2 kHz samples whose frames take 30-130 us

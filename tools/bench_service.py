@@ -44,6 +44,7 @@ FIGURES = re.compile(
 STAGES = re.compile(r"stages p50/p99 us: (.*)")
 J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
 AGE = re.compile(r"sample age at the read p50/p99/max (\d+)/(\d+)/(\d+) us")
+RESPONSE = re.compile(r"deadline to command written p50/p99/max (\d+)/(\d+)/(\d+) us")
 
 
 class DidNotStart(RuntimeError):
@@ -192,6 +193,8 @@ def fly(
     }  # fmt: skip
     if (age := AGE.search(stdout)) is not None:  # a revision before it printed none
         out["sample_age_us"] = [float(v) for v in age.groups()]
+    if (resp := RESPONSE.search(stdout)) is not None:  # nor this
+        out["response_us"] = [float(v) for v in resp.groups()]
     if (st := STAGES.search(stdout)) is not None:
         out["stages_us"] = {
             name: [float(v) for v in fig.split("/")]
@@ -208,7 +211,7 @@ def side_summary(flights: list[dict[str, Any]]) -> dict[str, float]:
     def med(get: Any) -> float:
         return statistics.median(get(f) for f in ok)
 
-    return {
+    out = {
         "flights": len(ok),
         "compute_p50_us": med(lambda f: f["compute_us"][0]),
         "compute_p99_us": med(lambda f: f["compute_us"][1]),
@@ -217,6 +220,10 @@ def side_summary(flights: list[dict[str, Any]]) -> dict[str, float]:
         "device_cpu_per_s": med(lambda f: f["device_cpu_per_s"]),
         "service_cpu_per_s": med(lambda f: f["service_cpu_per_s"]),
     }
+    if all("response_us" in f for f in ok):  # a revision that prints it
+        out["response_p50_us"] = med(lambda f: f["response_us"][0])
+        out["response_p99_us"] = med(lambda f: f["response_us"][1])
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
