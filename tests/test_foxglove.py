@@ -65,11 +65,14 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
             # two flights: the state channel comes with the first one's first state
             # sample (its schema lists the controller's internals) and the client
             # subscribes then; a fast lockstep flight may end before that subscription
-            # takes, the second one flies on the channel already subscribed
+            # takes, the second one flies on the channel already subscribed. Its state
+            # samples are those after its first status: the first flight's last state
+            # samples may still arrive after that flight's SAFE status (another
+            # channel), never seconds later, after the next flight has started
             got: dict[int, list[dict]] = {1: [], 2: []}
             outs: list[dict] = []
+            second: int | None = None  # where the second flight's state samples begin
             for flights in (1, 2):
-                before = len(got[1])  # the state samples of the flights before this one
                 out: dict = {}
                 outs.append(out)
                 flight = threading.Thread(target=fly, args=(zport, rig, out))
@@ -78,7 +81,10 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
                     data = ws.recv(timeout=60)
                     if isinstance(data, bytes) and data[0] == 0x01:  # MessageData
                         sub_id, _ = struct.unpack_from("<IQ", data, 1)
-                        got[sub_id].append(json.loads(data[13:]))
+                        sample = json.loads(data[13:])
+                        if sub_id == 2 and flights == 2 and second is None:
+                            second = len(got[1])
+                        got[sub_id].append(sample)
                     elif isinstance(data, str) and (msg := json.loads(data))["op"] == "advertise":
                         topic = f"heli/{rig}/state"
                         state = next(c for c in msg["channels"] if c["topic"] == topic)
@@ -93,7 +99,8 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
                 got[1][0]["internals"]
             )  # iPD's own internals, in the channel's schema
         assert all(o["result"].state is State.SAFE for o in outs)
-        last = got[1][before:]  # the second flight's, every one on a channel subscribed
+        assert second is not None  # the second flight's first status came
+        last = got[1][second:]  # the second flight's, every one on a channel subscribed
         assert last and all(set(required) <= set(s) for s in got[1])
         assert [s["seq"] for s in last] == sorted(s["seq"] for s in last)
         assert {"INIT", "RUNNING", "SAFE"} <= {s["state"] for s in got[2]}
