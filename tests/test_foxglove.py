@@ -9,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+import pytest
 from websockets.sync.client import connect
 
 from heli_hil.backends.sim import SimBackend
@@ -39,6 +40,11 @@ def fly(zenoh_port: int, rig: str, out: dict) -> None:
         telemetry.close()
 
 
+# CPU-heavy: a lockstep flight publishes its 4000 state samples in a second or two, and
+# the publishers drop rather than block (docs/telemetry.md). Beside the parallel phase
+# and the emulated kernel-CAN guest, the bridge process was starved of CPU and no state
+# sample of either flight reached the client (a fresh-clone CI run); alone, it keeps up.
+@pytest.mark.realtime
 def test_a_websocket_client_gets_live_samples_with_their_schema():
     zport, wport, rig = free_port(), free_port(), "fox"
     bridge = subprocess.Popen(
