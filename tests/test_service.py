@@ -203,14 +203,17 @@ LEADS = pytest.mark.parametrize("lead", [None, 0.00015], ids=["unlocked", "locke
 
 
 @pytest.mark.realtime
+@pytest.mark.device_args("--config", TOLERANT)  # the service's hold is under test
 @LEADS
 def test_a_25_ms_device_gap_is_ridden_through_and_counted(device, lead):
-    """Nothing from the device for 25 ms (every frame lost, on the device's clock) is
-    held through, counted, and the run ends SAFE. The stale limit is 50 ms here, not the
-    default 40: this VM adds stalls of 15 ms and more on top of the gap (seen: 40.2 ms
-    on a fresh-clone CI run), and the hold, not the default's margin, is under test. The
-    60 ms gap below faults at the default. With the phase lock on, the gap's samples
-    (none) move no deadline, and the first one after it does not throw the lock."""
+    """Nothing from the device for 25 ms (every frame lost both ways, on the device's
+    clock) is held through, counted, and the run ends SAFE. The stale limit is 50 ms
+    here, not the default 40: this VM adds stalls of 15 ms and more on top of the gap
+    (seen: 40.2 ms on a fresh-clone CI run), and the hold, not the default's margin, is
+    under test; so the device's watchdog is the tolerant 0.5 s, not 50 ms, which the gap
+    and such a stall together reached once (a fresh-clone CI run). The 60 ms gap below
+    faults at the defaults. With the phase lock on, the gap's samples (none) move no
+    deadline, and the first one after it does not throw the lock."""
     dev, _ = device
     gap = {"target": "bus", "kind": "drop", "probability": 1.0, "at_s": 1.5, "for_s": 0.025}
     assert dev.ask("fault", fault=gap)["ok"]
