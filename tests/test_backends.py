@@ -202,7 +202,7 @@ def test_a_stall_inside_a_drain_does_not_age_every_later_sample():
 
 
 def test_warming_the_write_sends_nothing_and_moves_no_sequence_number():
-    """`warm` makes the last command's frame (and packs it where the bus's send packs)
+    """`warm` makes a command frame (and packs it where the bus's send packs)
     without sending it: a listener on the bus hears only the real writes, whose
     sequence numbers follow each other as if no warm had been."""
     import can

@@ -91,7 +91,6 @@ class CanBackend(Backend):
         self._status_serial = 0
         self._report = BackendStatus()
         self._commanded: list[tuple[int, tuple[float, float]] | None] = [None] * COMMANDS_KEPT
-        self._last_volts = (0.0, 0.0)  # the last command's, for `warm`
         self._heartbeat_t = -float("inf")
         self._heartbeats = 0
         self._device_id: int | None = None
@@ -441,17 +440,17 @@ class CanBackend(Backend):
         return P.message(P.CMD, data)
 
     def warm(self) -> None:
-        """The last command's frame again, made and (on udp_multicast) packed as the
-        bus's send packs it, and thrown away (outside a session there is none to make)."""
+        """A command frame (0 V: the volts change nothing of the work) made and, on
+        udp_multicast, packed as the bus's send packs it, and thrown away (outside a
+        session there is none to make)."""
         if self.bus is not None and self.session:
-            rehearse_send(self.bus, self._command(self._last_volts, self._seq))
+            rehearse_send(self.bus, self._command((0.0, 0.0), self._seq))
 
     def write(self, motor_volts: tuple[float, float]) -> None:
         assert self.bus is not None
         seq = self._next_seq()
         self.bus.send(self._command(motor_volts, seq))
         self._commanded[seq % COMMANDS_KEPT] = (seq, motor_volts)
-        self._last_volts = motor_volts
 
     def disarm(self) -> None:
         if self.bus is None or not self._held:
