@@ -1,6 +1,7 @@
 """The control cycle, once for every loop (docs/service.md, *The loop*): the health
-checks on the sample, the reference, the controller held to its contract and the guard
-below it (the row it logs is heli_hil.flightlog.log_row). The service runs it on a
+checks' gates on the sample, the reference, the controller held to its contract and the
+guard below it (the row it logs is heli_hil.flightlog.log_row); once the command is
+written and logged, the checks that watch over more than a period. The service runs it on a
 backend's samples
 (heli_hil/service.py), the offline loop on the simulated plant's (tools/simulate.py:
 `heli-experiment run`, the campaigns, the preflight)."""
@@ -51,10 +52,10 @@ class Cycle:
     ) -> tuple[RefSample, Pair, Pair]:
         """Cycle at time t on sample y, taken at `taken` (s; `new` false: held, the rig
         sent nothing since), with the volts u_prev in force and the rig's self-report
-        and index latches for the health checks (a HealthFault ends the run)."""
+        and index latches for the health checks' gates (a HealthFault ends the run)."""
         mono = time.monotonic
         if self.health is not None:
-            self.health.check(taken, y, u_prev, status, new=new, index=index)
+            self.health.gate(taken, y, u_prev, status, new, index)
         t_checks = mono()
         r = self.ref.sample(t)
         t_ref = mono()
@@ -63,3 +64,10 @@ class Cycle:
         u = self.guard.command(u_cmd)
         self.stamps = (t_checks, t_ref, t_ctrl, mono())
         return r, u_cmd, u
+
+    def watch(self, taken: float, y: Pair, u_prev: Pair, new: bool = True) -> None:
+        """The health checks that trip only on a hold of more than a period, on the
+        cycle's sample and the volts in force when it was taken (the arguments of the
+        `run` before): after its command is written and logged."""
+        if self.health is not None:
+            self.health.watch(taken, y, u_prev, new)

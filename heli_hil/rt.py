@@ -153,11 +153,13 @@ class PhaseLock:
         return max(-self.max_step, min(self.max_step, self.gain * error))
 
 
-STAGES = ("read", "checks", "reference", "controller", "guard", "write", "log", "telemetry")
+STAGES = ("read", "checks", "reference", "controller", "guard", "write", "log", "watch",
+          "telemetry")  # fmt: skip
 """Where a cycle's work goes, in order (docs/service.md): drain and decode the rig's
-frames; the freshness and health checks; the reference; the controller's step; the
-clamp and slew guard; encode and send the command (compute ends here); the log row;
-the telemetry samples."""
+frames; the freshness check and the health checks' gates; the reference; the
+controller's step; the clamp and slew guard; encode and send the command (compute ends
+here); the log row; the health checks that watch over more than a period; the
+telemetry samples."""
 
 Percentiles = tuple[float, float, float]  # p50, p99, max, us
 

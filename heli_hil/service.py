@@ -250,8 +250,9 @@ class Service:
                 # the checks run on the time the sample was taken: a late frame was taken
                 # earlier than this cycle (in lockstep or on the rig's clock, it was not)
                 taken = t if self.lockstep or paced else t_read - t0 - sample.age_s
-                r, u_cmd, u = cycle.run(t, taken, sample.angles, u, backend.status(), new,
-                                        sample.index)  # fmt: skip
+                u_prev = u
+                r, u_cmd, u = cycle.run(t, taken, sample.angles, u_prev, backend.status(),
+                                        new, sample.index)  # fmt: skip
                 t_checks, t_ref, t_ctrl, t_guard = cycle.stamps
                 backend.write(u)
                 done = mono()
@@ -265,6 +266,8 @@ class Service:
                     raise ctrl.fault("gave internals that are not all numbers", t) from None
                 self.cycles = row + 1
                 t_log = mono()
+                cycle.watch(taken, y, u_prev, new)  # the command is out and logged
+                t_watch = mono()
                 if tel.wants("state"):  # built only for a subscriber
                     tel.publish(
                         "state",
@@ -281,7 +284,8 @@ class Service:
                 stats.add(
                     wake - deadline, done - wake,
                     (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
-                     t_guard - t_ctrl, done - t_guard, t_log - done, t_tel - t_log),
+                     t_guard - t_ctrl, done - t_guard, t_log - done, t_watch - t_log,
+                     t_tel - t_watch),
                     sample.age_s,
                 )  # fmt: skip
                 if k % timing_every == timing_every - 1:  # 1 Hz slack work, after the stages

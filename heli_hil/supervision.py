@@ -2,7 +2,9 @@
 (docs/faults.md, *What the service detects*). Each cycle the service hands over the
 sample it flies on, the volts it applied, and the rig's self-report; a check that
 trips raises `HealthFault` naming itself and its figures, and the service makes the
-rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault.
+rig safe. Stale samples are the Guard's (heli_hil.safety): held, then a fault. The
+checks one sample can trip are gates (`gate`: before the controller flies on it); those
+that need a hold of more than a period watch (`watch`: after the command is out).
 
 - `device` (always on): the rig reports its watchdog expired or its amplifiers disabled.
 - `pitch_range`: pitch outside the mechanical stops (plus a margin): a sensor fault.
@@ -265,7 +267,22 @@ class HealthMonitor:
         """One cycle, at the time t (s) its sample was taken: measured y (rad), the volts
         u in force, the rig's newest self-report, and the sample's index latches. A held
         sample (`new` false: the rig sent nothing since) says nothing about the sensors,
-        so their checks skip it."""
+        so their checks skip it. The gates, then the watch: where nothing runs between
+        them (the batched campaigns, the tests)."""
+        self.gate(t, y, u, report, new, index)
+        self.watch(t, y, u, new)
+
+    def gate(
+        self,
+        t: float,
+        y: tuple[float, float],
+        u: tuple[float, float],
+        report: BackendStatus,
+        new: bool = True,
+        index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
+    ) -> None:
+        """The checks one sample or one report can trip (`device`, `pitch_range`,
+        `envelope`, `jump`, `index`, `actuator`): before the controller flies on it."""
         if report.watchdog_expired or not report.enabled:
             what = "watchdog expired" if report.watchdog_expired else "amplifiers disabled"
             raise HealthFault("device", f"{what} under the loop", {})
@@ -278,19 +295,31 @@ class HealthMonitor:
         self._pitch = y[0]
         if c.envelope:
             self._in_envelope(y[0], u)
-        for i, ax in enumerate(self._axes):
-            if new:
-                self._sensor(i, ax, t, y[i], u[i])
-        if self._coast is not None and new:
-            self._coasting(self._coast, t, y[0], u)
-        if c.index and new:
-            self._index(index)
-        if self._residual is not None and new:
-            self._plant(self._residual, t, y, u)
+        if new:
+            if c.jump:
+                for i, ax in enumerate(self._axes):
+                    self._jump(i, ax, t, y[i])
+            if c.index:
+                self._index(index)
         if c.actuator and report.serial != self._report_serial:
             self._report_serial = report.serial
             if report.commanded_volts is not None:
                 self._actuator(report.commanded_volts, report.motor_volts)
+
+    def watch(self, t: float, y: tuple[float, float], u: tuple[float, float],
+              new: bool = True) -> None:  # fmt: skip
+        """The checks that take a hold of more than a period to trip (`frozen`,
+        `coast`, `saturated_still`, `residual`), on the same sample and volts as its
+        gates: the service runs them after the cycle's command is written and logged,
+        and a trip ends the run before the next one (docs/faults.md)."""
+        if not new:
+            return
+        for i, ax in enumerate(self._axes):
+            self._sensor(i, ax, t, y[i], u[i])
+        if self._coast is not None:
+            self._coasting(self._coast, t, y[0], u)
+        if self._residual is not None:
+            self._plant(self._residual, t, y, u)
 
     def _plant(
         self, res: _Residual, t: float, y: tuple[float, float], u: tuple[float, float]
@@ -365,16 +394,20 @@ class HealthMonitor:
                     {f"{name}_volts": u[i]},
                 )  # fmt: skip
 
-    def _sensor(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
-        c, name = self.cfg, AXES[i]
+    def _jump(self, i: int, ax: _Axis, t: float, y: float) -> None:
+        """The `jump` check: a move since the latest new sample faster than the rig's."""
         if ax.last_y is not None and y != ax.last_y:
             step, dt = abs(y - ax.last_y), t - ax.last_t
-            if c.jump and step > self._rates[i] * dt + self._jump_margin:
+            if step > self._rates[i] * dt + self._jump_margin:
                 deg = rad2deg(step)
                 raise HealthFault(
-                    "jump", f"{name} moved {deg:.2f} deg in {dt * 1e3:.0f} ms",
-                    {f"{name}_step_deg": deg, "dt_s": dt},
+                    "jump", f"{AXES[i]} moved {deg:.2f} deg in {dt * 1e3:.0f} ms",
+                    {f"{AXES[i]}_step_deg": deg, "dt_s": dt},
                 )  # fmt: skip
+
+    def _sensor(self, i: int, ax: _Axis, t: float, y: float, u: float) -> None:
+        """One new sample of a channel: its changes and runs, `frozen`, `saturated_still`."""
+        c, name = self.cfg, AXES[i]
         changed = ax.last_y is None or y != ax.last_y
         flicker = False
         if changed:

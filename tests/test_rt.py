@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from heli_hil.rt import PhaseLock, TimingStats, idle_until, sleep_until
+from heli_hil.rt import STAGES, PhaseLock, TimingStats, idle_until, sleep_until
 
 
 def test_the_busy_wait_warms_once_as_it_begins_and_polls_each_turn():
@@ -40,7 +40,7 @@ def test_the_timing_keeps_each_samples_age():
     ages = rng.uniform(0.0, 1e-3, 500)
     stats = TimingStats(400)
     for a in ages:
-        stats.add(1e-6, 50e-6, tuple(1e-6 for _ in range(8)), float(a))
+        stats.add(1e-6, 50e-6, tuple(1e-6 for _ in STAGES), float(a))
     t = stats.summary()
     kept = ages[-400:] * 1e6
     assert t.age_us == pytest.approx(
@@ -60,7 +60,7 @@ def test_the_response_is_each_cycles_lateness_and_compute_together():
     late[::50] = 300e-6  # one cycle in fifty woken 0.3 ms late, computing as usual
     stats = TimingStats(1000)
     for a, b in zip(late, comp, strict=True):
-        stats.add(float(a), float(b), tuple(0.0 for _ in range(8)), 0.0)
+        stats.add(float(a), float(b), tuple(0.0 for _ in STAGES), 0.0)
     t = stats.summary()
     both = (late + comp) * 1e6
     assert t.response_us == pytest.approx(

@@ -85,13 +85,13 @@ def test_heli_hil_backend_sim_flies_in_real_time_on_the_boards_clock():
 def test_the_timing_says_where_each_cycle_went():
     """Every stage of the cycle is timed: the stages up to the write make up the compute
     time (the rest of the wake-up-to-write interval is the few clock reads between
-    them), and log and telemetry come after it."""
+    them), and log, the watching checks and telemetry come after it."""
     cfg = load_config()
     res = fly(cfg, SimBackend(cfg, lockstep=True), "ipd_mfdc", 2.0, True)
     t = res.timing
     assert res.state is State.SAFE, res.fault
     assert list(t.stages_us) == ["read", "checks", "reference", "controller", "guard",
-                                 "write", "log", "telemetry"]  # fmt: skip
+                                 "write", "log", "watch", "telemetry"]  # fmt: skip
     up_to_write = sum(t.stages_us[s][0] for s in list(t.stages_us)[:6])
     assert all(p50 > 0 for p50, _, _ in list(t.stages_us.values())[1:5])  # real work, timed
     assert 0.5 * t.compute_us[0] <= up_to_write <= 1.5 * t.compute_us[0] + 5

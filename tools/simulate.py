@@ -282,6 +282,7 @@ def _closed_loop(
             rows += 1
             if internals is not None:
                 extra.append(tuple(internals(t).values()))
+        cycle.watch(t, y, u_before)  # as in the service: after the command and its row
         if delayed:  # the last command acts until this one arrives: one RK4 step over it
             d = unc.delay_s + unc.jitter_s * streams.jitter()
             plant.advance(u_before, d, 1, (df1, df2))
