@@ -380,3 +380,14 @@ def test_echo_filter_refuses_a_packing_of_another_shape(monkeypatch):
     assert bus.echo_filter(P.DEVICE_TX) is not None
     monkeypatch.setattr(bus, "pack_message", other)
     assert bus.echo_filter(P.DEVICE_TX) is None
+
+
+def test_the_bus_io_floor_takes_the_services_frames_and_not_its_own(netns):
+    """bench_service's bus I/O floor (docs/benchmarks.md): its device end takes the
+    service end's 200 frames a second, not its own thousand (dropped in the kernel, as
+    heli-devsim's are), and says what that cost it."""
+    from heli_hil.tools.bench_service import io_floor
+
+    floor = io_floor(1000.0, 0.005, 1.0)
+    assert 100 <= floor["frames_in"] <= 300, floor
+    assert 0.0 < floor["device_cpu_per_s"] < 1.0, floor

@@ -112,3 +112,55 @@ def test_a_reader_gone_before_the_summary_loses_no_log_and_shows_no_traceback(tm
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 0 and "Traceback" not in err, err
     assert len(log.read_text().splitlines()) == 402  # header + 401 cycles
+
+
+class _Writes(SimBackend):
+    """The sim backend, keeping every command the service wrote to it."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.writes: list[tuple[float, float]] = []
+
+    def write(self, motor_volts):
+        self.writes.append(motor_volts)
+        super().write(motor_volts)
+
+
+@pytest.mark.parametrize(
+    ("fault", "check", "logged"),
+    [
+        ({"target": "encoder.pitch", "kind": "off"}, "jump", False),  # a gate
+        ({"target": "encoder.pitch", "kind": "stuck"}, "frozen", True),  # the watch
+    ],
+    ids=["gate", "watch"],
+)
+def test_a_gate_stops_the_command_it_trips_on_and_the_watch_follows_it(fault, check, logged):
+    """A check one sample can trip (a gate) trips before the controller flies on that
+    sample: the sample is in no row and no command answers it. A check that needs a hold
+    (the watch) trips after the cycle's command is written and logged: its sample is the
+    log's last row. Either way every logged row's command reached the rig, in order, and
+    nothing else did but the disarm's 0 V. The logged samples, replayed through the same
+    checks on the volts in force, trip on the last row exactly when it was logged."""
+    from heli_hil.backends.base import BackendStatus
+    from heli_hil.supervision import HealthFault, HealthMonitor
+
+    cfg = load_config()
+    b = _Writes(cfg, lockstep=True, scenario="uncertain")
+    b.board.hw.faults.add(parse_fault({"at_s": 3.0, **fault}), 0.0)
+    res = fly(cfg, b, "ipd_mfdc", 6.0, True)
+    assert res.state is State.FAULT and res.detection is not None, res.fault
+    assert res.detection.check == check, res.fault
+    log = res.log
+    rows = list(zip(log["u_theta"], log["u_psi"], strict=True))
+    assert b.writes[: len(rows)] == rows and set(b.writes[len(rows) :]) <= {(0.0, 0.0)}
+    replay = HealthMonitor.from_config(cfg)
+    u_prev, tripped_at = (0.0, 0.0), None
+    for i, (t, th, ps) in enumerate(zip(log["t"], log["theta"], log["psi"], strict=True)):
+        try:
+            replay.check(t, (th, ps), u_prev, BackendStatus(enabled=True))
+        except HealthFault as exc:
+            assert exc.check == check
+            tripped_at = i
+            break
+        u_prev = rows[i]
+    assert tripped_at == (len(rows) - 1 if logged else None)

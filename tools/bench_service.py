@@ -9,7 +9,8 @@ with this tree's flight by flight (this VM's timing drifts by 2x within an hour:
 flights flown side by side compare). Reports per side the median of the service's
 compute and lateness percentiles, missed cycles, and the device's CPU time per second
 of flight, with the ratios REV / this tree; `--json FILE` keeps every flight. A bare
-sleep loop at the same period, flown first, shows what the machine itself misses.
+sleep loop at the same period, flown first, shows what the machine itself misses, and
+the bus I/O floor what a device's frames alone cost it (`io_floor`).
 Bounded: every flight ends by itself.
 """
 
@@ -30,7 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from heli_hil.commandline import Parser, summary
+from heli_hil.commandline import Parser, config_from, summary
 from heli_hil.config import CONFIG_DIR
 from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import free_port, network_namespace
@@ -123,6 +124,61 @@ print(lat[len(lat) // 2] * 1e6, lat[int(len(lat) * 0.99)] * 1e6, lat[-1] * 1e6,
     p50, p99, top, late, n = (float(x) for x in out.split())
     return {"lateness_p50_us": p50, "lateness_p99_us": p99, "lateness_max_us": top,
             "late_by_a_period": late, "cycles": n}  # fmt: skip
+
+
+def io_floor_child(role: str, spec: str, interval: float, seconds: float) -> None:
+    """One end of the bus I/O floor, in its own process: every `interval` s, sleep to
+    the deadline, take the frames that came and send one ready frame, as heli-devsim
+    (`role` device: HELI_ENC, its echo dropped in the kernel, its real-time settings) or
+    heli-hil (`role` service: HELI_CMD) do, and nothing else; prints its CPU share."""
+    import gc
+
+    from heli_hil import protocol as P
+    from heli_hil.bus import Pending, open_bus
+    from heli_hil.config import load_config
+    from heli_hil.rt import make_realtime
+
+    cfg, device = load_config(), role == "device"
+    own, fid = (P.DEVICE_TX, P.ENC) if device else (P.SERVICE_TX, P.CMD)
+    bus = open_bus(spec, own=own)
+    msg = P.message(fid, bytes(P.CODECS[fid].length))
+    make_realtime(cfg.device.realtime if device else cfg.service.realtime)
+    pending, frames = Pending(bus), 0
+    gc.collect()
+    gc.freeze()
+    print("ready", flush=True)
+    t0, c0, k = time.monotonic(), time.thread_time(), 0
+    while (k := k + 1) * interval < seconds:
+        if (left := t0 + k * interval - time.monotonic()) > 0:
+            time.sleep(left)
+        frames += sum(1 for _ in pending())
+        bus.send(msg)
+    share = (time.thread_time() - c0) / (time.monotonic() - t0)
+    bus.shutdown()
+    print(share, frames, flush=True)
+
+
+def io_floor(encoder_rate_hz: float, period: float, seconds: float) -> dict[str, float]:
+    """What bus I/O alone costs a device at `encoder_rate_hz` beside a service at
+    `period` on this machine: two `io_floor_child` processes, no physics, no codec, no
+    checks. A device in Python on python-can cannot cost less than its share."""
+    spec = fresh_bus_spec()
+
+    def child(role: str, interval: float, secs: float) -> subprocess.Popen[str]:
+        code = (f"from heli_hil.tools.bench_service import io_floor_child; "
+                f"io_floor_child({role!r}, {spec!r}, {interval!r}, {secs!r})")  # fmt: skip
+        c = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                             preexec_fn=die_with_parent)  # fmt: skip
+        assert c.stdout is not None
+        c.stdout.readline()  # ready
+        return c
+
+    svc = child("service", period, seconds + 2.0)  # beside the device all its flight
+    dev = child("device", 1.0 / encoder_rate_hz, seconds)
+    share, frames = dev.communicate(timeout=seconds + 60)[0].split()
+    svc.communicate(timeout=60)
+    return {"device_cpu_per_s": float(share), "frames_in": float(frames),
+            "encoder_rate_hz": encoder_rate_hz}  # fmt: skip
 
 
 def fly(
@@ -254,6 +310,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"== bare sleep loop at {args.period * 1e3:g} ms, {args.seconds:g} s", flush=True)
         bare = bare_loop(args.period, args.seconds)
         print("  " + json.dumps(bare), flush=True)
+        rate = config_from(args.config, {}).device.encoder_rate_hz
+        print(
+            f"== bus I/O floor: a device at {rate:g} Hz beside a service at "
+            f"{args.period * 1e3:g} ms, sending and taking frames only",
+            flush=True,
+        )
+        floor = io_floor(rate, args.period, args.seconds)
+        print("  " + json.dumps(floor), flush=True)
         flights: dict[str, list[dict[str, Any]]] = {s: [] for s in sides}
         order = list(sides)
         for r in range(args.rounds):
@@ -280,6 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json is not None:
             args.json.write_text(json.dumps(
                 {"period_s": args.period, "seconds": args.seconds, "bare_loop": bare,
+                 "io_floor": floor,
                  "flights": flights, "summary": medians, "ratios": ratios}, indent=1))  # fmt: skip
     return 0
 
