@@ -33,7 +33,7 @@ from heli_hil.backends.base import (
 from heli_hil.backends.clock import ClockMap, Unwrap
 from heli_hil.bus import BusError, Pending, open_bus, received_ago, rehearse_send
 from heli_hil.config import WATCHDOG_PERIODS, Config
-from heli_hil.rig import RigIO
+from heli_hil.rig import IndexLatch, RigIO
 from heli_hil.rt import idle_until
 
 OPEN_TIMEOUT_S = 3.0  # rides out the lease of a session whose service died (1.5 s)
@@ -81,7 +81,9 @@ class CanBackend(Backend):
         self._held = False  # the device took the session
         self._seq = 0
         self._enc: tuple[int, int, int] | None = None  # counts, counts, counter
-        self._index_raw = (0, 0, 0, 0)  # pulses and latched counts, pitch then yaw
+        # the newest sample's angles and index latches, made as it is taken (in the wait)
+        self._angles = (0.0, 0.0)
+        self._index: tuple[IndexLatch | None, IndexLatch | None] = (None, None)
         self._enc_t = 0.0  # host time the newest sample was taken (lockstep: arrived)
         self._clock = ClockMap()
         self._device_us = Unwrap(P.COUNTER_MODULO)
@@ -162,10 +164,11 @@ class CanBackend(Backend):
         if best is None:
             return
         self._enc = (best.pitch_counts, best.yaw_counts, best.sample_counter)
-        self._index_raw = (
-            best.pitch_index_events, best.pitch_index_counts,
-            best.yaw_index_events, best.yaw_index_counts,
-        )  # fmt: skip
+        self._angles = self.rig.angles(best.pitch_counts, best.yaw_counts)
+        self._index = self.rig.index_latches(
+            (best.pitch_index_events, best.yaw_index_events),
+            (best.pitch_index_counts, best.yaw_index_counts),
+        )
         # the newest frame's (arrival - rig time) is the smallest of the batch: the
         # others add nothing to the clock map's minimum
         taken = self._clock.host_time(
@@ -410,12 +413,9 @@ class CanBackend(Backend):
         self._check_alive()
         if self._enc is None:
             raise BackendError(f"no encoder sample yet on bus '{self.spec}'")
-        pc, yc, counter = self._enc
-        self._consumed = counter
+        counter = self._consumed = self._enc[2]
         age = max(0.0, time.monotonic() - self._enc_t)
-        pe, pic, ye, yic = self._index_raw
-        index = self.rig.index_latches((pe, ye), (pic, yic))
-        return Sample(self.rig.angles(pc, yc), counter, age, index)
+        return Sample(self._angles, counter, age, self._index)
 
     def idle_until(self, t: float) -> None:
         """Sleep until `t`, taking the frames that came meanwhile once on the way, a tenth
