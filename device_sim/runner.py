@@ -254,10 +254,15 @@ class Runner:
             self._send(dev.status(now), now)
 
     # -- real time ----------------------------------------------------------------------
-    def _arrival(self, msg: can.Message, now: float) -> float:
+    def _arrival(self, msg: can.Message) -> float:
         """The device time `msg` arrived, from its receive timestamp (kernel time on
-        socketcan and udp_multicast), never before the physics already integrated."""
+        socketcan and udp_multicast), never before the physics already integrated. Its
+        age and the device clock are read together, as the frame is taken: against the
+        clock read before the drain, a stall of this process in between would date every
+        frame it took that much early, and the watchdog would expire on commands that
+        came in time."""
         ago = received_ago(msg)
+        now = self._clock.now()
         if ago is None:  # no usable timestamp: take it as it comes
             return now
         return max(self.dev.t, now - ago)
@@ -286,7 +291,7 @@ class Runner:
             if duration is not None and now >= duration:
                 break
             frames = [
-                (self._arrival(msg, now), msg)
+                (self._arrival(msg), msg)
                 for msg in pending()  # its own frames come back on udp_multicast: no news
                 if not is_own_echo(msg, DEVICE_TX)
             ]

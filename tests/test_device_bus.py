@@ -11,7 +11,7 @@ import pytest
 from heli_hil import protocol as P
 from heli_hil.config import ScenarioConfig, load_config
 from heli_hil.device_sim.plant import Plant
-from tests.harness import TOLERANT, Client, DeviceProcess, fresh_bus_spec
+from tests.harness import TOLERANT, Client, DeviceProcess, fresh_bus_spec, wait_until
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
 
@@ -391,3 +391,57 @@ def test_the_bus_io_floor_takes_the_services_frames_and_not_its_own(netns):
     floor = io_floor(1000.0, 0.005, 1.0)
     assert 100 <= floor["frames_in"] <= 300, floor
     assert 0.0 < floor["device_cpu_per_s"] < 1.0, floor
+
+
+@pytest.mark.realtime
+def test_a_device_stalled_while_taking_frames_dates_them_by_their_arrival(monkeypatch):
+    """heli-devsim in real time, stalled for 0.8 s inside its drain (as a preempted
+    process is, between reading its clock and taking the frames) while a client keeps
+    commanding every 10 ms: the commands queued meanwhile are dated by their receive
+    timestamps, so its 0.4 s watchdog does not expire. Dated against the clock read
+    before the stall, every one of them came 0.8 s early, and it expired."""
+    import threading
+    import time
+
+    from heli_hil.bus import Pending, open_bus
+    from heli_hil.device_sim import runner as R
+    from heli_hil.device_sim.device import Device
+
+    stall, stalled = threading.Event(), threading.Event()
+
+    class Stalling(Pending):
+        def __call__(self):
+            if stall.is_set():
+                stall.clear()
+                time.sleep(0.8)  # the stall under test, not a synchronisation
+                stalled.set()
+            yield from super().__call__()
+
+    monkeypatch.setattr(R, "Pending", Stalling)
+    cfg = load_config(overrides={"device": {"watchdog_timeout_s": 0.4}})
+    spec = "virtual:stalled-device"
+    dev, bus = Device(cfg, scenario="nominal"), open_bus(spec)
+    runner = R.Runner(dev, bus, cfg.device)
+    loop = threading.Thread(target=runner.run_realtime, kwargs={"duration": 30.0})
+    loop.start()
+    client = Client(spec)
+    try:
+        enable(client)
+        end = None
+        while end is None or time.monotonic() < end:
+            client.command(1.0, 0.5)
+            if client.seq == 20:
+                stall.set()
+            if end is None and stalled.is_set():
+                end = time.monotonic() + 0.5  # commands on, past the 0.4 s watchdog
+            time.sleep(0.01)
+        last = client.seq
+        wait_until(lambda: dev.expired or dev.command_log[-1][0] == last,
+                   "the device took the last command or expired")  # fmt: skip
+        assert not dev.expired and dev.enabled, dev.summary(dev.t)
+        assert dev.board == (1.0, 0.5)
+    finally:
+        runner.stop.set()
+        loop.join(timeout=10)
+        client.close()
+        bus.shutdown()
