@@ -165,6 +165,7 @@ def summary_lines(
             + ", ".join(f"{n} {v[0]:.0f}/{v[1]:.0f}" for n, v in t.stages_us.items()),
             f"  deadline to command written p50/p99/max {t.response_us[0]:.0f}/"
             f"{t.response_us[1]:.0f}/{t.response_us[2]:.0f} us (lateness and compute together)",
+            gap_line(t.command_gap),
             f"  sample age at the read p50/p99/max {t.age_us[0]:.0f}/{t.age_us[1]:.0f}/"
             f"{t.age_us[2]:.0f} us (from when the rig took it)",
             f"  stale-sample holds {res.holds} (oldest sample flown on: "
@@ -173,6 +174,15 @@ def summary_lines(
         lines += index_lines(res.index_reads)
     lines += [f"  note: {n}" for n in res.notes]
     return lines
+
+
+def gap_line(gap: tuple[float, float, bool]) -> str:
+    """The summary's line for the longest time between two commands written (what the
+    rig's watchdog measures)."""
+    span, after, open_ = gap
+    end = " (the run faulted before the next)" if open_ else ""
+    return (f"  longest between two commands written: {span * 1e3:.1f} ms, after the "
+            f"command of t = {after:.3f} s{end}")  # fmt: skip
 
 
 def index_lines(reads: tuple[list[float], list[float]]) -> list[str]:

@@ -176,6 +176,10 @@ class TimingSummary:
     # from each cycle's deadline to its command written: lateness and compute together,
     # so that work moved before the deadline and spilling past it is not lost between them
     response_us: Percentiles = (0.0, 0.0, 0.0)
+    # the longest time between two commands written, s (what the rig's watchdog sees: a
+    # stall after a write is missed cycles, not lateness), the t of the one before it,
+    # and whether the run ended in it (a fault before the next command)
+    command_gap: tuple[float, float, bool] = (0.0, 0.0, False)
 
     def as_dict(self) -> dict[str, float | int]:
         out: dict[str, float | int] = {
@@ -188,6 +192,7 @@ class TimingSummary:
             "compute_max_us": self.compute_us[2],
             "overruns": self.overruns,
             "missed_cycles": self.missed_cycles,
+            "command_gap_max_us": self.command_gap[0] * 1e6,
             "age_p50_us": self.age_us[0],
             "age_p99_us": self.age_us[1],
             "age_max_us": self.age_us[2],
@@ -218,6 +223,8 @@ class TimingStats:
         self.n = 0
         self.overruns = 0
         self.missed = 0
+        self.command_gap: tuple[float, float, bool] = (0.0, 0.0, False)  # TimingSummary's
+        self._written: tuple[float, float] | None = None  # the latest command: when, its t
 
     def add(
         self,
@@ -236,13 +243,28 @@ class TimingStats:
             row[3:] = stages
         self.n += 1
 
+    def wrote(self, at: float, t: float) -> None:
+        """A command written at `at` (time.monotonic) by the cycle of time t."""
+        last = self._written
+        if last is not None and at - last[0] > self.command_gap[0]:
+            self.command_gap = (at - last[0], last[1], False)
+        self._written = (at, t)
+
+    def ended(self, at: float) -> None:
+        """The run ended at `at` without another command: the time since the latest
+        one, where that is the longest."""
+        last = self._written
+        if last is not None and at - last[0] > self.command_gap[0]:
+            self.command_gap = (at - last[0], last[1], True)
+
     def summary(self, last: int | None = None) -> TimingSummary:
         """Statistics over all cycles kept, or the `last` ones."""
         n = min(self.n, len(self.rows))
         idx = np.arange(self.n - min(n, last or n), self.n) % len(self.rows)
         if len(idx) == 0:
             zero = (0.0, 0.0, 0.0)
-            return TimingSummary(0, zero, zero, self.overruns, self.missed)
+            return TimingSummary(0, zero, zero, self.overruns, self.missed,
+                                 command_gap=self.command_gap)  # fmt: skip
         rows = self.rows[idx]
         response = rows[:, 0] + rows[:, 1]  # per cycle, before the columns are sorted apart
         # numpy's percentile is 10x slower here than one sort
@@ -252,5 +274,5 @@ class TimingStats:
         stages = dict(zip(STAGES, cols[3:-1], strict=True))
         return TimingSummary(
             self.n, cols[0], cols[1], self.overruns, self.missed, stages,
-            age_us=cols[2], response_us=cols[-1],
+            age_us=cols[2], response_us=cols[-1], command_gap=self.command_gap,
         )  # fmt: skip

@@ -177,6 +177,7 @@ class Service:
         finally:
             tripped = time.monotonic()
             if self.sup.state is State.FAULT:
+                stats.ended(tripped)
                 self._announce(notes)  # before the disarm: what the rig is doing now
             notes += self._make_safe()
             safe_after = time.monotonic() - tripped
@@ -256,6 +257,7 @@ class Service:
                 t_checks, t_ref, t_ctrl, t_guard = cycle.stamps
                 backend.write(u)
                 done = mono()
+                stats.wrote(done, t)
                 y = sample.angles
                 row = self.cycles  # one row per cycle run; skipped cycles have none
                 internals = ctrl.internals(t)

@@ -3,6 +3,7 @@ ending in its documented state and exit code (docs/service.md), arming paced at 
 command per period, two devices and mismatched timing refused."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -231,6 +232,33 @@ def test_a_service_stalled_past_the_device_watchdog_ends_fault_at_zero_volts(
     assert code == 1 and ": FAULT" in out and ": SAFE" not in out, (out, err)
     st = dev.ask("status")
     assert st["watchdog_expired"] and st["motor_v"] == [0.0, 0.0], st
+    gap = re.search(r"longest between two commands written: ([\d.]+) ms, .*\(the run "
+                    r"faulted before the next\)", out)  # fmt: skip
+    assert gap is not None and float(gap.group(1)) >= 50.0, out  # what the watchdog saw
+
+
+@pytest.mark.realtime
+@pytest.mark.device_args("--config", TOLERANT)
+def test_a_service_stall_within_the_watchdog_is_its_longest_gap_between_commands(device):
+    """A flying service stopped (SIGSTOP) for 0.25 s, within the device's 0.5 s watchdog
+    here, rides it out (SAFE), and its summary names the gap the device's watchdog saw:
+    the longest between two commands written is the stall. The stall's cycles are
+    missed, not late, where it struck after a write; either way it is this line's."""
+    dev, _ = device
+    proc = hil(dev.bus, *RUN, "--duration", "60")
+    wait_until(lambda: flying(dev), "service never got going")
+    os.kill(proc.pid, signal.SIGSTOP)
+    time.sleep(0.25)  # the stall under test
+    os.kill(proc.pid, signal.SIGCONT)
+    taken = dev.ask("status")["rx_count"]
+    wait_until(lambda: dev.ask("status")["rx_count"] > taken + 50, "service never flew on")
+    proc.send_signal(signal.SIGINT)
+    code, out, err = finish(proc)
+    assert code == 0 and ": SAFE" in out, (out, err)
+    gap = re.search(r"longest between two commands written: ([\d.]+) ms, after the command "
+                    r"of t = ([\d.]+) s\n", out)  # fmt: skip
+    assert gap is not None and 250.0 <= float(gap.group(1)) < 500.0, out
+    assert_device_safe(dev)
 
 
 @pytest.mark.realtime

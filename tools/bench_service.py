@@ -46,6 +46,7 @@ STAGES = re.compile(r"stages p50/p99 us: (.*)")
 J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
 AGE = re.compile(r"sample age at the read p50/p99/max (\d+)/(\d+)/(\d+) us")
 RESPONSE = re.compile(r"deadline to command written p50/p99/max (\d+)/(\d+)/(\d+) us")
+GAP = re.compile(r"longest between two commands written: ([\d.]+) ms")
 
 
 class DidNotStart(RuntimeError):
@@ -251,6 +252,8 @@ def fly(
         out["sample_age_us"] = [float(v) for v in age.groups()]
     if (resp := RESPONSE.search(stdout)) is not None:  # nor this
         out["response_us"] = [float(v) for v in resp.groups()]
+    if (gap := GAP.search(stdout)) is not None:  # nor this
+        out["command_gap_ms"] = float(gap.group(1))
     if (st := STAGES.search(stdout)) is not None:
         out["stages_us"] = {
             name: [float(v) for v in fig.split("/")]
