@@ -10,7 +10,7 @@ device:
   encoder_rate_hz: 2000.0     # two samples a cycle: the newest is at most 0.5 ms old when the loop wakes
   watchdog_timeout_s: 0.05    # 50 periods: a stall of this VM (tens of ms) is ridden out, a dead loop is not
 service:
-  stale_limit_s: 0.02    # 20 periods: held that long at most, then a fault
+  stale_limit_s: 0.04    # as at 200 Hz: a time, below the 50 ms watchdog (at 20 ms, 1 in 6 healthy 30 s flights here faulted on a 21 ms stall)
   controller_budget_s: 0.0003   # 30 % of the period for a controller step (the shipped ones take under 3 %)
   realtime:
     spin_s: 0.0001       # busy-wait the last 100 us of each sleep (10 % of a period)
