@@ -64,6 +64,9 @@ class RunResult:
     index_reads: tuple[list[float], list[float]] = field(default_factory=lambda: ([], []))
     # the volts the rig still applied after 0 V and DISABLE (a stuck amplifier), if so
     still_driven: tuple[float, float] | None = None
+    # the time t of the cycle the run faulted in (None: it did not fault in the loop);
+    # its row is in the log when its command went out (a watch check), else not
+    tripped_t: float | None = None
 
     @property
     def exit_code(self) -> int:
@@ -113,6 +116,7 @@ class Service:
         self.sup = Supervisor()
         self.stop = threading.Event()
         self.cycles = 0  # cycles run (and logged) so far
+        self.cycle_t: float | None = None  # the time t of the cycle running (None: none yet)
         self.still_driven: tuple[float, float] | None = None  # after the disarm, if so
         self._last_status: tuple[Any, ...] | None = None
 
@@ -150,8 +154,9 @@ class Service:
         log = np.zeros((n_max, len(columns)))
         stats = TimingStats(n_max)
         notes: list[str] = []
-        self.cycles = 0
+        self.cycles, self.cycle_t = 0, None
         refused = internal = False
+        tripped_t: float | None = None
         wait = self.cfg.telemetry.wait_for_subscriber_s
         if wait > 0 and not self.tel.wait_for_subscriber(wait):
             notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
@@ -169,9 +174,11 @@ class Service:
         except (SafetyFault, BackendError) as exc:
             if isinstance(exc, HealthFault):
                 self.detection = exc
+            tripped_t = self.cycle_t
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
             internal = True
+            tripped_t = self.cycle_t
             self.sup.trip(f"internal error: {type(exc).__name__}: {exc}")
             traceback.print_exc(file=sys.stderr)
         finally:
@@ -193,7 +200,7 @@ class Service:
             g.holds, g.max_age_s, self.detection,
             safe_after if self.sup.state is State.FAULT and self.cycles and not self.still_driven
             else None,
-            self.health.index_reads, self.still_driven,
+            self.health.index_reads, self.still_driven, tripped_t,
         )  # fmt: skip
 
     def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
@@ -225,6 +232,7 @@ class Service:
             early = 0.0  # how much earlier than t0 + k * period the deadlines now are
             mono = time.monotonic
             while k < n_max and not self.stop.is_set():
+                self.cycle_t = k * period  # a read that fails fails this cycle
                 if self.lockstep:
                     deadline = wake = mono()
                     sample = backend.read_sample()
@@ -247,7 +255,7 @@ class Service:
                 new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
                 if lock is not None and new:
                     early += lock.shift(sample.age_s)  # the next deadlines, after the samples
-                t = k * period
+                t = self.cycle_t = k * period
                 # the checks run on the time the sample was taken: a late frame was taken
                 # earlier than this cycle (in lockstep or on the rig's clock, it was not)
                 taken = t if self.lockstep or paced else t_read - t0 - sample.age_s

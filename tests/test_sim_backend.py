@@ -151,6 +151,8 @@ def test_a_gate_stops_the_command_it_trips_on_and_the_watch_follows_it(fault, ch
     assert res.state is State.FAULT and res.detection is not None, res.fault
     assert res.detection.check == check, res.fault
     log = res.log
+    last = log["t"][-1] if logged else log["t"][-1] + cfg.run.period_s
+    assert res.tripped_t == pytest.approx(last)  # the cycle that tripped, logged or not
     rows = list(zip(log["u_theta"], log["u_psi"], strict=True))
     assert b.writes[: len(rows)] == rows and set(b.writes[len(rows) :]) <= {(0.0, 0.0)}
     replay = HealthMonitor.from_config(cfg)

@@ -165,8 +165,7 @@ def fly_one(
 ) -> Outcome:  # fmt: skip
     res = fly(cfg, spec, controller=controller, reference=reference, scenario=scenario,
               at=at, duration=duration, lockstep=lockstep, tmp=tmp)  # fmt: skip
-    # the cycle that tripped logged no row: it ran one period after the last one
-    t_trip = (float(res.log["t"][-1]) if len(res.log["t"]) else 0.0) + cfg.run.period_s
+    t_trip = trip_time(cfg, res)
     detected = res.state is State.FAULT and t_trip >= at
     check = res.detection.check if res.detection is not None else what_tripped(res.fault)
     if lockstep:
@@ -184,6 +183,15 @@ def fly_one(
         t_trip - at if detected else None, res.safe_after_s if detected else None, peak,
         end.replace("|", "/"),
     )  # fmt: skip
+
+
+def trip_time(cfg: Config, res: RunResult) -> float:
+    """The time t of the cycle the run faulted in (its row is logged when a check that
+    watches tripped after its command); for a run that did not fault in its loop, its
+    end: one period after its last row."""
+    if res.tripped_t is not None:
+        return res.tripped_t
+    return (float(res.log["t"][-1]) if len(res.log["t"]) else 0.0) + cfg.run.period_s
 
 
 def what_tripped(fault: str | None) -> str:

@@ -19,7 +19,13 @@ from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
 from heli_hil.tools.experiment import reference_of
-from heli_hil.tools.fault_campaign import FAULTS, label, true_peak_error, what_tripped
+from heli_hil.tools.fault_campaign import (
+    FAULTS,
+    label,
+    trip_time,
+    true_peak_error,
+    what_tripped,
+)
 from heli_hil.tools.uncertainty import draw
 from heli_hil.units import deg2rad, rad2deg
 
@@ -54,8 +60,7 @@ class FaultFlyer:
                       lockstep=True)  # fmt: skip
         with backend:
             res = svc.run()
-        # the cycle that tripped logged no row: it ran one period after the last one
-        t_trip = (float(res.log["t"][-1]) if len(res.log["t"]) else 0.0) + cfg.run.period_s
+        t_trip = trip_time(cfg, res)
         tripped = res.state is State.FAULT
         check = res.detection.check if res.detection is not None else what_tripped(res.fault)
         if tripped and t_trip < at:
