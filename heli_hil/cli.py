@@ -165,7 +165,7 @@ def summary_lines(
             + ", ".join(f"{n} {v[0]:.0f}/{v[1]:.0f}" for n, v in t.stages_us.items()),
             f"  deadline to command written p50/p99/max {t.response_us[0]:.0f}/"
             f"{t.response_us[1]:.0f}/{t.response_us[2]:.0f} us (lateness and compute together)",
-            gap_line(t.command_gap),
+            *([gap_line(t.command_gap)] if t.command_gap[0] else []),  # two commands or more
             f"  sample age at the read p50/p99/max {t.age_us[0]:.0f}/{t.age_us[1]:.0f}/"
             f"{t.age_us[2]:.0f} us (from when the rig took it)",
             f"  stale-sample holds {res.holds} (oldest sample flown on: "

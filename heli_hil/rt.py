@@ -224,7 +224,8 @@ class TimingStats:
         self.overruns = 0
         self.missed = 0
         self.command_gap: tuple[float, float, bool] = (0.0, 0.0, False)  # TimingSummary's
-        self._written: tuple[float, float] | None = None  # the latest command: when, its t
+        # the latest command: when it was written (nan: none yet) and its cycle's t
+        self._written_at, self._written_t = float("nan"), 0.0
 
     def add(
         self,
@@ -245,17 +246,15 @@ class TimingStats:
 
     def wrote(self, at: float, t: float) -> None:
         """A command written at `at` (time.monotonic) by the cycle of time t."""
-        last = self._written
-        if last is not None and at - last[0] > self.command_gap[0]:
-            self.command_gap = (at - last[0], last[1], False)
-        self._written = (at, t)
+        if at - self._written_at > self.command_gap[0]:  # never true before the first
+            self.command_gap = (at - self._written_at, self._written_t, False)
+        self._written_at, self._written_t = at, t
 
     def ended(self, at: float) -> None:
         """The run ended at `at` without another command: the time since the latest
         one, where that is the longest."""
-        last = self._written
-        if last is not None and at - last[0] > self.command_gap[0]:
-            self.command_gap = (at - last[0], last[1], True)
+        if at - self._written_at > self.command_gap[0]:
+            self.command_gap = (at - self._written_at, self._written_t, True)
 
     def summary(self, last: int | None = None) -> TimingSummary:
         """Statistics over all cycles kept, or the `last` ones."""

@@ -33,6 +33,7 @@ from typing import Any
 
 from heli_hil.commandline import Parser, config_from, summary
 from heli_hil.config import CONFIG_DIR
+from heli_hil.errors import HeliError
 from heli_hil.tools.devclient import READY_TIMEOUT_S, die_with_parent, fresh_bus_spec
 from heli_hil.tools.netns import free_port, network_namespace
 
@@ -169,9 +170,11 @@ def io_floor(encoder_rate_hz: float, period: float, seconds: float) -> dict[str,
         code = (f"from heli_hil.tools.bench_service import io_floor_child; "
                 f"io_floor_child({role!r}, {spec!r}, {interval!r}, {secs!r})")  # fmt: skip
         c = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                             preexec_fn=die_with_parent)  # fmt: skip
-        assert c.stdout is not None
-        c.stdout.readline()  # ready
+                             stderr=subprocess.PIPE, preexec_fn=die_with_parent)  # fmt: skip
+        assert c.stdout is not None and c.stderr is not None
+        if c.stdout.readline().strip() != "ready":
+            why = " ".join(c.stderr.read().split()[-12:])
+            raise DidNotStart(f"the bus I/O floor's {role} end did not start: {why}")
         return c
 
     svc = child("service", period, seconds + 2.0)  # beside the device all its flight
@@ -310,16 +313,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                 why = " ".join((exc.stderr or b"").decode(errors="replace").split())
                 print(f"bench_service: cannot check out --compare {args.compare}: {why}")
                 return 2
+        try:
+            rate = config_from(args.config, {}).device.encoder_rate_hz
+        except HeliError as exc:
+            print(f"bench_service: {exc}")
+            return 2
         print(f"== bare sleep loop at {args.period * 1e3:g} ms, {args.seconds:g} s", flush=True)
         bare = bare_loop(args.period, args.seconds)
         print("  " + json.dumps(bare), flush=True)
-        rate = config_from(args.config, {}).device.encoder_rate_hz
         print(
             f"== bus I/O floor: a device at {rate:g} Hz beside a service at "
             f"{args.period * 1e3:g} ms, sending and taking frames only",
             flush=True,
         )
-        floor = io_floor(rate, args.period, args.seconds)
+        try:
+            floor = io_floor(rate, args.period, args.seconds)
+        except DidNotStart as exc:
+            print(f"bench_service: {exc}")
+            return 2
         print("  " + json.dumps(floor), flush=True)
         flights: dict[str, list[dict[str, Any]]] = {s: [] for s in sides}
         order = list(sides)
