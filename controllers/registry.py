@@ -15,17 +15,17 @@ import importlib.util
 import re
 import sys
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from pathlib import Path
 
 from heli_hil.config import Config, ConfigError
 from heli_hil.contract import where
-from heli_hil.controllers.base import Controller, ControllerContext
+from heli_hil.controller import Controller, ControllerContext
 from heli_hil.controllers.ipd import IPD
 from heli_hil.controllers.ipd_mfdc import IPDMFDC, probe_eq54
 from heli_hil.controllers.ipd_mfsmc import IPDMFSMC
 from heli_hil.controllers.lqr import LQR
 from heli_hil.controllers.oflc import OFLC
+from heli_hil.plugins import load, registered
 
 BUILT_IN: dict[str, type[Controller]] = {c.name: c for c in (LQR, OFLC, IPD, IPDMFSMC, IPDMFDC)}
 CONTROLLER_NAMES = tuple(BUILT_IN)  # the paper's five, in its order
@@ -51,11 +51,11 @@ class Installed:
 
 def installed() -> list[Installed]:
     """The installed packages' controllers, by name."""
-    out = []
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        dist = ep.dist.name if ep.dist is not None else "?"
-        out.append(Installed(ep.name, ep.value, dist))
-    return sorted(out, key=lambda i: i.name)
+    return sorted(
+        (Installed(ep.name, ep.value, ep.dist.name if ep.dist is not None else "?")
+         for ep in registered(ENTRY_POINT_GROUP).values()),
+        key=lambda i: i.name,
+    )  # fmt: skip
 
 
 def canonical_name(name: str) -> str:
@@ -125,15 +125,9 @@ def controller_class(spec: str) -> type[Controller]:
     name = ALIASES.get(spec, spec)
     if name in BUILT_IN:
         return BUILT_IN[name]
-    for ep in entry_points(group=ENTRY_POINT_GROUP, name=name):
-        try:
-            obj = ep.load()
-        except Exception as exc:
-            raise ControllerLoadError(
-                f"controller {spec}: the installed entry point {ep.value} does not load: "
-                f"{type(exc).__name__}: {exc}"
-            ) from None
-        return _checked_class(spec, obj)
+    ep = registered(ENTRY_POINT_GROUP).get(name)
+    if ep is not None:
+        return _checked_class(spec, load(ep, f"controller {spec}", ControllerLoadError, Controller))
     known = [*CONTROLLER_NAMES, *(i.name for i in installed())]
     raise ControllerLoadError(
         f"unknown controller '{spec}' (choose from {', '.join(known)}, or give "

@@ -6,7 +6,7 @@ sets the outputs to an expiration state and then refuses I/O until cleared.
 
 No clock and no I/O of its own: every call names the board time it happens at. The
 fake Quanser board process (device_sim.fake_quanser) and the in-process `sim` backend
-(heli_hil.backends.sim) run one on their clocks.
+(heli_hil.device_sim.board_backend) run one on their clocks.
 """
 
 from __future__ import annotations

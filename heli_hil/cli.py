@@ -36,7 +36,7 @@ from heli_hil.commandline import (
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail
-from heli_hil.controllers.base import Controller
+from heli_hil.controller import Controller
 from heli_hil.controllers.registry import (
     BUILT_IN,
     CONTROLLER_NAMES,

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_hil.controllers.base import Controller, Pair
+from heli_hil.controller import Controller, Pair
 from heli_hil.references import RefSample
 from heli_hil.safety import SafetyFault
 

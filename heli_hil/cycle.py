@@ -12,7 +12,7 @@ import time
 from typing import Protocol
 
 from heli_hil.backends.base import BackendStatus
-from heli_hil.controllers.base import Pair
+from heli_hil.controller import Pair
 from heli_hil.references import Reference, RefSample
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import Guard

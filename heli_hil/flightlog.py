@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from heli_hil.controllers.base import Pair
+    from heli_hil.controller import Pair
     from heli_hil.references import RefSample
 
 LOG_COLUMNS = (  # every log; then the controller's internals, by name

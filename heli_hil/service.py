@@ -1,8 +1,7 @@
-"""The controller service's loop: read the newest sample, run the controller, clamp,
-write, publish; on absolute deadlines of the monotonic clock, or in lockstep with the
-device. Every path out of the loop (end, signal, fault, exception) commands 0 V and
-disarms the amplifiers before it returns, and the run ends SAFE only when the rig
-confirmed it."""
+"""The controller service: a session on a rig around the one loop (heli_hil.loop):
+open, arm, fly, and make safe. Every path out of the loop (end, signal, fault,
+exception) commands 0 V and disarms the amplifiers before it returns, and the run ends
+SAFE only when the rig confirmed it; the status stream says each state once."""
 
 from __future__ import annotations
 
@@ -19,7 +18,7 @@ import numpy as np
 from heli_hil.backends.base import Backend, BackendError, BackendRefused, RigStillDriven
 from heli_hil.config import Config
 from heli_hil.contract import CheckedController
-from heli_hil.controllers.base import Controller
+from heli_hil.controller import Controller
 from heli_hil.cycle import Cycle
 from heli_hil.errors import (
     EXIT_FAULT,
@@ -28,18 +27,10 @@ from heli_hil.errors import (
     EXIT_SAFE,
     EXIT_STILL_DRIVEN,
 )
-from heli_hil.flightlog import LOG_COLUMNS, log_row
+from heli_hil.loop import Loop, clock_for
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference
-from heli_hil.rt import (
-    GcHold,
-    PhaseLock,
-    TimingStats,
-    TimingSummary,
-    make_realtime,
-    sleep_until,
-    undo_realtime,
-)
+from heli_hil.rt import TimingSummary, make_realtime, undo_realtime
 from heli_hil.safety import Guard, SafetyFault, State, Supervisor
 from heli_hil.supervision import HealthFault, HealthMonitor
 from heli_hil.telemetry import NoTelemetry, Telemetry
@@ -115,8 +106,7 @@ class Service:
         self.detection: HealthFault | None = None
         self.sup = Supervisor()
         self.stop = threading.Event()
-        self.cycles = 0  # cycles run (and logged) so far
-        self.cycle_t: float | None = None  # the time t of the cycle running (None: none yet)
+        self.loop: Loop | None = None  # the run's loop (heli_hil.loop), once it runs
         self.still_driven: tuple[float, float] | None = None  # after the disarm, if so
         self._last_status: tuple[Any, ...] | None = None
 
@@ -149,15 +139,22 @@ class Service:
 
     # -- the loop --------------------------------------------------------------------------
     def run(self) -> RunResult:
-        n_max = round(self.duration / self.period) + 1
-        columns = (*LOG_COLUMNS, *self.checked.internals())
-        log = np.zeros((n_max, len(columns)))
-        stats = TimingStats(n_max)
+        cfg = self.cfg
+        clock = clock_for(
+            self.backend, self.lockstep, policy_fault=cfg.service.overrun_policy == "fault",
+            spin_s=cfg.service.realtime.spin_s, lead_s=cfg.service.sample_lead_s,
+        )  # fmt: skip
+        loop = self.loop = Loop(
+            self.backend, clock, self.cycle, self.guard, self.checked, period=self.period,
+            n_max=round(self.duration / self.period) + 1, tel=self.tel,
+            status=lambda: self._status(force=True), status_rate_hz=cfg.telemetry.status_rate_hz,
+            timing_rate_hz=cfg.telemetry.timing_rate_hz,
+        )  # fmt: skip
+        stats = loop.stats
         notes: list[str] = []
-        self.cycles, self.cycle_t = 0, None
         refused = internal = False
         tripped_t: float | None = None
-        wait = self.cfg.telemetry.wait_for_subscriber_s
+        wait = cfg.telemetry.wait_for_subscriber_s
         if wait > 0 and not self.tel.wait_for_subscriber(wait):
             notes.append(f"no telemetry subscriber within {wait:g} s; flying anyway")
         self._announce(notes, reliable=True)  # INIT, after the wait: a recorder sees it
@@ -165,20 +162,20 @@ class Service:
             self.backend.open()
             self.checked.watchdog_s = self.backend.watchdog_s
             if not self.lockstep:
-                notes += make_realtime(self.cfg.service.realtime)
+                notes += make_realtime(cfg.service.realtime)
             with self.checked:
-                self._loop(log, stats, notes)
+                loop.run(stop=self.stop.is_set, arm=lambda: self._arm(notes))
         except BackendRefused as exc:
             refused = True
             self.sup.trip(str(exc))
         except (SafetyFault, BackendError) as exc:
             if isinstance(exc, HealthFault):
                 self.detection = exc
-            tripped_t = self.cycle_t
+            tripped_t = loop.cycle_t
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
             internal = True
-            tripped_t = self.cycle_t
+            tripped_t = loop.cycle_t
             self.sup.trip(f"internal error: {type(exc).__name__}: {exc}")
             traceback.print_exc(file=sys.stderr)
         finally:
@@ -191,140 +188,25 @@ class Service:
         if over := self.checked.overruns:
             notes.append(
                 f"the controller overran its budget in {over} step(s) "
-                f"(service.controller_budget_s {self.cfg.service.controller_budget_s * 1e3:g} ms)"
+                f"(service.controller_budget_s {cfg.service.controller_budget_s * 1e3:g} ms)"
             )
-        data = {c: log[: self.cycles, i] for i, c in enumerate(columns)}
         g = self.guard
         return RunResult(
-            self.sup.state, self.sup.fault, stats.summary(), data, notes, refused, internal,
-            g.holds, g.max_age_s, self.detection,
-            safe_after if self.sup.state is State.FAULT and self.cycles and not self.still_driven
+            self.sup.state, self.sup.fault, stats.summary(), loop.data(), notes, refused,
+            internal, g.holds, g.max_age_s, self.detection,
+            safe_after if self.sup.state is State.FAULT and loop.rows and not self.still_driven
             else None,
             self.health.index_reads, self.still_driven, tripped_t,
         )  # fmt: skip
 
-    def _loop(self, log: np.ndarray, stats: TimingStats, notes: list[str]) -> None:
-        period, spin = self.period, self.cfg.service.realtime.spin_s
-        backend, guard, ctrl, tel = self.backend, self.guard, self.checked, self.tel
-        cycle = self.cycle
-        n_max, n_base = len(log), len(LOG_COLUMNS)
-        status_every = max(1, round(1.0 / (self.cfg.telemetry.status_rate_hz * period)))
-        timing_every = max(1, round(1.0 / (self.cfg.telemetry.timing_rate_hz * period)))
-        policy_fault = self.cfg.service.overrun_policy == "fault"
-        u = (0.0, 0.0)
-        with GcHold() as gc_hold:
-            # arm last: the device's watchdog runs from ENABLE to the first command
-            notes += backend.arm(self.clear_watchdog)
-            self.sup.go(State.ARMED)
-            self._announce(notes)
-            self.sup.go(State.RUNNING)
-            self._announce(notes)
-            t0 = time.monotonic()
-            k = 0
-            paced = backend.owns_clock and not self.lockstep  # the rig's clock, not ours
-            k0: int | None = None
-            lead, interval = self.cfg.service.sample_lead_s, backend.sample_interval_s
-            lock = (
-                PhaseLock(interval, lead)
-                if lead is not None and interval and not paced and not self.lockstep
-                else None
-            )
-            early = 0.0  # how much earlier than t0 + k * period the deadlines now are
-            mono = time.monotonic
-            while k < n_max and not self.stop.is_set():
-                self.cycle_t = k * period  # a read that fails fails this cycle
-                if self.lockstep:
-                    deadline = wake = mono()
-                    sample = backend.read_sample()
-                elif paced:
-                    sample = backend.read_sample()  # blocks until the rig's next tick
-                    wake = mono()
-                    deadline = wake - sample.age_s  # when the rig took it
-                    if k0 is None:
-                        k0 = sample.counter
-                    k = sample.counter - k0  # the rig's tick count: missed ticks show
-                    if k >= n_max:
-                        break
-                else:
-                    deadline = t0 - early + k * period
-                    wake = sleep_until(
-                        deadline, spin, backend.idle_until, backend.poll, backend.warm
-                    )
-                    sample = backend.read_sample()
-                t_read = mono()
-                new = self.lockstep or guard.check_sample(sample.counter, sample.age_s)
-                if lock is not None and new:
-                    early += lock.shift(sample.age_s)  # the next deadlines, after the samples
-                t = self.cycle_t = k * period
-                # the checks run on the time the sample was taken: a late frame was taken
-                # earlier than this cycle (in lockstep or on the rig's clock, it was not)
-                taken = t if self.lockstep or paced else t_read - t0 - sample.age_s
-                u_prev = u
-                r, u_cmd, u = cycle.run(t, taken, sample.angles, u_prev, backend.status(),
-                                        new, sample.index)  # fmt: skip
-                t_checks, t_ref, t_ctrl, t_guard = cycle.stamps
-                backend.write(u)
-                done = mono()
-                stats.wrote(done, t)
-                y = sample.angles
-                row = self.cycles  # one row per cycle run; skipped cycles have none
-                internals = ctrl.internals(t)
-                log[row, :n_base] = log_row(t, k, y, r, u_cmd, u)
-                try:
-                    log[row, n_base:] = tuple(internals.values())
-                except (TypeError, ValueError):  # not numbers: the contract's to name
-                    raise ctrl.fault("gave internals that are not all numbers", t) from None
-                self.cycles = row + 1
-                t_log = mono()
-                cycle.watch(taken, y, u_prev, new)  # the command is out and logged
-                t_watch = mono()
-                if tel.wants("state"):  # built only for a subscriber
-                    tel.publish(
-                        "state",
-                        {
-                            "t": t, "k": k, "y": y, "y_ref": r.pos,
-                            "e": (y[0] - r.pos[0], y[1] - r.pos[1]), "u_cmd": u_cmd, "u": u,
-                            "age_s": sample.age_s, "counter": sample.counter,
-                            "internals": internals,
-                        },
-                    )  # fmt: skip
-                if k % status_every == 0:
-                    self._status(force=True)
-                t_tel = mono()
-                stats.add(
-                    wake - deadline, done - wake,
-                    (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
-                     t_guard - t_ctrl, done - t_guard, t_log - done, t_watch - t_log,
-                     t_tel - t_watch),
-                    sample.age_s,
-                )  # fmt: skip
-                if k % timing_every == timing_every - 1:  # 1 Hz slack work, after the stages
-                    tel.publish("timing", stats.summary(last=timing_every).as_dict())
-                    gc_hold.safe_point()
-                k += 1
-                if not self.lockstep:
-                    k += self._overrun(stats, deadline + period, k, paced, policy_fault)
-
-    def _overrun(
-        self, stats: TimingStats, next_due: float, k: int, paced: bool, policy_fault: bool
-    ) -> int:
-        """After a cycle: an overrun when the next cycle's time has passed. The cycles
-        missed are a fault (overrun_policy: fault) or skipped to stay on the grid (the
-        reference follows the clock); a rig that paces the loop has buffered their
-        samples, which are read and dropped. Returns the cycles skipped."""
-        behind = time.monotonic() - next_due
-        if behind <= 0:
-            return 0
-        stats.overruns += 1
-        missed = int(behind // self.period)
-        if missed and policy_fault:
-            raise SafetyFault(f"overrun: {missed} cycle(s) missed at k={k}")
-        stats.missed += missed
-        if paced:
-            for _ in range(missed):
-                self.backend.read_sample()
-            return 0  # the next sample's counter says where the loop is
-        return missed
+    def _arm(self, notes: list[str]) -> None:
+        """Arm last, just before the clock starts: the device's watchdog runs from ENABLE
+        to the first command."""
+        notes += self.backend.arm(self.clear_watchdog)
+        self.sup.go(State.ARMED)
+        self._announce(notes)
+        self.sup.go(State.RUNNING)
+        self._announce(notes)
 
     def _make_safe(self) -> list[str]:
         """0 V, disarm, and the state that says how it ended: SAFE only when the rig
@@ -344,7 +226,7 @@ class Service:
             self.sup.trip(f"disarm unconfirmed: {exc}")
         finally:
             undo_realtime()
-        if self.cycles and self.backend.status().watchdog_expired:
+        if self.loop.rows and self.backend.status().watchdog_expired:
             notes.append(
                 "the rig's watchdog expired in this run (it set 0 V itself) and stays latched: "
                 "the next run needs --clear-watchdog"

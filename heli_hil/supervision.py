@@ -60,7 +60,7 @@ from dataclasses import dataclass, field
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
-from heli_hil.controllers.filters import DerivativeFilter
+from heli_hil.filters import DerivativeFilter
 from heli_hil.model import HeliParams, accelerations
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import AT_CLAMP, SafetyFault

@@ -17,9 +17,9 @@ from pathlib import Path
 from heli_hil.backends.base import Backend
 from heli_hil.backends.can import CanBackend
 from heli_hil.backends.quanser import QuanserBackend
-from heli_hil.backends.sim import SimBackend
 from heli_hil.config import Config
 from heli_hil.device_sim.board import SimBoard
+from heli_hil.device_sim.board_backend import SimBackend
 from heli_hil.device_sim.fake_quanser import FAKE_SDK_PATH
 from heli_hil.rt import sleep_until
 from heli_hil.tools.devclient import DeviceProcess, FakeBoardProcess, fresh_bus_spec

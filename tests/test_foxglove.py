@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from websockets.sync.client import connect
 
-from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
 from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.board_backend import SimBackend
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service

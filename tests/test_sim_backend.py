@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from heli_hil.backends.sim import SimBackend
 from heli_hil.config import load_config
 from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.board_backend import SimBackend
 from heli_hil.device_sim.faults import parse_fault
 from heli_hil.metrics import j_iae
 from heli_hil.references import make_reference

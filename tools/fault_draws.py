@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from heli_hil.backends.sim import SimBackend
 from heli_hil.config import Config
 from heli_hil.controllers.registry import make_controller
+from heli_hil.device_sim.board_backend import SimBackend
 from heli_hil.device_sim.faults import parse_fault
 from heli_hil.safety import State
 from heli_hil.service import Service

@@ -1,15 +1,14 @@
 """Backends by name, as python-can picks interfaces: `can` (the device protocol over a
-python-can bus), `quanser` (a Quanser HIL board), `sim` (the simulated rig in this
-process). Third-party backends register under the entry-point group
-`heli_hil.backends` with a Backend subclass that has `from_config(cfg, channel, *,
-lockstep)`; `channel` is what the backend is pointed at (a bus, a board) or None.
+python-can bus) and `quanser` (a Quanser HIL board) in the core; `sim` (the simulated
+rig in this process, heli_hil.device_sim.board_backend) registered by device_sim under
+the entry-point group `heli_hil.backends`, as any third-party backend is: a Backend
+subclass that has `from_config(cfg, channel, *, lockstep)`; `channel` is what the
+backend is pointed at (a bus, a board) or None.
 """
 
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
-from typing import Any
 
 from heli_hil.backends.base import (
     Backend,
@@ -20,12 +19,12 @@ from heli_hil.backends.base import (
     Sample,
 )
 from heli_hil.config import Config
+from heli_hil.plugins import load, registered
 
 ENTRY_POINT_GROUP = "heli_hil.backends"
 BUILTIN: dict[str, str] = {
     "can": "heli_hil.backends.can:CanBackend",
     "quanser": "heli_hil.backends.quanser:QuanserBackend",
-    "sim": "heli_hil.backends.sim:SimBackend",
 }
 
 __all__ = [
@@ -41,13 +40,9 @@ __all__ = [
 ]
 
 
-def _third_party() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name not in BUILTIN}
-
-
 def backend_names() -> list[str]:
     """Every backend name this installation knows."""
-    return [*BUILTIN, *sorted(_third_party())]
+    return [*BUILTIN, *sorted(set(registered(ENTRY_POINT_GROUP)) - set(BUILTIN))]
 
 
 def backend_class(name: str) -> type[Backend]:
@@ -55,16 +50,10 @@ def backend_class(name: str) -> type[Backend]:
     if name in BUILTIN:
         module, _, attr = BUILTIN[name].partition(":")
         return getattr(importlib.import_module(module), attr)
-    ep = _third_party().get(name)
+    ep = registered(ENTRY_POINT_GROUP).get(name)
     if ep is None:
         raise BackendRefused(f"unknown backend '{name}' (known: {', '.join(backend_names())})")
-    try:
-        cls = ep.load()
-    except Exception as exc:  # a broken plug-in: say which, never a traceback
-        raise BackendRefused(f"backend '{name}' ({ep.value}) failed to load: {exc}") from None
-    if not (isinstance(cls, type) and issubclass(cls, Backend)):
-        raise BackendRefused(f"backend '{name}' ({ep.value}) is not a heli_hil Backend")
-    return cls
+    return load(ep, f"backend '{name}'", BackendRefused, Backend)
 
 
 def make_backend(name: str, cfg: Config, channel: str | None, *, lockstep: bool) -> Backend:

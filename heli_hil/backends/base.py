@@ -87,6 +87,10 @@ class Backend(ABC):
     # the interval of the samples a rig streams on a clock of its own, unpaced by the loop
     # (known after open; None: it samples when read, or it paces the loop)
     sample_interval_s: float | None = None
+    # time is the backend's own, one period per command, read from no clock (the offline
+    # plant): the loop flies it by heli_hil.loop.VirtualClock
+    virtual_time: bool = False
+    log_columns: tuple[str, ...] = ()  # what it adds to each row of the log (`log_values`)
 
     def __enter__(self) -> Backend:
         return self
@@ -130,6 +134,11 @@ class Backend(ABC):
         in the caches (on this VM a cold encode costs ten times a warm one,
         docs/benchmarks.md). A write that is one vendor call has nothing to ready."""
         return None
+
+    def log_values(self) -> tuple[float, ...]:
+        """The values of `log_columns` for the sample just read (a rig that knows more
+        than its encoders say: the offline plant's true angles)."""
+        return ()
 
     @abstractmethod
     def write(self, motor_volts: tuple[float, float]) -> None:
