@@ -9,14 +9,27 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
+from typing import Any
 
 from heli_hil.config import Config
 from heli_hil.device_sim.faults import FaultSet
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
-from heli_hil.rig import IndexLatch
+from heli_hil.rig import IndexLatch, RigIO
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
+
+
+def read_encoders(
+    rig: RigIO, plant: Plant, noise: tuple[Any, Any], offset: tuple[Any, Any] | None
+) -> tuple[tuple[Any, Any], tuple[Any, Any]]:
+    """(raw, read): where the shaft is, in counts (its index pulse is there), and what the
+    counters read. Sensor noise acts before the counter, so the encoder resolves the
+    noisy angle; a scenario's encoder `offset` (rad; None: none) is read off it. For a
+    flight or, with arrays over the draws, a batch (the offline backend)."""
+    th, ps = plant.state[0] + noise[0], plant.state[1] + noise[1]
+    raw = rig.counts(th, ps)
+    return raw, raw if offset is None else rig.counts(th + offset[0], ps + offset[1])
 
 
 class Hardware:
@@ -37,6 +50,8 @@ class Hardware:
         self._next_dist_t = 0.0
         self._history: deque[tuple[float, int, int]] = deque()
         self.index = EncoderIndex(cfg)
+        off = self.plant.unc.encoder_offset  # the scenario's: the counters read off it
+        self._offset = None if off == (0.0, 0.0) else off
 
     def motor_volts(self, board: tuple[float, float]) -> tuple[float, float]:
         """What the amplifiers drive for board volts (gain, saturation)."""
@@ -60,13 +75,9 @@ class Hardware:
         self.plant.advance(self.applied(motor, self.t), span, steps, self._dist)
         self.t = now
 
-    def _raw(self, n1: float, n2: float) -> tuple[int, int]:
-        th, ps = self.plant.state[0], self.plant.state[1]
-        return self.rig.counts(th + n1, ps + n2)
-
     def zero_encoders(self) -> None:
         """The counters read zero from here (the board's set_encoder_counts / ZERO)."""
-        self.zero = self._raw(0.0, 0.0)
+        self.zero = read_encoders(self.rig, self.plant, (0.0, 0.0), None)[0]
 
     def counts(self, now: float) -> tuple[int, int]:
         """What the counters read at `now` (the physics advanced to `now` first): the
@@ -76,9 +87,7 @@ class Hardware:
         if now >= self._next_dist_t - 1e-12:  # Delta f is held for one control period
             self._dist = (df1, df2)
             self._next_dist_t += self.period
-        raw = self._raw(n1, n2)  # where the shaft is: its index pulse is there
-        off = self.plant.unc.encoder_offset  # the scenario's: the counters read off it
-        read = raw if off == (0.0, 0.0) else self._raw(n1 + off[0], n2 + off[1])
+        raw, read = read_encoders(self.rig, self.plant, (n1, n2), self._offset)
         pc, yc = read[0] - self.zero[0], read[1] - self.zero[1]
         self._remember(now, pc, yc)
         f = self.faults

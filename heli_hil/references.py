@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from heli_hil.config import ConfigError, HarmonicAxis, ReferencesConfig
+from heli_hil.config import Config, ConfigError, HarmonicAxis, ReferencesConfig
 from heli_hil.units import deg2rad
 
 TWO_PI = 2.0 * math.pi
@@ -147,6 +147,18 @@ class Reversed(Reference):
         return RefSample(s.pos, (-s.vel[0], -s.vel[1]), s.acc)
 
 
+class Settled(Reference):
+    """`base`, holding its start point at rest before t = 0: a run's settling onto the
+    reference before its recorded part (`heli-experiment run --start reference`)."""
+
+    def __init__(self, base: Reference):
+        self._base, self.name = base, base.name
+        self._hold = RefSample(base.sample(0.0).pos, (0.0, 0.0), (0.0, 0.0))
+
+    def sample(self, t: float) -> RefSample:
+        return self._base.sample(t) if t >= 0.0 else self._hold
+
+
 class FileReference(Reference):
     """A reference from a CSV file with columns t (s), theta_deg, psi_deg; linear
     interpolation, derivatives from the samples (np.gradient), held after the end."""
@@ -183,6 +195,7 @@ class FileReference(Reference):
 
 
 REFERENCE_NAMES = ("step", "circle", "square", "harmonic")
+TRACKING = ("circle", "square", "harmonic")  # the references a run tracks (not a step)
 
 
 def hover_reference(hover: tuple[float, float]) -> Reference:
@@ -211,3 +224,12 @@ def make_reference(name: str, cfg: ReferencesConfig) -> Reference:
     raise ConfigError(
         f"unknown reference '{name}' (choose from {', '.join(REFERENCE_NAMES)}, or a .csv file)"
     )
+
+
+def reference_of(cfg: Config, name: str) -> Reference:
+    """The reference `name`, traversed as experiment.direction says (the tracking
+    references only: a step or a file has no direction to reverse)."""
+    ref = make_reference(name, cfg.references)
+    if cfg.experiment.direction == "reverse" and name in TRACKING:
+        return Reversed(ref)
+    return ref

@@ -57,6 +57,9 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
@@ -507,3 +510,46 @@ class HealthMonitor:
                     "actuator", f"{name} amplifier applies {got:.2f} V for {want:.2f} V commanded",
                     {f"{name}_commanded_v": want, f"{name}_applied_v": got},
                 )  # fmt: skip
+
+
+class BatchMonitor:
+    """The health checks of N draws flown at once (a batch, heli_hil.loop): each draw's
+    own HealthMonitor on its own numbers (the checks are scalar: the cost of a flight
+    alone), the gates before the controller and the watch after the command, as in a
+    flight. A draw whose check trips, or whose controller faulted (`faulted_at` not
+    NaN, the batch contract's), is no longer checked: its flight is over, and `tripped`
+    holds the check that ended it. Nothing is raised: the other draws fly on."""
+
+    def __init__(self, cfg: Config, faulted_at: Any):
+        self.faulted_at = faulted_at
+        self.monitors = [HealthMonitor.from_config(cfg) for _ in range(len(faulted_at))]
+        self.tripped: list[HealthFault | None] = [None] * len(faulted_at)
+        self._flying: list[int] = []
+        self._numbers: tuple[list[float], ...] = ()  # the cycle's y and u, per draw
+
+    def gate(self, t: float, y: Any, u: Any, report: list[BackendStatus], new: bool = True,
+             index: Any = None) -> None:  # fmt: skip
+        """Each draw still flying's gates; `report` and `index` have one per draw."""
+        f, tripped = self.faulted_at, self.tripped
+        self._flying = [j for j in range(len(f)) if tripped[j] is None and f[j] != f[j]]
+        self._numbers = y0, y1, u0, u1 = tuple(_broadcast(v, len(f)) for v in (*y, *u))
+        for j in self._flying:
+            try:
+                self.monitors[j].gate(t, (y0[j], y1[j]), (u0[j], u1[j]), report[j], new, index[j])
+            except HealthFault as exc:
+                tripped[j] = exc
+
+    def watch(self, t: float, y: Any, u: Any, new: bool = True) -> None:
+        """The watch of the draws that flew this cycle and passed its gates (on the
+        gates' sample and volts, as a flight's watch)."""
+        y0, y1, u0, u1 = self._numbers
+        for j in self._flying:
+            if self.tripped[j] is None:
+                try:
+                    self.monitors[j].watch(t, (y0[j], y1[j]), (u0[j], u1[j]), new)
+                except HealthFault as exc:
+                    self.tripped[j] = exc
+
+
+def _broadcast(v: Any, n: int) -> list[float]:
+    return np.broadcast_to(v, (n,)).tolist()

@@ -40,7 +40,7 @@ from heli_hil.controllers.registry import (
     make_controller,
 )
 from heli_hil.errors import HeliError
-from heli_hil.references import REFERENCE_NAMES, Reference, Reversed, make_reference
+from heli_hil.references import REFERENCE_NAMES, TRACKING, reference_of
 from heli_hil.safety import State
 from heli_hil.tools import figures, report
 from heli_hil.tools.simulate import SimResult, simulate
@@ -81,21 +81,12 @@ def _names(text: str, known: Sequence[str], what: str) -> list[str]:
     return out
 
 
-def reference_of(cfg: Config, name: str) -> Reference:
-    """The reference `name`, traversed as experiment.direction says (the tracking
-    references only: a step or a file has no direction to reverse)."""
-    ref = make_reference(name, cfg.references)
-    if cfg.experiment.direction == "reverse" and name in report.TRACKING:
-        return Reversed(ref)
-    return ref
-
-
 class _Worker:
     def __init__(self, cfg: Config):
         self.cfg = cfg
 
     def __call__(self, spec: RunSpec) -> SimResult:
-        on_ref = spec.start == "reference" and spec.reference in report.TRACKING
+        on_ref = spec.start == "reference" and spec.reference in TRACKING
         return simulate(
             self.cfg, spec.controller, reference_of(self.cfg, spec.reference), spec.scenario,
             seed=spec.seed,
@@ -176,7 +167,7 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     specs += [
         RunSpec(c, r, s, seed, start)
         for start in STARTS for seed in e.seeds for s in ("uncertain", "nominal")
-        for r in report.TRACKING for c in ctrls
+        for r in TRACKING for c in ctrls
     ]  # fmt: skip
     t0 = time.perf_counter()
     runs = run_all(cfg, specs, args.jobs)
@@ -206,7 +197,7 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     ]  # fmt: skip
     unc = [r for r in shown if r.scenario == "uncertain"]
     fig_lines = []
-    for ref in report.TRACKING:
+    for ref in TRACKING:
         group = [r for r in unc if r.reference == ref]
         figures.tracking_figure(group, out / f"{ref}_tracking.png")
         figures.voltage_figure(group, out / f"{ref}_voltages.png")

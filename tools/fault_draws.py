@@ -15,10 +15,10 @@ from heli_hil.config import Config
 from heli_hil.controllers.registry import make_controller
 from heli_hil.device_sim.board_backend import SimBackend
 from heli_hil.device_sim.faults import parse_fault
+from heli_hil.references import reference_of
 from heli_hil.safety import State
 from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry
-from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.fault_campaign import (
     FAULTS,
     label,

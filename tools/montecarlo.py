@@ -22,10 +22,9 @@ import numpy as np
 from heli_hil.config import Config, ConfigError
 from heli_hil.contract import ControllerFault
 from heli_hil.controllers.registry import controller_class
+from heli_hil.references import TRACKING, reference_of
 from heli_hil.supervision import HealthFault
 from heli_hil.tools.devclient import die_with_parent
-from heli_hil.tools.experiment import reference_of
-from heli_hil.tools.report import TRACKING
 from heli_hil.tools.simulate import (
     BASE_COLUMNS,
     BatchResult,

@@ -15,10 +15,9 @@ import numpy as np
 from heli_hil.config import Config, ConfigError
 from heli_hil.contract import CheckedController, ControllerFault
 from heli_hil.controllers.registry import make_controller
-from heli_hil.references import REFERENCE_NAMES
+from heli_hil.references import REFERENCE_NAMES, reference_of
 from heli_hil.safety import AT_CLAMP, SafetyFault
 from heli_hil.supervision import HealthFault
-from heli_hil.tools.experiment import reference_of
 from heli_hil.tools.simulate import SimResult, simulate
 from heli_hil.tools.uncertainty import draw
 from heli_hil.units import rad2deg

@@ -8,11 +8,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from heli_hil.metrics import j_iae
+from heli_hil.references import TRACKING
 from heli_hil.tools.figures import label
 from heli_hil.tools.simulate import SimResult
 from heli_hil.units import rad2deg
 
-TRACKING = ("circle", "square", "harmonic")
 PAPER_GAIN_OVER_IPD = {  # Section V-D: improvement over iPD reported in the paper, %
     ("ipd_mfsmc", "circle"): 5.41,
     ("ipd_mfdc", "circle"): 9.48,
