@@ -5,9 +5,26 @@ This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfd
 
 from __future__ import annotations
 
-from heli_hil.config import FilterConfig, IpdConfig
+from pydantic import model_validator
+
+from heli_hil.config import ControllerParams, FilterConfig
 from heli_hil.controllers.base import Controller, ControllerContext, Pair, TrackingError
 from heli_hil.references import RefSample
+
+
+class IpdParams(ControllerParams):
+    """controllers.ipd: alpha_i of eq. (3) and the gains k_p,i, k_d,i of eq. (10), per
+    axis (pitch, yaw): eqs. (50)-(51). Also the inner loop of ipd_mfsmc and ipd_mfdc."""
+
+    alpha: tuple[float, float]
+    kp: Pair
+    kd: Pair
+
+    @model_validator(mode="after")
+    def _alpha_nonzero(self) -> IpdParams:
+        if 0.0 in self.alpha:
+            raise ValueError("alpha must be non-zero (eq. 3)")
+        return self
 
 
 class IPD(Controller):
@@ -16,16 +33,17 @@ class IPD(Controller):
     actually applied in the previous period (after the clamps)."""
 
     name = "ipd"
+    Params = IpdParams
     batchable = True
 
-    def __init__(self, cfg: IpdConfig, filt: FilterConfig, dt: float):
+    def __init__(self, cfg: IpdParams, filt: FilterConfig, dt: float):
         self._alpha, self._kp, self._kd = cfg.alpha, cfg.kp, cfg.kd
         self.track = TrackingError(filt, dt)
         self.h_hat: Pair = (0.0, 0.0)
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPD:
-        return cls(ctx.params(IpdConfig), ctx.derivative_filter, ctx.period_s)
+        return cls(ctx.params(IpdParams), ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.track.reset()

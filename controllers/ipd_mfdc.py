@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 
-from heli_hil.config import ConfigError, FilterConfig, IpdConfig, IpdMfdcConfig
+from heli_hil.config import ConfigError, ControllerParams, FilterConfig
 from heli_hil.controllers.base import Controller, ControllerContext, Pair, gain_times
-from heli_hil.controllers.ipd import IPD
+from heli_hil.controllers.ipd import IPD, IpdParams
 from heli_hil.controllers.weights import Weights, load_weights
 from heli_hil.references import RefSample
 
@@ -24,6 +25,13 @@ def probe_eq54(scale: float) -> Callable[[float], Pair]:
     return probe
 
 
+class IpdMfdcParams(ControllerParams):
+    """controllers.ipd_mfdc: the compensator's weights w_u* of eq. (43), a file (relative
+    to the config that names it; docs/mfdc.md)."""
+
+    weights: Path
+
+
 class IPDMFDC(Controller):
     """u = u_mfc + (w_u*)^T phi_u (eq. 43), with phi_u of eq. (56) evaluated on the
     tracking error: phi_u = (e_theta, e_psi, e_theta', e_psi', int e_theta, int e_psi).
@@ -32,11 +40,12 @@ class IPDMFDC(Controller):
     in the data collection of Section V-B (eq. 54)."""
 
     name = "ipd_mfdc"
+    Params = IpdMfdcParams
     batchable = True
 
     def __init__(
         self,
-        ipd: IpdConfig,
+        ipd: IpdParams,
         w_u: Weights,
         filt: FilterConfig,
         dt: float,
@@ -51,12 +60,12 @@ class IPDMFDC(Controller):
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPDMFDC:
         try:
-            weights = load_weights(ctx.resolve(ctx.params(IpdMfdcConfig).weights))
+            weights = load_weights(ctx.resolve(ctx.params(IpdMfdcParams).weights))
         except ConfigError as exc:
             raise ConfigError(
                 f"ipd_mfdc weights (controllers.ipd_mfdc.weights, --weights): {exc}"
             ) from None
-        return cls(ctx.params(IpdConfig, "ipd"), weights, ctx.derivative_filter, ctx.period_s)
+        return cls(ctx.params(IpdParams, "ipd"), weights, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.inner.reset()

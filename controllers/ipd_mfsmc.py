@@ -3,9 +3,13 @@ eqs. (11)-(24), parameters (52)-(53)."""
 
 from __future__ import annotations
 
-from heli_hil.config import FilterConfig, IpdConfig, MfsmcConfig
+from typing import Annotated
+
+from pydantic import Field
+
+from heli_hil.config import ControllerParams, FilterConfig, PosPair
 from heli_hil.controllers.base import Controller, ControllerContext, Pair
-from heli_hil.controllers.ipd import IPD
+from heli_hil.controllers.ipd import IPD, IpdParams
 from heli_hil.elementwise import clip, sign
 from heli_hil.references import RefSample
 
@@ -20,14 +24,27 @@ def switching_term(s: float, lam: float, e_bound: float, eta: float, phi: float)
     return lam * e_bound * sign(s) + eta * clip(s / phi, -1.0, 1.0)
 
 
+class MfsmcParams(ControllerParams):
+    """controllers.ipd_mfsmc: per axis the sliding surface's lambda_i (eq. 13), eta_i of
+    K_i (eq. 24), the boundary layer phi_i in (0, 1) (eq. 19), the bound E_i and the
+    hypothetical estimation error rho_hat_i (eq. 18)."""
+
+    lam: PosPair
+    eta: PosPair
+    phi: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]]
+    e_bound: PosPair
+    rho_hat: Pair
+
+
 class IPDMFSMC(Controller):
     """u_i = u_mfc,i + u_smc,i (eq. 11) with u_smc of eqs. (22)-(23) on the sliding
     surface s_i = e_i + lambda_i e_i' (eq. 13)."""
 
     name = "ipd_mfsmc"
+    Params = MfsmcParams
     batchable = True
 
-    def __init__(self, ipd: IpdConfig, cfg: MfsmcConfig, filt: FilterConfig, dt: float):
+    def __init__(self, ipd: IpdParams, cfg: MfsmcParams, filt: FilterConfig, dt: float):
         self.inner = IPD(ipd, filt, dt)
         self._ipd, self._cfg = ipd, cfg
         self.s: Pair = (0.0, 0.0)
@@ -35,8 +52,8 @@ class IPDMFSMC(Controller):
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPDMFSMC:
-        ipd = ctx.params(IpdConfig, "ipd")  # the inner loop is the iPD's (eq. 11)
-        return cls(ipd, ctx.params(MfsmcConfig), ctx.derivative_filter, ctx.period_s)
+        ipd = ctx.params(IpdParams, "ipd")  # the inner loop is the iPD's (eq. 11)
+        return cls(ipd, ctx.params(MfsmcParams), ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self.inner.reset()

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from heli_hil.config import FilterConfig, LqrConfig
+from heli_hil.config import ControllerParams, FilterConfig, Row6
 from heli_hil.controllers.base import (
     Controller,
     ControllerContext,
@@ -18,14 +18,24 @@ from heli_hil.model import HeliParams, linearised_lqi
 from heli_hil.references import RefSample
 
 
+class LqrParams(ControllerParams):
+    """controllers.lqr: the gravity feed-forward gain k_ff of eq. (44) and the PID gain
+    K_pid of eq. (45), rows (pitch, yaw) over (e_theta, e_psi, e_theta', e_psi',
+    int e_theta, int e_psi)."""
+
+    k_ff: float
+    gain: tuple[Row6, Row6]
+
+
 class LQR(Controller):
     """u = [u_ff, 0] + K_pid (x_d - x) over x = [theta, psi, theta', psi', int theta,
     int psi] (eq. 46); the integral states enter as the integral of the tracking error."""
 
     name = "lqr"
+    Params = LqrParams
     batchable = True
 
-    def __init__(self, cfg: LqrConfig, params: HeliParams, filt: FilterConfig, dt: float):
+    def __init__(self, cfg: LqrParams, params: HeliParams, filt: FilterConfig, dt: float):
         self._gain = cfg.gain
         # eq. (44) as k_ff * c * cos(theta_d)
         self._ff = cfg.k_ff * params.gravity_voltage(0.0)
@@ -34,7 +44,7 @@ class LQR(Controller):
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> LQR:
-        return cls(ctx.params(LqrConfig), ctx.plant, ctx.derivative_filter, ctx.period_s)
+        return cls(ctx.params(LqrParams), ctx.plant, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self._track.reset()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from heli_hil.config import FilterConfig, OflcConfig
+from heli_hil.config import ControllerParams, FilterConfig, Row6
 from heli_hil.controllers.base import (
     Controller,
     ControllerContext,
@@ -14,21 +14,29 @@ from heli_hil.model import HeliParams, drift, input_gains
 from heli_hil.references import RefSample
 
 
+class OflcParams(ControllerParams):
+    """controllers.oflc: the gain K_oflc of eq. (49), rows (pitch, yaw) over
+    Gamma_d - Gamma_e of eq. (48)."""
+
+    gain: tuple[Row6, Row6]
+
+
 class OFLC(Controller):
     """u = G^-1(y) [ -F(y, y'_e) + K_oflc (Gamma_d - Gamma_e) ] (eq. 48) on the nominal
     model (47). As written in eq. (48) there is no y_d'' feed-forward term."""
 
     name = "oflc"
+    Params = OflcParams
     batchable = True
 
-    def __init__(self, cfg: OflcConfig, params: HeliParams, filt: FilterConfig, dt: float):
+    def __init__(self, cfg: OflcParams, params: HeliParams, filt: FilterConfig, dt: float):
         self._gain = cfg.gain
         self._p = params
         self._track = TrackingError(filt, dt)
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> OFLC:
-        return cls(ctx.params(OflcConfig), ctx.plant, ctx.derivative_filter, ctx.period_s)
+        return cls(ctx.params(OflcParams), ctx.plant, ctx.derivative_filter, ctx.period_s)
 
     def reset(self) -> None:
         self._track.reset()

@@ -50,10 +50,12 @@ class Installed:
 
 
 def installed() -> list[Installed]:
-    """The installed packages' controllers, by name."""
+    """The installed packages' controllers, by name (not the shipped ones, which
+    register under the same group: heli_hil.config validates their sections so)."""
+    shipped = {f"{c.__module__}:{c.__qualname__}" for c in BUILT_IN.values()}
     return sorted(
         (Installed(ep.name, ep.value, ep.dist.name if ep.dist is not None else "?")
-         for ep in registered(ENTRY_POINT_GROUP).values()),
+         for ep in registered(ENTRY_POINT_GROUP).values() if ep.value not in shipped),
         key=lambda i: i.name,
     )  # fmt: skip
 

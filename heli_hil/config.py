@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -210,64 +211,31 @@ class FilterConfig(_Strict):
     zeta: Pos
 
 
-class LqrConfig(_Strict):
-    k_ff: float
-    gain: tuple[Row6, Row6]
-
-
-class OflcConfig(_Strict):
-    gain: tuple[Row6, Row6]
-
-
-class IpdConfig(_Strict):
-    alpha: tuple[float, float]
-    kp: Pair
-    kd: Pair
-
-    @model_validator(mode="after")
-    def _alpha_nonzero(self) -> IpdConfig:
-        if 0.0 in self.alpha:
-            raise ValueError("alpha must be non-zero (eq. 3)")
-        return self
-
-
-class MfsmcConfig(_Strict):
-    lam: PosPair
-    eta: PosPair
-    phi: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]]
-    e_bound: PosPair
-    rho_hat: Pair
-
-
-class IpdMfdcConfig(_Strict):
-    weights: Path
+class ControllerParams(_Strict):
+    """A controller's parameters, its section controllers.<name>: strict (a misspelt
+    key is an error), frozen and finite. A controller declares its model beside its
+    code as its class attribute `Params` (heli_hil.controller.Controller); the
+    installed ones' sections are validated when the config is loaded."""
 
 
 class ControllersConfig(_Strict):
-    """The shipped controllers' parameters, validated here; any other section is a
-    user's controller's (docs/controllers.md), validated by that controller when it is
-    built (ControllerContext.params)."""
+    """The controllers' sections, by name: each installed controller's (the shipped
+    ones' included) validated by its own `Params` model when the config is loaded
+    (`validate_config`), any other section a mapping that its controller validates when
+    it is built (ControllerContext.params, docs/controllers.md)."""
 
     model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
-
-    lqr: LqrConfig
-    oflc: OflcConfig
-    ipd: IpdConfig
-    ipd_mfsmc: MfsmcConfig
-    ipd_mfdc: IpdMfdcConfig
 
     @model_validator(mode="after")
     def _sections_are_mappings(self) -> ControllersConfig:
         for key, value in (self.model_extra or {}).items():
-            if not isinstance(value, dict):
+            if not isinstance(value, dict | BaseModel):
                 raise ValueError(f"controllers.{key} must be a mapping of parameters")
         return self
 
     def section(self, name: str) -> BaseModel | dict[str, Any] | None:
-        """The section controllers.`name`: a shipped controller's validated model, a
-        user's controller's mapping, or None."""
-        if name in type(self).model_fields:
-            return getattr(self, name)
+        """The section controllers.`name`: an installed controller's validated model,
+        another's mapping, or None."""
         return (self.model_extra or {}).get(name)
 
 
@@ -796,10 +764,55 @@ def load_config(path: Path | None = None, overrides: dict[str, Any] | None = Non
     return validate_config(data, source_dir, path)
 
 
+@cache
+def params_models() -> dict[str, type[BaseModel]]:
+    """The `Params` model of each installed controller that declares one, by its section
+    name (entry-point group heli_hil.controllers, heli_hil.plugins; the shipped five
+    register there too); a plug-in that does not load is left to its build to report."""
+    from heli_hil.plugins import registered  # plugins -> errors only: no cycle
+
+    models = {}
+    for name, ep in registered("heli_hil.controllers").items():
+        try:
+            cls = ep.load()
+        except Exception:
+            continue
+        model = getattr(cls, "Params", None)
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            models[getattr(cls, "name", name)] = model
+    return models
+
+
+def _controllers(data: dict[str, Any]) -> dict[str, Any]:
+    """`data` with each installed controller's section validated by its model; a
+    ValidationError's locations start at the section (controllers.<name>...)."""
+    sections = data.get("controllers")
+    if not isinstance(sections, dict):
+        return data
+    out = dict(sections)
+    for name, model in params_models().items():
+        raw = sections.get(name)
+        if raw is None or isinstance(raw, model):
+            continue
+        if isinstance(raw, BaseModel):
+            raw = raw.model_dump()
+        try:
+            out[name] = model.model_validate(raw)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            loc = ".".join(str(p) for p in ("controllers", name, *first["loc"]))
+            msg = first["msg"].removeprefix("Value error, ")
+            more = len(exc.errors()) - 1
+            raise ConfigError(f"{loc}: {msg}" + (f" (and {more} more)" if more else "")) from None
+    return {**data, "controllers": out}
+
+
 def validate_config(data: dict[str, Any], source_dir: Path, origin: Path | None = None) -> Config:
     """A Config from a complete mapping, or a ConfigError naming the first bad field."""
+    where = f"{origin}: " if origin else ""
     try:
-        return Config.model_validate({**data, "source_dir": source_dir})
+        return Config.model_validate({**_controllers(data), "source_dir": source_dir})
     except ValidationError as exc:
-        where = f"{origin}: " if origin else ""
         raise ConfigError(f"config {where}{_describe(exc)}") from None
+    except ConfigError as exc:
+        raise ConfigError(f"config {where}{exc}") from None

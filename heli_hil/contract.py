@@ -13,9 +13,11 @@ import time
 import traceback
 from numbers import Real
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from heli_hil.config import ServiceConfig
 from heli_hil.controller import Controller, Pair
 from heli_hil.references import RefSample
 from heli_hil.safety import SafetyFault
@@ -73,6 +75,14 @@ class CheckedController:
         self._in_a_row = 0
         self._names: tuple[str, ...] | None = None
         self._since: float | None = None  # when the step in progress began
+
+    @classmethod
+    def of(cls, ctrl: Controller, service: ServiceConfig, **kw: Any) -> CheckedController:
+        """`ctrl` held to the service's terms: service.controller_budget_s,
+        controller_overruns and controller_timeout_s (`kw`: the rest, as __init__'s)."""
+        return cls(ctrl, budget_s=service.controller_budget_s,
+                   overruns=service.controller_overruns,
+                   timeout_s=service.controller_timeout_s, **kw)  # fmt: skip
 
     def __enter__(self) -> CheckedController:
         """Arm the step timeout's SIGALRM handler (main thread only)."""

@@ -79,6 +79,9 @@ class Controller(ABC):
     name: str  # its name in logs and telemetry, and its config section controllers.<name>
     # its step takes arrays over N draws as well as numbers, elementwise (docs/campaigns.md)
     batchable: ClassVar[bool] = False
+    # the model of its section controllers.<name> (heli_hil.config.ControllerParams): an
+    # installed controller's is validated when the config is loaded (None: at its build)
+    Params: ClassVar[type[BaseModel] | None] = None
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> Controller:

@@ -93,10 +93,7 @@ class Service:
         clear_watchdog: bool = False,
     ):
         self.cfg, self.backend, self.ctrl, self.ref = cfg, backend, controller, reference
-        self.checked = CheckedController(  # the contract, below the controller
-            controller, budget_s=cfg.service.controller_budget_s,
-            overruns=cfg.service.controller_overruns, timeout_s=cfg.service.controller_timeout_s,
-        )  # fmt: skip
+        self.checked = CheckedController.of(controller, cfg.service)  # the contract, below it
         self.tel, self.duration, self.lockstep = telemetry, duration, lockstep
         self.clear_watchdog = clear_watchdog
         self.period = cfg.run.period_s

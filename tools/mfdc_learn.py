@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from heli_hil.config import Config, IpdConfig, MfdcTrainConfig
+from heli_hil.config import Config, MfdcTrainConfig
+from heli_hil.controllers.ipd import IpdParams
 from heli_hil.controllers.weights import Weights
 from heli_hil.safety import AT_CLAMP
 from heli_hil.tools.irl import (
@@ -134,7 +135,7 @@ def check_data(data: TrainingData, cfg: Config) -> dict[str, float]:
     }
 
 
-def error_dynamics(weights: Weights, ipd: IpdConfig) -> np.ndarray:
+def error_dynamics(weights: Weights, ipd: IpdParams) -> np.ndarray:
     """Eigenvalues of the tracking-error dynamics that the compensator gives on the
     ultra-local model with an exact h-hat: e'' = -k_p e - k_d e' + alpha u_ddc (eq. 12
     plus eq. 43), over (e, e') and, where a weight uses them, the integrals."""

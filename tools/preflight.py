@@ -68,12 +68,9 @@ def _clamp_ride(cfg: Config, res: SimResult) -> float:
 
 
 def _checked(cfg: Config, spec: str, steps: list[float]) -> CheckedController:
-    s = cfg.service
-    return CheckedController(
-        make_controller(spec, cfg), budget_s=s.controller_budget_s, overruns=s.controller_overruns,
-        watchdog_s=cfg.device.watchdog_timeout_s, timeout_s=s.controller_timeout_s,
-        durations=steps,
-    )  # fmt: skip
+    watchdog = cfg.device.watchdog_timeout_s
+    return CheckedController.of(make_controller(spec, cfg), cfg.service, watchdog_s=watchdog,
+                                durations=steps)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,8 @@
 (not batchable), and a controller that claims to be batchable but branches on its
 input, so it fails on arrays (the campaign then flies its draws one by one)."""
 
-from heli_hil.config import IpdConfig
 from heli_hil.controllers.base import ControllerContext, Pair
-from heli_hil.controllers.ipd import IPD
+from heli_hil.controllers.ipd import IPD, IpdParams
 from heli_hil.references import RefSample
 
 
@@ -14,7 +13,7 @@ class PlainIPD(IPD):
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPD:
-        return cls(ctx.params(IpdConfig, "ipd"), ctx.derivative_filter, ctx.period_s)
+        return cls(ctx.params(IpdParams, "ipd"), ctx.derivative_filter, ctx.period_s)
 
 
 class ClaimsBatchable(PlainIPD):
