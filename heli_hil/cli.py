@@ -27,6 +27,7 @@ from pathlib import Path
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.commandline import (
     Parser,
+    RawDescriptionHelpFormatter,
     add_bus_argument,
     add_config_argument,
     add_rig_argument,
@@ -59,7 +60,7 @@ def parser() -> argparse.ArgumentParser:
     p = Parser(
         prog=PROG,
         description=__doc__.replace("`", ""),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--backend", help=f"{', '.join(backend_names())} (default: can, which needs --bus)"

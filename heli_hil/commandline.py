@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,11 +30,33 @@ def summary(doc: str | None) -> str:
     return " ".join((doc or "").strip().split("\n\n")[0].replace("`", "").split())
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's help, its lines broken at spaces only, never at a hyphen: a subcommand
+    or an option (`clear-faults`, `--wait-for-subscriber`) stays whole on one line,
+    where a search of the help finds it."""
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return textwrap.fill(" ".join(text.split()), width, initial_indent=indent,
+                             subsequent_indent=indent, break_on_hyphens=False)  # fmt: skip
+
+
+class RawDescriptionHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """The description and epilog as written, the arguments' help as HelpFormatter's."""
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse with a command-line mistake in one line (exit 2), pointing at --help.
-    Parsing also silences library warnings for the rest of the run (a user of a console
-    script reads one line per problem, not numpy's source lines), unless Python's own
-    -W or PYTHONWARNINGS asked for them."""
+    """argparse with a command-line mistake in one line (exit 2), pointing at --help,
+    and HelpFormatter's lines (its subparsers' too) unless told otherwise. Parsing also
+    silences library warnings for the rest of the run (a user of a console script reads
+    one line per problem, not numpy's source lines), unless Python's own -W or
+    PYTHONWARNINGS asked for them."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def parse_known_args(self, *args: Any, **kwargs: Any) -> Any:
         if not sys.warnoptions:

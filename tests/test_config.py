@@ -1,6 +1,9 @@
 """Bad configuration is refused with one line that names the field."""
 
+import argparse
 import copy
+import importlib
+import os
 import re
 import subprocess
 import sys
@@ -242,11 +245,11 @@ def _console_scripts() -> dict[str, str]:
     return tomllib.loads(pyproject.read_text())["project"]["scripts"]
 
 
-def _help(target: str, *argv: str) -> str:
+def _help(target: str, *argv: str, env: dict[str, str] | None = None) -> str:
     module, func = target.split(":")
     code = f"import sys; from {module} import {func}; sys.exit({func}({list(argv)!r}))"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+                          timeout=60, env=env)  # fmt: skip
     assert proc.returncode == 0, (target, argv, proc.stderr)
     return proc.stdout
 
@@ -273,3 +276,47 @@ def test_every_console_scripts_help_is_whole_sentences(script):
         description = _description(out)
         assert description.endswith((".", ")")), (script, sub, description)
         assert len(description.split()) >= 5, (script, sub, description)
+
+
+class _Built(Exception):
+    """Raised instead of parsing: carries the parser a script's main built."""
+
+
+def _names(target: str, argv: list[str], monkeypatch) -> tuple[list[str], list[str]]:
+    """The long option names and the argparse subcommands of the parser that a console
+    script's main builds for `argv`, taken from the parser, not from its help."""
+    from heli_hil.commandline import Parser
+
+    def built(self, *args, **kwargs):
+        raise _Built(self)
+
+    module, func = target.split(":")
+    with monkeypatch.context() as m:
+        m.setattr(Parser, "parse_known_args", built)
+        with pytest.raises(_Built) as caught:
+            getattr(importlib.import_module(module), func)(argv)
+    parser = caught.value.args[0]
+    options = [o for a in parser._actions for o in a.option_strings if o.startswith("--")]
+    subs = [n for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+            for n in a.choices]  # fmt: skip
+    return options, subs
+
+
+@pytest.mark.parametrize("script", sorted(_console_scripts()))
+def test_no_name_is_split_at_a_hyphen_in_an_80_column_help(script, monkeypatch):
+    """At 80 columns, every console script's help (and each subcommand's) shows every
+    subcommand and option name whole, on one line, where a search for it finds it:
+    `clear-faults`, never `clear-` and `faults` on the next line."""
+    from heli_hil.device_sim.cli import CONTROL_OPS
+
+    target = _console_scripts()[script]
+    env = {**os.environ, "COLUMNS": "80"}
+    extra = {"heli-devsim": [*CONTROL_OPS, "quanser"]}.get(script, [])  # in its epilog
+    options, subs = _names(target, ["--help"], monkeypatch)
+    pending = [([], [*options, *subs, *extra])]
+    pending += [([sub], _names(target, [sub, "--help"], monkeypatch)[0]) for sub in subs + extra]
+    for argv, names in pending:
+        text = _help(target, *argv, "--help", env=env)
+        assert not re.search(r"\w-\n", text), (script, argv, text)
+        for name in names:
+            assert re.search(rf"(?<![\w-]){re.escape(name)}(?![\w-])", text), (script, argv, name)
