@@ -18,8 +18,10 @@ from heli_hil.controllers.registry import make_controller
 from heli_hil.references import make_reference
 from heli_hil.safety import State
 from heli_hil.service import Service
-from heli_hil.telemetry import Telemetry
+from heli_hil.telemetry import Telemetry, key, open_session
 from heli_hil.tools.devclient import die_with_parent
+from heli_hil.tools.foxglove_bridge import FoxgloveBridge
+from tests.harness import wait_until
 from tests.test_telemetry import free_port
 
 LAYOUT = Path(__file__).parents[1] / "configs" / "foxglove" / "heli_hil.json"
@@ -34,7 +36,7 @@ def fly(zenoh_port: int, rig: str, out: dict) -> None:
                       make_reference("circle", cfg.references), telemetry,
                       duration=20.0, lockstep=True)  # fmt: skip
         # (20 s in lockstep, some 4000 samples: the state channel is advertised with the
-        # first of them, and the client subscribes after that, well before the last)
+        # first of them, and the client subscribes after that, while the bridge holds them)
         out["result"] = svc.run()
     finally:
         telemetry.close()
@@ -70,9 +72,9 @@ def test_a_websocket_client_gets_live_samples_with_their_schema():
 
             # two flights: the state channel comes with the first one's first state
             # sample (its schema lists the controller's internals) and the client
-            # subscribes then; a fast lockstep flight may end before that subscription
-            # takes, the second one flies on the channel already subscribed. Its state
-            # samples are those after its first status: the first flight's last state
+            # subscribes then (the bridge holds the samples for it: test_foxglove_apps
+            # checks they all come); the second flies on the channel already subscribed.
+            # Its state samples are those after its first status: the first flight's last state
             # samples may still arrive after that flight's SAFE status (another
             # channel), never seconds later, after the next flight has started
             got: dict[int, list[dict]] = {1: [], 2: []}
@@ -129,3 +131,43 @@ def test_the_saved_layout_plots_topics_the_bridge_serves():
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
 
     assert set(leaves(layout["layout"])) == set(panels)  # every panel placed, none missing
+
+
+def test_the_first_state_samples_wait_for_a_client_connected_before_them():
+    """The bridge in this process on a Zenoh session of its own (no network: nothing is
+    lost on the way to the bridge). A client connected before the flight gets every
+    state sample from seq 1, the burst that came before it could subscribe to the
+    channel the first of them created included (docs/telemetry.md, the hold)."""
+    cfg = load_config(overrides={"telemetry": {"listen": [], "connect": []}})
+    session = open_session(cfg.telemetry)
+    bridge = FoxgloveBridge(session, "fox", "127.0.0.1", 0)
+    n = 1000  # 5 s of samples at 200 Hz, within what the bridge holds (HOLD_MAX)
+    try:
+        with connect(f"ws://127.0.0.1:{bridge.port}", subprotocols=["foxglove.sdk.v1"],
+                     open_timeout=30) as ws:  # fmt: skip
+            channels = {}
+            while len(channels) < 2:
+                if (msg := json.loads(ws.recv(timeout=30)))["op"] == "advertise":
+                    channels |= {c["topic"]: c["id"] for c in msg["channels"]}
+            sub = {"id": 1, "channelId": channels["heli/fox/status"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+
+            def put(seq: int) -> None:
+                session.put(key("fox", "state"), json.dumps({"seq": seq, "internals": {}}))
+
+            for seq in range(1, n + 1):  # a lockstep flight's burst, before any subscribe
+                put(seq)
+            while (msg := json.loads(ws.recv(timeout=30))).get("op") != "advertise":
+                pass
+            sub = {"id": 2, "channelId": msg["channels"][0]["id"]}
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
+            wait_until(bridge._channels["state"].has_sinks, "the state subscription")
+            put(n + 1)  # one after the subscription: the last the client waits for
+            seqs = []
+            while n + 1 not in seqs:
+                if isinstance(data := ws.recv(timeout=30), bytes):
+                    seqs.append(json.loads(data[13:])["seq"])
+    finally:
+        bridge.close()
+        session.close()
+    assert seqs == list(range(1, n + 2)), (seqs[:3], len(seqs))

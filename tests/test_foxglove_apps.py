@@ -50,15 +50,19 @@ def parse_in_app(node: str, channels: list[dict]) -> dict:
     return json.loads(out.stdout)
 
 
+def spawn(args: list[str], **kw) -> subprocess.Popen:
+    """A child process (text pipes) that dies with this one."""
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=die_with_parent, **kw)  # fmt: skip
+
+
 @pytest.mark.realtime  # a real-time flight: its rate is under test
 def test_the_apps_client_and_reader_take_a_live_flight(node, tmp_path):
     zport, rport, wport = free_port(), free_port(), free_port()
     procs = []
 
     def start(args: list[str], **kw) -> subprocess.Popen:
-        p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             preexec_fn=die_with_parent, **kw)  # fmt: skip
-        procs.append(p)
+        procs.append(p := spawn(args, **kw))
         return p
 
     tel = [sys.executable, "-m", "heli_hil.tools.telemetry_cli"]
@@ -159,3 +163,41 @@ def test_the_apps_reader_refuses_what_it_cannot_read(node):
     res = parse_in_app(node, [{"topic": k, "schemaName": k, "schema": json.dumps(s)}
                               for k, s in bad.items()])  # fmt: skip
     assert not any(r["ok"] for r in res["channels"].values()), res
+
+
+@pytest.mark.realtime  # CPU-heavy: a lockstep flight publishes as fast as it flies
+def test_a_viewer_connected_before_a_flight_gets_every_state_sample(node, tmp_path):
+    """The documented path (docs/telemetry.md, *A live view*): the bridge, then the app's
+    client, then `heli-hil --wait-for-subscriber`. The state channel is advertised with
+    the flight's first state sample; that sample and every later one reach the client."""
+    zport, wport = free_port(), free_port()
+    tel = [sys.executable, "-m", "heli_hil.tools.telemetry_cli"]
+    bridge = client = flight = None
+    try:
+        bridge = spawn([*tel, "foxglove", "--listen", f"tcp/127.0.0.1:{zport}", "--port",
+                        str(wport), "--rig", RIG, "--duration", "120"])  # fmt: skip
+        assert f"ws://127.0.0.1:{wport}" in bridge.stdout.readline(), bridge.stderr.read()
+        received = tmp_path / "received.json"
+        client = spawn([node, str(NODE_DIR / "ws_client.mjs"), f"ws://127.0.0.1:{wport}", "90",
+                        str(received)], cwd=NODE_DIR)  # fmt: skip
+        assert client.stdout.readline().strip() == "connected", client.stderr.read()
+        flight = heli_hil(
+            "--backend", "sim", "--lockstep", "--controller", "ipd", "--duration", "10",
+            "--zenoh-connect", f"tcp/127.0.0.1:{zport}", "--wait-for-subscriber", "30",
+        )  # fmt: skip
+        out, err = flight.communicate(timeout=120)
+        assert flight.returncode == 0 and ": SAFE" in out.splitlines()[0], (out, err)
+        client.communicate(timeout=120)
+        got = json.loads(received.read_text())
+        bridge.terminate()
+        relayed, _ = bridge.communicate(timeout=30)
+    finally:
+        for p in (flight, client, bridge):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                p.communicate(timeout=30)
+    assert got["reason"] == "SAFE", got["reason"]
+    seqs = [m["payload"]["seq"] for m in got["messages"][f"heli/{RIG}/state"]]
+    cycles = int(out.split("cycles ")[1].split()[0])
+    missing = sorted(set(range(1, cycles + 1)) - set(seqs))
+    assert seqs == list(range(1, cycles + 1)), (missing[:20], len(seqs), cycles, relayed)
