@@ -1,10 +1,8 @@
-"""The control cycle, once for every loop (docs/service.md, *The loop*): the health
-checks' gates on the sample, the reference, the controller held to its contract and the
-guard below it (the row it logs is heli_hil.flightlog.log_row); once the command is
-written and logged, the checks that watch over more than a period. The service runs it on a
-backend's samples
-(heli_hil/service.py), the offline loop on the simulated plant's (tools/simulate.py:
-`heli-experiment run`, the campaigns, the preflight)."""
+"""The control cycle between the read of a sample and the write of its volts
+(docs/service.md, *The loop*): the health checks' gates on the sample, the reference,
+the controller held to its contract and the guard below it; once the command is written
+and logged, the checks that watch over more than a period. The one loop
+(heli_hil.loop) runs it on every flight, over any backend."""
 
 from __future__ import annotations
 
@@ -17,8 +15,6 @@ from heli_hil.references import Reference, RefSample
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import Guard
 from heli_hil.supervision import HealthMonitor
-
-NO_REPORT = BackendStatus()  # where no health check reads one (an unsupervised offline run)
 
 
 class Stepper(Protocol):
@@ -46,7 +42,7 @@ class Cycle:
         taken: float,
         y: Pair,
         u_prev: Pair,
-        status: BackendStatus = NO_REPORT,
+        status: BackendStatus,
         new: bool = True,
         index: tuple[IndexLatch | None, IndexLatch | None] = (None, None),
     ) -> tuple[RefSample, Pair, Pair]:
