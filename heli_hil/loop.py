@@ -17,33 +17,38 @@ The clocks (`clock_for` picks one from the backend and the run):
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from heli_hil.backends.base import Backend, Sample
-from heli_hil.contract import CheckedBatch, CheckedController
+from heli_hil.contract import CheckedController
 from heli_hil.cycle import Cycle
 from heli_hil.flightlog import LOG_COLUMNS, log_row
 from heli_hil.rt import GcHold, PhaseLock, TimingStats, sleep_until
-from heli_hil.safety import Guard, SafetyFault
+from heli_hil.safety import SafetyFault
 from heli_hil.telemetry import NoTelemetry, Telemetry
 
 
-class Clock:
+class Clock(ABC):
     """When each cycle is due, and which cycle a sample belongs to. `wait` returns the
     cycle's sample with its index k, its deadline and when the loop woke (both
-    time.monotonic); `taken` is when the sample was taken on the run's time axis; `after`
-    handles a cycle that ran past the next one's due time, returning the cycles skipped."""
+    time.monotonic); `new` hears of each new sample; `taken` is when the sample was taken
+    on the run's time axis; `after` handles a cycle that ran past the next one's due
+    time, returning the cycles skipped."""
 
     answers: bool = False  # every sample answers the last command (no held samples)
 
     def start(self, backend: Backend, period: float) -> None:
         self.backend, self.period = backend, period
 
-    def wait(self, k: int) -> tuple[Sample, int, float, float]:
-        raise NotImplementedError
+    @abstractmethod
+    def wait(self, k: int) -> tuple[Sample, int, float, float]: ...
+
+    def new(self, sample: Sample) -> None:
+        return None
 
     def taken(self, t: float, t_read: float, sample: Sample) -> float:
         return t  # the sample answers cycle k: taken at its time
@@ -190,7 +195,9 @@ class FlightLog:
 
 
 class Loop:
-    """The loop over `backend`, by `clock`, for cycles k < `n_max`; a cycle's failure
+    """The loop over `backend`, by `clock`, running `cycle` (its controller held to its
+    contract: a flight's CheckedController, or a batch's CheckedBatch), for cycles
+    k < `n_max`; a cycle's failure
     (a SafetyFault, a BackendError) ends it, with `cycle_t` the time of the cycle it
     failed in. Rows are logged for t >= 0 (a run may settle before, unrecorded);
     `status` publishes the service's status stream (None: no status stream)."""
@@ -200,8 +207,6 @@ class Loop:
         backend: Backend,
         clock: Clock,
         cycle: Cycle,
-        guard: Guard,
-        ctrl: CheckedController | CheckedBatch,
         *,
         period: float,
         n_max: int,
@@ -211,13 +216,8 @@ class Loop:
         timing_rate_hz: float = 1.0,
         draws: int | None = None,
     ):
-        self.backend, self.clock, self.cycle, self.guard, self.ctrl = (
-            backend,
-            clock,
-            cycle,
-            guard,
-            ctrl,
-        )
+        self.backend, self.clock, self.cycle = backend, clock, cycle
+        ctrl = self.ctrl = cycle.ctrl  # held to its contract: a flight's, or a batch's
         self.period, self.n_max = period, n_max
         self.tel = tel if tel is not None else NoTelemetry()
         self.status = status
@@ -238,14 +238,13 @@ class Loop:
         """Cycles from k = `first` (negative: settling, unrecorded) until n_max, or until
         `stop()` is true at the start of a cycle; `arm` is called just before the clock
         starts (the rig's watchdog runs from its ENABLE to the first command)."""
-        backend, guard, ctrl, tel, cycle, clock = (
-            self.backend, self.guard, self.ctrl, self.tel, self.cycle, self.clock
-        )  # fmt: skip
+        backend, tel, cycle, clock = self.backend, self.tel, self.cycle, self.clock
+        guard, ctrl = cycle.guard, self.ctrl
         period, n_max, log, stats = self.period, self.n_max, self.log, self.stats
         status_every, timing_every, status = self.status_every, self.timing_every, self.status
         internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
         extra = backend.log_columns and backend.log_values
-        answers, new_sample = clock.answers, getattr(clock, "new", None)
+        answers = clock.answers
         mono = time.monotonic
         u = (0.0, 0.0)
         k = first
@@ -260,8 +259,8 @@ class Loop:
                     break
                 t_read = mono()
                 new = answers or guard.check_sample(sample.counter, sample.age_s)
-                if new and new_sample is not None:
-                    new_sample(sample)  # the next deadlines, after the samples
+                if new:
+                    clock.new(sample)  # the phase lock: the next deadlines, after the samples
                 t = self.cycle_t = k * period
                 taken = clock.taken(t, t_read, sample)
                 u_prev = u

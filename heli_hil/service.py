@@ -142,7 +142,7 @@ class Service:
             spin_s=cfg.service.realtime.spin_s, lead_s=cfg.service.sample_lead_s,
         )  # fmt: skip
         loop = self.loop = Loop(
-            self.backend, clock, self.cycle, self.guard, self.checked, period=self.period,
+            self.backend, clock, self.cycle, period=self.period,
             n_max=round(self.duration / self.period) + 1, tel=self.tel,
             status=lambda: self._status(force=True), status_rate_hz=cfg.telemetry.status_rate_hz,
             timing_rate_hz=cfg.telemetry.timing_rate_hz,

@@ -160,9 +160,7 @@ def _fly(
     end: the columns of BASE_COLUMNS and the controller's internals."""
     dt = cfg.run.period_s
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
-    guard = Guard.from_config(cfg)
-    cycle = Cycle(Settled(ref), ctrl, guard, health)  # type: ignore[arg-type]
-    loop = Loop(backend, VirtualClock(), cycle, guard, ctrl, period=dt, n_max=n + 1,
-                draws=backend.draws)  # fmt: skip
+    cycle = Cycle(Settled(ref), ctrl, Guard.from_config(cfg), health)  # type: ignore[arg-type]
+    loop = Loop(backend, VirtualClock(), cycle, period=dt, n_max=n + 1, draws=backend.draws)
     loop.run(first)
     return loop.data()
