@@ -23,6 +23,7 @@ class GravityPD(Controller):
     """u = u_g cos(theta_d) e_1 - Kp e - Kd e' with e = y - y_d (e' from eq. 6)."""
 
     name = "gravity_pd"
+    Params = GravityPDParams  # installed, its section is checked as a config is loaded
 
     def __init__(self, ctx: ControllerContext):
         p = ctx.params(GravityPDParams)
