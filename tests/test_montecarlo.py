@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from heli_hil.config import load_config
+from heli_hil.config import ConfigError, load_config
 from heli_hil.tools import experiment
 from heli_hil.tools.bench_service import cpu_s
-from heli_hil.tools.montecarlo import Flyer, campaign, read_rows
+from heli_hil.tools.montecarlo import Flyer, RowWriter, campaign, read_rows
 from heli_hil.tools.simulate import simulate
 from heli_hil.tools.uncertainty import draw
 from tests.harness import children_of, free_port, wait_until
@@ -131,6 +131,66 @@ def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     whole = [*argv[: argv.index("--out")], "--out", str(tmp_path / "whole"), *SHORT]
     assert experiment.main(whole) == 0
     assert rows_of(out) == rows_of(tmp_path / "whole")
+
+
+SYNTHETIC = [{"draw": i, "controller": c, "seed": 17 + i, "j_iae_rad": 0.1 * i + 0.01,
+              "end": "tracked"} for i in range(2) for c in ("ipd", "oflc")]  # fmt: skip
+
+
+def test_a_resume_after_a_line_cut_at_any_byte_loses_and_merges_no_row(tmp_path):
+    """A kill mid-write can cut the file anywhere: RowWriter cuts a last line short of its
+    end off the file before it appends, so the rows flown again follow whole lines, and
+    the file is the one written without the kill, byte for byte."""
+    path = tmp_path / "draws.csv"
+    writer = RowWriter(path)
+    for row in SYNTHETIC:
+        writer.add(row)
+    writer.close()
+    whole = path.read_bytes()
+    assert read_rows(path) == SYNTHETIC
+    for cut in range(len(whole)):  # every byte of the header and of every row
+        path.write_bytes(whole[:cut])
+        kept = read_rows(path)
+        assert kept == SYNTHETIC[: len(kept)]
+        writer = RowWriter(path)
+        for row in SYNTHETIC[len(kept) :]:  # --resume flies what is missing
+            writer.add(row)
+        writer.close()
+        assert path.read_bytes() == whole, cut
+
+
+def test_rows_merged_into_one_line_are_one_line_naming_it(tmp_path):
+    """A draws.csv whose rows were merged (as the append onto a cut line once did) is
+    refused in one line naming the line, not a traceback of float('oflc')."""
+    path = tmp_path / "draws.csv"
+    writer = RowWriter(path)
+    for row in SYNTHETIC:
+        writer.add(row)
+    writer.close()
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join([*lines[:2], lines[2][:9] + lines[3], *lines[4:]]))
+    with pytest.raises(ConfigError, match=r"draws\.csv: line 3 has not the 5 fields"):
+        read_rows(path)
+    path.write_text("".join([lines[0], "0,ipd,17,oflc,tracked\n"]))
+    with pytest.raises(ConfigError, match="line 2: j_iae_rad is 'oflc', not a number"):
+        read_rows(path)
+
+
+def test_a_campaign_cut_mid_row_resumes_to_the_rows_of_one_never_cut(tmp_path, capsys):
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    args = ["montecarlo", "--controller", "ipd,lqr", "--draws", "2", "--seed", "3",
+            "--duration", "1", "--jobs", "1"]  # fmt: skip
+    assert experiment.main([*args, "--out", str(whole)]) == 0
+    shutil.copytree(whole, cut)
+    text = (cut / "draws.csv").read_bytes()
+    last = text[:-1].rfind(b"\n") + 1
+    (cut / "draws.csv").write_bytes(text[: last + (len(text) - last) // 2])  # the issue's cut
+    capsys.readouterr()
+    assert experiment.main([*args, "--out", str(cut), "--resume"]) == 0
+    assert (cut / "draws.csv").read_bytes() == text
+    assert "last line was cut short (killed mid-write): dropped" in capsys.readouterr().out
+    assert experiment.main([*args, "--out", str(cut), "--resume"]) == 0  # once more
+    assert (cut / "draws.csv").read_bytes() == text
 
 
 def test_a_killed_campaign_leaves_no_worker_flying(tmp_path):

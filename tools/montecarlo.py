@@ -8,8 +8,10 @@ draw, controller) alone: the same whatever the batch size, the jobs or the engin
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -194,16 +196,28 @@ class Flyer:
         }
 
 
+def complete(data: bytes) -> bytes:
+    """`data` (a rows file) up to its last line end: a last line cut short by a kill
+    mid-write is not a row."""
+    return data[: data.rfind(b"\n") + 1]
+
+
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of a draws.csv, numbers as floats; a last line cut short (a campaign
-    killed mid-write) is dropped."""
+    """The rows of a draws.csv (or faults.csv), numbers as floats; a last line cut short
+    (a campaign killed mid-write) is dropped. A line that is not a row of the header's
+    columns is a ConfigError naming it."""
     if not path.exists():
         return []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
+    lines = complete(path.read_bytes()).decode().splitlines()
     rows = []
-    for r in csv.DictReader(text.splitlines()):
+    reader = csv.DictReader(lines)
+    for n, r in enumerate(reader, start=2):
+        if None in r or None in r.values():
+            fields = len(reader.fieldnames or ())
+            raise ConfigError(
+                f"{path}: line {n} has not the {fields} fields of the header "
+                "(rows merged, or a file edited by hand)"
+            )
         out: dict[str, Any] = {}
         for k, v in r.items():
             if k in ("controller", "end", "fault"):
@@ -211,7 +225,10 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
             elif k == "draw":
                 out[k] = int(v) if v.lstrip("-").isdigit() else v
             else:
-                out[k] = float(v)
+                try:
+                    out[k] = float(v)
+                except ValueError:
+                    raise ConfigError(f"{path}: line {n}: {k} is '{v}', not a number") from None
         rows.append(out)
     return rows
 
@@ -331,20 +348,32 @@ def _fly_task(flyer: Callable[[Job], Rows], job: Job) -> Rows:
 
 
 class RowWriter:
-    """Appends rows to draws.csv, flushed one by one (an interrupted campaign keeps them)."""
+    """Appends rows to draws.csv, each in one write (an interrupted campaign keeps every
+    row it wrote whole). A last line cut short (a kill mid-write) is cut off the file
+    first, so that no row is appended onto it: `dropped` says whether one was, and that
+    row is among those still to fly (read_rows drops it too)."""
 
     def __init__(self, path: Path):
-        self._new = not path.exists() or path.stat().st_size == 0
-        self._fh = path.open("a", newline="")
-        self._w: csv.DictWriter | None = None
+        data = path.read_bytes() if path.exists() else b""
+        kept = complete(data)
+        self.dropped = len(kept) < len(data)
+        if self.dropped:
+            os.truncate(path, len(kept))
+        self._new = not kept
+        self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        self._fields: list[str] | None = None
 
     def add(self, row: dict[str, Any]) -> None:
-        if self._w is None:
-            self._w = csv.DictWriter(self._fh, fieldnames=list(row), lineterminator="\n")
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self._fields or list(row), lineterminator="\n")
+        if self._fields is None:
+            self._fields = list(row)
             if self._new:
-                self._w.writeheader()
-        self._w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
-        self._fh.flush()
+                w.writeheader()
+        w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
+        line = buf.getvalue().encode()
+        while line:  # one write, but for a short one (a full disk)
+            line = line[os.write(self._fd, line) :]
 
     def close(self) -> None:
-        self._fh.close()
+        os.close(self._fd)
