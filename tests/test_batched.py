@@ -5,6 +5,7 @@ rows do not depend on the batch size; a controller that cannot be batched still 
 one draw at a time, with the same numbers."""
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import pytest
 from heli_hil.config import load_config
 from heli_hil.contract import CheckedBatch
 from heli_hil.controllers.base import Controller
-from heli_hil.tools import experiment
+from heli_hil.tools import experiment, montecarlo
 from heli_hil.tools.montecarlo import read_rows
 from heli_hil.tools.simulate import BASE_COLUMNS, simulate, simulate_batch
 from heli_hil.tools.uncertainty import draw, point
@@ -83,37 +84,64 @@ def test_long_runs_fly_fewer_draws_a_task():
     assert 1 <= fast < hour < 500
 
 
+def test_a_task_of_few_draws_flies_them_one_by_one_at_a_fraction_of_a_batch(monkeypatch):
+    """A batch's cost is per period, whatever its size (about 0.6 ms here, against
+    35-55 us for one flight): a task of fewer than BATCH_FROM draws flies them one by
+    one, with the same rows. The ratio here is about 10; the bar is 3."""
+    cfg = load_config(overrides={"run": {"duration_s": 1.0}})
+    flyer = montecarlo.Flyer(cfg, montecarlo.campaign(["ipd"], "circle", 5, 2, None))
+
+    def cpu() -> tuple[float, list[dict]]:
+        t0 = time.process_time()
+        rows = flyer(("ipd", (0, 1)))
+        return time.process_time() - t0, rows
+
+    alone = cpu()
+    monkeypatch.setattr(montecarlo, "BATCH_FROM", 1, raising=False)
+    batched = cpu()
+    assert alone[1] == batched[1]
+    assert alone[0] < batched[0] / 3, (alone[0], batched[0])
+
+
 def _rows(out):
     return {(r["draw"], r["controller"]): r for r in read_rows(out / "draws.csv")}
 
 
-def test_campaign_rows_do_not_depend_on_the_batch_size_and_unbatchable_ones_fly(tmp_path):
-    """The same rows for --batch 1, 2 and the default; the iPD's equations give the same
-    numbers batched, one draw at a time (not batchable), after a batch that failed on
-    arrays, and through the health checks (--healthy flies one by one)."""
+def test_campaign_rows_do_not_depend_on_the_batch_size_and_unbatchable_ones_fly(
+    tmp_path, monkeypatch
+):
+    """The same rows for --batch 1, 2 and the default, in tasks that fly their draws at
+    once and in tasks that fly them one by one (fewer than BATCH_FROM); the iPD's
+    equations give the same numbers batched, one draw at a time (not batchable), after a
+    batch that failed on arrays, and through the health checks."""
     specs = f"ipd,oflc,{DATA}:PlainIPD,{DATA}:ClaimsBatchable"
     common = ["montecarlo", "--controller", specs, "--draws", "3", "--seed", "5",
               "--duration", "4", "--jobs", "1"]  # fmt: skip
     flown = {}
-    for b in ("1", "2", None):
-        out = tmp_path / f"b{b}"
+    for b, batch_from in (("1", None), ("2", 1), (None, 1), (None, None)):
+        if batch_from is not None:
+            monkeypatch.setattr(montecarlo, "BATCH_FROM", batch_from)
+        else:
+            monkeypatch.undo()
+        out = tmp_path / f"b{b}_{batch_from}"
         assert experiment.main([*common, "--out", str(out), *(["--batch", b] if b else [])]) == 0
-        flown[b] = _rows(out)
-    assert flown["1"] == flown["2"] == flown[None] and len(flown[None]) == 12
+        flown[b, batch_from] = _rows(out)
+    first, *others = flown.values()
+    assert all(rows == first for rows in others) and len(first) == 12
     healthy = tmp_path / "healthy"
     assert experiment.main([*common[:2], "ipd", *common[3:], "--healthy", "--out",
                             str(healthy)]) == 0  # fmt: skip
     checked = _rows(healthy)
     for i in range(3):
-        ipd = flown[None][(i, "ipd")]
+        ipd = first[(i, "ipd")]
         assert ipd["end"] == "tracked"
         for other in ("plain_ipd", "claims_batchable"):
-            row = flown[None][(i, other)]
+            row = first[(i, other)]
             assert row["j_iae_rad"] == ipd["j_iae_rad"]
             assert row["peak_u_theta_v"] == ipd["peak_u_theta_v"]
         assert checked[(i, "ipd")] == ipd
     # the same equations tie with iPD on every draw: half a win each, not a loss
-    summary = (tmp_path / "bNone" / "summary.md").read_text()
+    summary = (tmp_path / "bNone_None" / "summary.md").read_text()
     assert "| plain_ipd |" in summary and "50.0% (50.0% to 50.0%)" in summary
 
 

@@ -98,6 +98,10 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
 
 Task = tuple[str, tuple[Any, ...]]  # (controller name, the draws it flies at once)
 TASK_BYTES = 1 << 30  # a task's time series stay under this (each draw's until it ends)
+# A batch costs about 0.6 ms a period whatever its size up to tens of draws (numpy's fixed
+# cost an operation, three quarters of it in the plant's RK4), a flight alone 35-55 us a
+# period: a task of fewer draws than this flies them one by one (docs/campaigns.md).
+BATCH_FROM = 12
 
 
 def batch_size(cfg: Config, batch: int) -> int:
@@ -121,10 +125,10 @@ def tasks(todo: Sequence[tuple[int | str, str]], batch: int) -> list[Task]:
 
 class Flyer:
     """Flies a task, one controller on some draws, and makes their rows: a picklable
-    callable for the engines. A `batchable` controller flies the draws at once
-    (tools.simulate.simulate_batch), one that is not flies them one by one; the rows
-    are the same either way (tests/test_batched.py). With `healthy` every flight has
-    the health checks."""
+    callable for the engines. A `batchable` controller flies BATCH_FROM draws or more at
+    once (tools.simulate.simulate_batch); fewer, or a controller that is not batchable,
+    fly one by one. The rows are the same either way (tests/test_batched.py). With
+    `healthy` every flight has the health checks."""
 
     def __init__(self, cfg: Config, c: Campaign):
         self.cfg, self.c = cfg, c
@@ -138,7 +142,7 @@ class Flyer:
         name, indices = task
         cfg, ds = self.cfg, [self.plant(i) for i in indices]
         spec = self.c.specs[name]
-        if controller_class(spec).batchable:
+        if controller_class(spec).batchable and len(ds) >= BATCH_FROM:
             try:
                 res = simulate_batch(cfg, spec, reference_of(cfg, self.c.reference),
                                      [d.scenario for d in ds], [d.seed for d in ds],
