@@ -230,6 +230,22 @@ def test_healthy_draws_that_raised_false_alarms_now_fly(index, controller):
     assert row["end"] in ("tracked", "stop"), row["end"]
 
 
+def test_a_healthy_campaign_whose_every_flight_trips_bounds_its_rate_from_below(tmp_path):
+    """Encoder offsets past supervision.index_tolerance_deg: every flight trips `index`.
+    The upper bound is then 100 % (it was printed as nan %); the summary gives the one
+    that says something, the one-sided 95 % lower bound 0.05^(1/3) = 36.84 %."""
+    path = tmp_path / "offset.yaml"
+    path.write_text(yaml.safe_dump({"montecarlo": {"uncertainty": {
+        "encoder_offset_deg.pitch": {"uniform": [0.7, 1.0]}}}}))  # fmt: skip
+    out = tmp_path / "mc"
+    argv = ["montecarlo", "--config", str(path), "--controller", "ipd", "--draws", "3",
+            "--healthy", "--out", str(out), *SHORT]  # fmt: skip
+    assert experiment.main(argv) == 1
+    summary = (out / "summary.md").read_text()
+    assert "3 false alarm(s) in 3 flights, every flight tripped" in summary
+    assert "at least 36.84% (one-sided 95 % lower bound)" in summary and "nan" not in summary
+
+
 @pytest.mark.realtime  # a Ray cluster's processes beside it would slow the parallel phase
 def test_the_ray_engine_gives_the_rows_of_the_local_one(netns, tmp_path):
     """Issue bar: --engine ray on a local cluster of two nodes (started and stopped here,

@@ -95,21 +95,29 @@ def supervision_lines(rows: list[dict[str, Any]], healthy: bool) -> list[str]:
     if not healthy:
         return ["The health checks were not flown (they cost about ten times a batched "
                 "flight): add --healthy for their false alarms."]  # fmt: skip
-    x, n, upper, trips = false_alarms(rows)
+    x, n, bound, trips = false_alarms(rows)
+    if x < n:
+        rate = f"a rate of at most {bound:.2%} (one-sided 95 % upper bound)"
+    else:  # no flight that did not trip: nothing bounds the rate from above
+        rate = (f"every flight tripped, so no bound under 100 % holds: the rate is at "
+                f"least {bound:.2%} (one-sided 95 % lower bound)")  # fmt: skip
     return [f"Every flight ran through the service's health checks (docs/faults.md), and no "
-            f"fault was injected: {x} false alarm(s) in {n} flights, a rate of at most "
-            f"{upper:.2%} (one-sided 95 % upper bound).", *(f"- {t}" for t in trips)]  # fmt: skip
+            f"fault was injected: {x} false alarm(s) in {n} flights, {rate}.",
+            *(f"- {t}" for t in trips)]  # fmt: skip
 
 
 def false_alarms(rows: list[dict[str, Any]]) -> tuple[int, int, float, list[str]]:
     """The health checks' trips over the campaign's flights, all healthy (no fault is
-    injected): how many, of how many, the one-sided 95 % upper bound on their rate
-    (Clopper-Pearson; 3/n for none), and which (draw, controller, check) they were."""
+    injected): how many (x), of how many (n), a one-sided 95 % Clopper-Pearson bound on
+    their rate, and which (draw, controller, check) they were. The bound is the upper
+    one (about 3/n for none) while some flight did not trip; when all n tripped it is the
+    lower one, 0.05^(1/n): the upper one is then 100 %, which says nothing."""
     trips = [f"draw {r['draw']} {r['controller']}: {r['end']}" for r in rows
              if str(r["end"]).startswith("tripped")]  # fmt: skip
     n, x = len(rows), len(trips)
-    upper = float(beta.ppf(0.95, x + 1, n - x)) if n else float("nan")
-    return x, n, upper, trips
+    if x < n:
+        return x, n, float(beta.ppf(0.95, x + 1, n - x)), trips
+    return x, n, float(beta.ppf(0.05, x, 1)), trips
 
 
 def deg(x: float) -> str:
