@@ -465,18 +465,19 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     finally:
         writer.close()
     try:
-        return _campaign_report(args, c, rows, every, len(todo), time.perf_counter() - t0)
+        return _campaign_report(args, cfg, c, rows, every, len(todo), time.perf_counter() - t0)
     except KeyboardInterrupt:
         console.print(f"interrupted while writing the report: all {len(rows)} rows are in "
                       f"{path}; --resume writes it")  # fmt: skip
         return 130
 
 
-def _campaign_report(args: argparse.Namespace, c: Campaign, rows: list[dict], every: list,
-                     flown: int, elapsed: float) -> int:  # fmt: skip
+def _campaign_report(args: argparse.Namespace, cfg: Config, c: Campaign, rows: list[dict],
+                     every: list, flown: int, elapsed: float) -> int:  # fmt: skip
     """The table, DIR/summary.md (or faults.md) and the exit code of a campaign."""
     from heli_hil.tools import campaign_report as cr
     from heli_hil.tools import fault_draws as fd
+    from heli_hil.tools.uncertainty import nominal
 
     rate = flown / elapsed if elapsed > 0 else float("nan")
     how = f"{args.jobs} jobs" if args.engine == "local" else f"Ray at {args.ray_address}"
@@ -491,7 +492,7 @@ def _campaign_report(args: argparse.Namespace, c: Campaign, rows: list[dict], ev
         return 1 if any(r["end"].startswith("tripped before") for r in rows) else 0
     wanted = set(every)
     rows = [r for r in rows if (r["draw"], r["controller"]) in wanted]
-    st = cr.stats(rows, args.seed)
+    st = cr.stats(rows, args.seed, nominal(cfg))
     what = f"point {args.point}" if args.point else f"{args.draws} draws, seed {args.seed}"
     summary = cr.write_summary(
         args.out, rows, st, f"Monte Carlo campaign: {args.reference}, {what}", c.healthy

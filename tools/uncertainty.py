@@ -102,6 +102,12 @@ def draw(cfg: Config, seed: int, index: int) -> Draw:
     return Draw(index, run_seed, scenario)
 
 
+def nominal(cfg: Config) -> dict[str, float]:
+    """Every parameter's column at its nominal value, where a draw that leaves it alone
+    has it (Table 1, every delta 0): the x0 of the sensitivity's |x - x0|."""
+    return Draw("nominal", cfg.run.seed, ScenarioConfig()).columns(cfg.rig.params)
+
+
 def point(cfg: Config, name: str) -> Draw:
     """The named scenario (`nominal`, `uncertain`, ...) as a point of the space, flown
     with run.seed: what `heli-experiment run --scenario NAME` flies."""
