@@ -443,7 +443,7 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
     writer = mc.RowWriter(path)
     if writer.dropped:
         console.print(f"{path}: its last line was cut short (killed mid-write): dropped, its row "
-                      "flown again", highlight=False)  # fmt: skip
+                      "flown again", highlight=False, soft_wrap=True)  # fmt: skip
     for sig in (signal.SIGINT, signal.SIGTERM):  # even where a parent ignored them: the rows
         signal.signal(sig, signal.default_int_handler)  # flown so far are kept, and said so
     t0 = time.perf_counter()
