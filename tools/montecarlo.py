@@ -8,8 +8,10 @@ draw, controller) alone: the same whatever the batch size, the jobs or the engin
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -95,6 +97,10 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
 
 Task = tuple[str, tuple[Any, ...]]  # (controller name, the draws it flies at once)
 TASK_BYTES = 1 << 30  # a task's time series stay under this (each draw's until it ends)
+# A batch costs about 0.6 ms a period whatever its size up to tens of draws (numpy's fixed
+# cost an operation, three quarters of it in the plant's RK4), a flight alone 35-55 us a
+# period: a task of fewer draws than this flies them one by one (docs/campaigns.md).
+BATCH_FROM = 12
 
 
 def batch_size(cfg: Config, batch: int) -> int:
@@ -118,10 +124,10 @@ def tasks(todo: Sequence[tuple[int | str, str]], batch: int) -> list[Task]:
 
 class Flyer:
     """Flies a task, one controller on some draws, and makes their rows: a picklable
-    callable for the engines. A `batchable` controller flies the draws at once
-    (tools.simulate.simulate_batch), one that is not flies them one by one; the rows
-    are the same either way (tests/test_batched.py). With `healthy` every flight has
-    the health checks."""
+    callable for the engines. A `batchable` controller flies BATCH_FROM draws or more at
+    once (tools.simulate.simulate_batch); fewer, or a controller that is not batchable,
+    fly one by one. The rows are the same either way (tests/test_batched.py). With
+    `healthy` every flight has the health checks."""
 
     def __init__(self, cfg: Config, c: Campaign):
         self.cfg, self.c = cfg, c
@@ -135,7 +141,7 @@ class Flyer:
         name, indices = task
         cfg, ds = self.cfg, [self.plant(i) for i in indices]
         spec = self.c.specs[name]
-        if controller_class(spec).batchable:
+        if controller_class(spec).batchable and len(ds) >= BATCH_FROM:
             try:
                 res = simulate_batch(cfg, spec, reference_of(cfg, self.c.reference),
                                      [d.scenario for d in ds], [d.seed for d in ds],
@@ -193,16 +199,28 @@ class Flyer:
         }
 
 
+def complete(data: bytes) -> bytes:
+    """`data` (a rows file) up to its last line end: a last line cut short by a kill
+    mid-write is not a row."""
+    return data[: data.rfind(b"\n") + 1]
+
+
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of a draws.csv, numbers as floats; a last line cut short (a campaign
-    killed mid-write) is dropped."""
+    """The rows of a draws.csv (or faults.csv), numbers as floats; a last line cut short
+    (a campaign killed mid-write) is dropped. A line that is not a row of the header's
+    columns is a ConfigError naming it."""
     if not path.exists():
         return []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
+    lines = complete(path.read_bytes()).decode().splitlines()
     rows = []
-    for r in csv.DictReader(text.splitlines()):
+    reader = csv.DictReader(lines)
+    for n, r in enumerate(reader, start=2):
+        if None in r or None in r.values():
+            fields = len(reader.fieldnames or ())
+            raise ConfigError(
+                f"{path}: line {n} has not the {fields} fields of the header "
+                "(rows merged, or a file edited by hand)"
+            )
         out: dict[str, Any] = {}
         for k, v in r.items():
             if k in ("controller", "end", "fault"):
@@ -210,7 +228,10 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
             elif k == "draw":
                 out[k] = int(v) if v.lstrip("-").isdigit() else v
             else:
-                out[k] = float(v)
+                try:
+                    out[k] = float(v)
+                except ValueError:
+                    raise ConfigError(f"{path}: line {n}: {k} is '{v}', not a number") from None
         rows.append(out)
     return rows
 
@@ -330,20 +351,32 @@ def _fly_task(flyer: Callable[[Job], Rows], job: Job) -> Rows:
 
 
 class RowWriter:
-    """Appends rows to draws.csv, flushed one by one (an interrupted campaign keeps them)."""
+    """Appends rows to draws.csv, each in one write (an interrupted campaign keeps every
+    row it wrote whole). A last line cut short (a kill mid-write) is cut off the file
+    first, so that no row is appended onto it: `dropped` says whether one was, and that
+    row is among those still to fly (read_rows drops it too)."""
 
     def __init__(self, path: Path):
-        self._new = not path.exists() or path.stat().st_size == 0
-        self._fh = path.open("a", newline="")
-        self._w: csv.DictWriter | None = None
+        data = path.read_bytes() if path.exists() else b""
+        kept = complete(data)
+        self.dropped = len(kept) < len(data)
+        if self.dropped:
+            os.truncate(path, len(kept))
+        self._new = not kept
+        self._fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        self._fields: list[str] | None = None
 
     def add(self, row: dict[str, Any]) -> None:
-        if self._w is None:
-            self._w = csv.DictWriter(self._fh, fieldnames=list(row), lineterminator="\n")
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self._fields or list(row), lineterminator="\n")
+        if self._fields is None:
+            self._fields = list(row)
             if self._new:
-                self._w.writeheader()
-        self._w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
-        self._fh.flush()
+                w.writeheader()
+        w.writerow({k: repr(float(v)) if isinstance(v, float) else v for k, v in row.items()})
+        line = buf.getvalue().encode()
+        while line:  # one write, but for a short one (a full disk)
+            line = line[os.write(self._fd, line) :]
 
     def close(self) -> None:
-        self._fh.close()
+        os.close(self._fd)
