@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from heli_hil.config import Config, ConfigError
-from heli_hil.contract import where
+from heli_hil.contract import RAISED, described, mark_interrupts, signalled, where
 from heli_hil.controller import Controller, ControllerContext
 from heli_hil.controllers.ipd import IPD
 from heli_hil.controllers.ipd_mfdc import IPDMFDC, probe_eq54
@@ -142,14 +142,16 @@ def make_controller(spec: str, cfg: Config) -> Controller:
     constructor or a reset that fails is a ControllerLoadError, before anything flies."""
     cls = controller_class(spec)
     ctx = ControllerContext.of(cls.name, cfg)
+    mark_interrupts()
     try:
         ctrl = cls.from_config(ctx)
     except ConfigError:
         raise
-    except Exception as exc:
+    except RAISED as exc:  # a sys.exit() in it too (heli_hil.contract)
+        if signalled(exc):
+            raise
         raise ControllerLoadError(
-            f"controller '{cls.name}' ({spec}): building it failed: {type(exc).__name__}: "
-            f"{exc}{where(exc)}"
+            f"controller '{cls.name}' ({spec}): building it failed: {described(exc)}"
         ) from None
     if not isinstance(ctrl, Controller):
         raise ControllerLoadError(
@@ -158,10 +160,11 @@ def make_controller(spec: str, cfg: Config) -> Controller:
         )
     try:
         ctrl.reset()
-    except Exception as exc:
+    except RAISED as exc:
+        if signalled(exc):
+            raise
         raise ControllerLoadError(
-            f"controller '{cls.name}' ({spec}): reset failed: {type(exc).__name__}: {exc}"
-            f"{where(exc)}"
+            f"controller '{cls.name}' ({spec}): reset failed: {described(exc)}"
         ) from None
     return ctrl
 

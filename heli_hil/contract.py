@@ -2,7 +2,10 @@
 the service, the offline loop and the preflight: `step` returns two finite volts, raises
 nothing, keeps its internals' names, and stays within its time budget. A controller
 that breaks it ends the run with a ControllerFault naming what it did, where and when;
-the service then makes the rig safe as for any other fault."""
+the service then makes the rig safe as for any other fault. "Raises nothing" counts a
+KeyboardInterrupt or SystemExit out of the controller's code (a `sys.exit()` in it) as
+its fault too; only a real Ctrl-C, marked by the SIGINT handler that `mark_interrupts`
+puts in place of Python's default (`signalled`), goes on up as a stop."""
 
 from __future__ import annotations
 
@@ -30,6 +33,44 @@ class ControllerFault(SafetyFault):
 class _Blocked(BaseException):
     """Raised into a step that outlived the timeout (SIGALRM): not an Exception, so a
     controller's own `except Exception` cannot swallow it."""
+
+
+# What a controller's code may raise that is its own fault (unless `signalled`): an
+# Exception, or a KeyboardInterrupt or SystemExit it raised itself.
+RAISED = (Exception, KeyboardInterrupt, SystemExit)
+
+
+def interrupt(signum: int, frame: object) -> None:
+    """A SIGINT (or SIGTERM) handler: Python's default one, its KeyboardInterrupt marked
+    as the signal's (`signalled`)."""
+    exc = KeyboardInterrupt()
+    exc.heli_hil_signal = signum  # type: ignore[attr-defined]
+    raise exc
+
+
+def signalled(exc: BaseException) -> bool:
+    """Whether `exc` is a real Ctrl-C (or SIGTERM) that `interrupt` raised: a stop,
+    never a fault of the code it arrived in."""
+    return isinstance(exc, KeyboardInterrupt) and hasattr(exc, "heli_hil_signal")
+
+
+def mark_interrupts() -> None:
+    """Put `interrupt` in place of Python's default SIGINT handler (on the main thread,
+    where signals are handled; a handler of the program's own is left alone), so that a
+    real Ctrl-C in a controller's code is told from a KeyboardInterrupt the controller
+    raised. Called wherever controller code is run."""
+    if (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    ):
+        signal.signal(signal.SIGINT, interrupt)
+
+
+def described(exc: BaseException) -> str:
+    """`exc` as a fault names it: "ZeroDivisionError: float division by zero (f.py:3 in
+    step)", the type alone where it has no message (a bare KeyboardInterrupt)."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}{': ' + text if text else ''}{where(exc)}"
 
 
 def where(exc: BaseException) -> str:
@@ -75,6 +116,7 @@ class CheckedController:
         self._in_a_row = 0
         self._names: tuple[str, ...] | None = None
         self._since: float | None = None  # when the step in progress began
+        mark_interrupts()
 
     @classmethod
     def of(cls, ctrl: Controller, service: ServiceConfig, **kw: Any) -> CheckedController:
@@ -110,9 +152,11 @@ class CheckedController:
     def reset(self) -> None:
         try:
             self.ctrl.reset()
-        except Exception as exc:
+        except RAISED as exc:
+            if signalled(exc):
+                raise
             raise ControllerFault(
-                f"controller '{self.name}' reset raised {type(exc).__name__}: {exc}{where(exc)}"
+                f"controller '{self.name}' reset raised {described(exc)}"
             ) from None
         self._in_a_row = 0
 
@@ -129,8 +173,10 @@ class CheckedController:
                 f"blocked in step for {time.perf_counter() - t0:.1f} s, past "
                 f"service.controller_timeout_s ({self._timeout:g} s): interrupted", t,
             ) from None  # fmt: skip
-        except Exception as exc:
-            raise self.fault(f"raised {type(exc).__name__}: {exc}{where(exc)}", t) from None
+        except RAISED as exc:
+            if signalled(exc):
+                raise
+            raise self.fault(f"raised {described(exc)}", t) from None
         took = time.perf_counter() - t0
         if self._durations is not None:
             self._durations.append(took)
@@ -174,9 +220,10 @@ class CheckedController:
         """The controller's internals; the same names every step, as the log's columns."""
         try:
             d = self.ctrl.internals()
-        except Exception as exc:
-            what = f"internals raised {type(exc).__name__}: {exc}{where(exc)}"
-            raise self.fault(what, t) from None
+        except RAISED as exc:
+            if signalled(exc):
+                raise
+            raise self.fault(f"internals raised {described(exc)}", t) from None
         if self._names is None:
             if not all(isinstance(v, Real) and not isinstance(v, bool) for v in d.values()):
                 raise self.fault("gave internals that are not all numbers", t)
@@ -196,16 +243,18 @@ class CheckedBatch:
     def __init__(self, ctrl: Controller, draws: int):
         self.ctrl, self.name, self._n = ctrl, ctrl.name, draws
         self.faulted_at = np.full(draws, np.nan)
+        mark_interrupts()
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         try:
             a, b = self.ctrl.step(t, y, ref, u_prev)
             a = np.broadcast_to(np.asarray(a, dtype=float), (self._n,))
             b = np.broadcast_to(np.asarray(b, dtype=float), (self._n,))
-        except Exception as exc:
+        except RAISED as exc:
+            if signalled(exc):
+                raise
             raise ControllerFault(
-                f"controller '{self.name}' failed on a batch at t = {t:.3f} s: "
-                f"{type(exc).__name__}: {exc}{where(exc)}"
+                f"controller '{self.name}' failed on a batch at t = {t:.3f} s: {described(exc)}"
             ) from None
         bad = ~(np.isfinite(a) & np.isfinite(b)) | ~np.isnan(self.faulted_at)
         if bad.any():

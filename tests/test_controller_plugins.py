@@ -3,6 +3,7 @@ point the same in every tool; held to the contract by the service over a real bu
 (lockstep heli-devsim), offline and by the preflight; the example plugin installed."""
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +14,9 @@ import pytest
 from heli_hil import cli
 from heli_hil.config import ConfigError, load_config
 from heli_hil.contract import CheckedController, ControllerFault
+from heli_hil.controllers.base import Controller
 from heli_hil.controllers.registry import controller_class, make_controller
+from heli_hil.references import RefSample
 from heli_hil.tools import experiment
 from heli_hil.tools.preflight import preflight
 from heli_hil.tools.simulate import simulate
@@ -28,6 +31,8 @@ BAD = f"{Path(__file__).parent / 'data' / 'bad_controllers.py'}"
 # (class, what the one-line FAULT says)
 MISBEHAVIOURS = [
     ("Raises", "raised ZeroDivisionError: float division by zero (bad_controllers.py:"),
+    ("RaisesKeyboardInterrupt", "raised KeyboardInterrupt (bad_controllers.py:"),
+    ("RaisesSystemExit", "raised SystemExit: 0 (bad_controllers.py:"),
     ("ReturnsNaN", "returned volts that are not finite: (nan, 0.0)"),
     ("ReturnsInf", "returned volts that are not finite: (0.0, -inf)"),
     ("WrongShape", "returned (1.0, 2.0, 3.0), not two volts"),
@@ -41,6 +46,7 @@ MISBEHAVIOURS = [
 ]
 UNBUILDABLE = [
     ("FailsToBuild", "building it failed: RuntimeError: no calibration file"),
+    ("ExitsWhileBuilding", "building it failed: SystemExit: no rig found"),
     ("FailsToReset", "reset failed: ValueError: reset is not implemented"),
 ]
 
@@ -120,6 +126,53 @@ def test_the_service_survives_a_bad_controller(device, cls, says):
     st = assert_device_safe(dev)
     if cls == "BlocksPastWatchdog":  # the device's own watchdog made it safe first
         assert st["watchdog_expired"] and "the rig's watchdog expired in this run" in out
+
+
+@pytest.mark.parametrize("cls", ["RaisesKeyboardInterrupt", "RaisesSystemExit"])
+def test_a_controller_that_exits_or_interrupts_ends_fault_with_its_log(tmp_path, cls):
+    """A KeyboardInterrupt or sys.exit(0) out of step is the controller's fault: FAULT in
+    one line, exit 1 (not 130 with a traceback, nor a silent 0), and the log written up
+    to the half-second where it broke."""
+    log = tmp_path / "k.csv"
+    proc = heli_hil("--backend", "sim", "--lockstep", "--no-telemetry", "--controller",
+                    f"{BAD}:{cls}", "--duration", "2", "--log", str(log))  # fmt: skip
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, (out, err)
+    assert out.startswith(f"heli-hil: {cls_name(cls)} on circle: FAULT (controller '"), out
+    assert "Traceback" not in err, err
+    t = np.genfromtxt(log, delimiter=",", names=True)["t"]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(0.495), t[-1]  # the steps before it
+
+
+def cls_name(cls: str) -> str:
+    return controller_class(f"{BAD}:{cls}").name
+
+
+class CtrlC(Controller):
+    """Sends its own process a SIGINT, as a Ctrl-C in the terminal would."""
+
+    name = "ctrl_c"
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, t, y, ref, u_prev):
+        os.kill(os.getpid(), signal.SIGINT)
+        return (0.0, 0.0)  # the signal's handler runs here, in the controller's code
+
+
+def test_a_real_ctrl_c_in_a_step_is_a_stop_not_a_fault():
+    """SIGINT arriving while the controller steps (where a Ctrl-C mostly lands offline)
+    goes on up as the KeyboardInterrupt it always was: the contract counts only one that
+    the controller raised itself."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        checked = CheckedController(CtrlC())
+        still = RefSample((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+        with pytest.raises(KeyboardInterrupt):
+            checked.step(0.0, (0.0, 0.0), still, (0.0, 0.0))
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 @pytest.mark.parametrize("cls, says", UNBUILDABLE)
@@ -210,6 +263,7 @@ def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
     assert failed and failed[0].startswith(check), checks  # the first to fail is its own
 
 
-def test_preflight_exits_1_on_a_failure(capsys):
-    rc = experiment.main(["preflight", "--controller", f"{BAD}:Raises", "--duration", "2"])
+@pytest.mark.parametrize("cls", ["Raises", "RaisesSystemExit", "RaisesKeyboardInterrupt"])
+def test_preflight_exits_1_on_a_failure(capsys, cls):
+    rc = experiment.main(["preflight", "--controller", f"{BAD}:{cls}", "--duration", "2"])
     assert rc == 1 and "preflight FAILED" in capsys.readouterr().out

@@ -33,6 +33,7 @@ from heli_hil.commandline import (
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
+from heli_hil.contract import interrupt
 from heli_hil.controllers.registry import (
     CONTROLLER_NAMES,
     SPEC_HELP,
@@ -436,7 +437,8 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
         console.print(f"{path}: its last line was cut short (killed mid-write): dropped, its row "
                       "flown again", highlight=False, soft_wrap=True)  # fmt: skip
     for sig in (signal.SIGINT, signal.SIGTERM):  # even where a parent ignored them: the rows
-        signal.signal(sig, signal.default_int_handler)  # flown so far are kept, and said so
+        signal.signal(sig, interrupt)  # flown so far are kept, and said so (a KeyboardInterrupt
+        # the contract tells from a controller's own)
     t0 = time.perf_counter()
     try:
         with Progress(console=console, transient=True) as bar:

@@ -1,9 +1,11 @@
 """Controllers that misbehave (docs/controllers.md, what the service survives): each
-flies 0 V for half a second, then breaks the contract in its own way."""
+flies 0 V for half a second, then breaks the contract in its own way. (StartsAThread
+leaves a thread running for an hour: fly it only in a child process.)"""
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 from heli_hil.controllers.base import Controller
@@ -31,6 +33,24 @@ class Raises(_Bad):
 
     def bad(self, t):
         return (1.0 / 0.0, 0.0)
+
+
+class RaisesKeyboardInterrupt(_Bad):
+    """As a controller's own code might (not a Ctrl-C: no signal)."""
+
+    name = "raises_keyboard_interrupt"
+
+    def bad(self, t):
+        raise KeyboardInterrupt
+
+
+class RaisesSystemExit(_Bad):
+    """A `sys.exit(0)` in step: a fault, not the documented SAFE of exit 0."""
+
+    name = "raises_system_exit"
+
+    def bad(self, t):
+        raise SystemExit(0)
 
 
 class ReturnsNaN(_Bad):
@@ -116,6 +136,13 @@ class FailsToBuild(_Bad):
         raise RuntimeError("no calibration file")
 
 
+class ExitsWhileBuilding(_Bad):
+    name = "exits_while_building"
+
+    def __init__(self, ctx):
+        raise SystemExit("no rig found")
+
+
 class FailsToReset(_Bad):
     name = "fails_to_reset"
 
@@ -176,4 +203,17 @@ class WordyInternals(_Bad):
         return {"mode": 0.0 if self.k * 0.005 < AT_S else "hover"}
 
     def bad(self, t):
+        return (0.0, 0.0)
+
+
+class StartsAThread(_Bad):
+    """At the half-second, a thread that is not a daemon and runs for an hour; the
+    controller itself flies on at 0 V."""
+
+    name = "starts_a_thread"
+
+    def bad(self, t):
+        if not getattr(self, "started", False):
+            self.started = True
+            threading.Thread(target=time.sleep, args=(3600.0,), name="left_running").start()
         return (0.0, 0.0)
