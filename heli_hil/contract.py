@@ -25,6 +25,8 @@ from heli_hil.controller import Controller, Pair
 from heli_hil.references import RefSample
 from heli_hil.safety import SafetyFault
 
+_SOONEST_S = 1e-4  # the shortest alarm set (a zero one would disarm the timer)
+
 
 class ControllerFault(SafetyFault):
     """A controller broke its contract: the run ends FAULT, 0 V and disarmed."""
@@ -93,8 +95,10 @@ class CheckedController:
     watchdog is a fault when it returns (the watchdog has cut the amplifiers by then).
     `timeout_s`: a step that long is interrupted and a fault, when this runs on the main
     thread: a SIGALRM every quarter of the timeout looks at how long the step in
-    progress has run (two stores a step, no system call; a step stuck in C code that
-    holds the GIL is not interrupted). `durations`,
+    progress has run (two stores a step, no system call), and once less than a quarter
+    is left sets the next alarm at the timeout itself, so that the step is interrupted
+    at the timeout and not up to a quarter past it (a step stuck in C code that holds
+    the GIL is not interrupted). `durations`,
     if given, records every step's time (s) for the preflight."""
 
     def __init__(
@@ -116,6 +120,7 @@ class CheckedController:
         self._in_a_row = 0
         self._names: tuple[str, ...] | None = None
         self._since: float | None = None  # when the step in progress began
+        self._tick = 0.0  # the alarm's period, s (set on entry)
         mark_interrupts()
 
     @classmethod
@@ -130,8 +135,8 @@ class CheckedController:
         """Arm the step timeout's SIGALRM handler (main thread only)."""
         if self._timeout is not None and threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGALRM, self._alarm)
-            tick = self._timeout / 4
-            signal.setitimer(signal.ITIMER_REAL, tick, tick)
+            self._tick = self._timeout / 4
+            signal.setitimer(signal.ITIMER_REAL, self._tick, self._tick)
         else:
             self._timeout = None
         return self
@@ -143,8 +148,13 @@ class CheckedController:
 
     def _alarm(self, signum: int, frame: object) -> None:
         since, timeout = self._since, self._timeout
-        if since is not None and timeout is not None and time.perf_counter() - since >= timeout:
+        if since is None or timeout is None:
+            return
+        left = timeout - (time.perf_counter() - since)
+        if left <= 0.0:
             raise _Blocked
+        if left < self._tick:  # the next alarm at the timeout, then every tick again
+            signal.setitimer(signal.ITIMER_REAL, max(left, _SOONEST_S), self._tick)
 
     def fault(self, what: str, t: float) -> ControllerFault:
         return ControllerFault(f"controller '{self.name}' {what} at t = {t:.3f} s")

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -173,6 +174,31 @@ def test_a_real_ctrl_c_in_a_step_is_a_stop_not_a_fault():
             checked.step(0.0, (0.0, 0.0), still, (0.0, 0.0))
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+TIMEOUT_MARGIN_S = 0.2  # the alarm's delivery on this loaded VM (the old lag: up to 0.5 s)
+
+
+def test_a_blocked_step_is_interrupted_at_the_timeout():
+    """service.controller_timeout_s (2 s) is when a blocked step is interrupted, within
+    TIMEOUT_MARGIN_S, not up to a quarter of it later (the alarm's period, 0.5 s): the
+    step here begins just after an alarm, which the check looking only at each alarm
+    took to 2.5 s."""
+    cfg = load_config()
+    timeout = cfg.service.controller_timeout_s
+    ctrl = make_controller(f"{BAD}:BlocksForever", cfg)
+    still = RefSample((0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    with (
+        CheckedController(ctrl, timeout_s=timeout) as checked,
+        pytest.raises(ControllerFault) as exc,
+    ):
+        next_alarm, _ = signal.getitimer(signal.ITIMER_REAL)
+        time.sleep(next_alarm + 0.01)  # where the step begins: just after an alarm
+        t0 = time.monotonic()
+        checked.step(1.0, (0.0, 0.0), still, (0.0, 0.0))  # past the half-second: it blocks
+    took = time.monotonic() - t0
+    assert f"past service.controller_timeout_s ({timeout:g} s): interrupted" in str(exc.value)
+    assert timeout <= took < timeout + TIMEOUT_MARGIN_S, took
 
 
 @pytest.mark.parametrize("cls, says", UNBUILDABLE)
