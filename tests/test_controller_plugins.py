@@ -259,6 +259,37 @@ def test_the_example_plugin_installs_lists_and_flies(tmp_path):
     ) and len(a) > 900  # fmt: skip
 
 
+def experiment_run(*controllers: str) -> subprocess.CompletedProcess:
+    """`heli-experiment run` of `controllers` on a pool of two (a child process with a
+    timeout: a pool's hang, were it back, fails the test instead of the suite)."""
+    return subprocess.run(
+        [sys.executable, "-m", "heli_hil.tools.experiment", "run", "--controller",
+         ",".join(controllers), "--duration", "2", "--jobs", "2"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+
+
+def test_experiment_run_reports_a_faulted_flight_and_flies_the_others():
+    """A controller's SystemExit in a pool worker (two flights, two jobs) ended the
+    worker and left the pool waiting for it for ever: now its flight is one FAULT
+    line, the others are flown and tabled, exit 1."""
+    proc = experiment_run(f"{BAD}:RaisesSystemExit", "ipd")
+    out = proc.stdout
+    assert proc.returncode == 1, (out, proc.stderr)
+    faults = [line for line in out.splitlines() if line.startswith("FAULT: ")]
+    assert len(faults) == 1 and "controller 'raises_system_exit' raised SystemExit: 0" in faults[0]
+    assert "│ iPD " in out and "2 run(s) in" in out and "1 FAULT" in out, out
+
+
+def test_experiment_run_ends_when_a_worker_process_dies():
+    """A controller that ends its process (os._exit) in a worker: one line, not a pool
+    waiting for ever for the worker's result."""
+    proc = experiment_run(f"{BAD}:EndsItsProcess", "ipd")
+    err = proc.stderr.strip()
+    assert proc.returncode == 2 and "a worker process died during the flights" in err, err
+    assert len(err.splitlines()) == 1, err
+
+
 def test_preflight_passes_a_shipped_controller(capsys):
     assert experiment.main(["preflight", "--controller", "ipd_mfdc", "--duration", "4"]) == 0
     out = capsys.readouterr().out

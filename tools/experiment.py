@@ -13,6 +13,8 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -33,7 +35,7 @@ from heli_hil.commandline import (
 )
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
-from heli_hil.contract import interrupt
+from heli_hil.contract import ControllerFault, interrupt
 from heli_hil.controllers.registry import (
     CONTROLLER_NAMES,
     SPEC_HELP,
@@ -82,23 +84,45 @@ def _names(text: str, known: Sequence[str], what: str) -> list[str]:
     return out
 
 
+@dataclass(frozen=True)
+class Faulted:
+    """A run whose controller broke its contract (heli_hil.contract): it flew no further."""
+
+    spec: RunSpec
+    fault: str
+
+    def line(self) -> str:
+        """The one line that reports it."""
+        s = self.spec
+        return f"FAULT: {s.controller} on {s.reference}, {s.scenario} scenario: {self.fault}"
+
+
 class _Worker:
     def __init__(self, cfg: Config):
         self.cfg = cfg
 
-    def __call__(self, spec: RunSpec) -> SimResult:
+    def __call__(self, spec: RunSpec) -> SimResult | Faulted:
         on_ref = spec.start == "reference" and spec.reference in TRACKING
-        return simulate(
-            self.cfg, spec.controller, reference_of(self.cfg, spec.reference), spec.scenario,
-            seed=spec.seed,
-            settle_s=self.cfg.experiment.settle_s if on_ref else 0.0,
-        )  # fmt: skip
+        try:
+            return simulate(
+                self.cfg, spec.controller, reference_of(self.cfg, spec.reference),
+                spec.scenario, seed=spec.seed,
+                settle_s=self.cfg.experiment.settle_s if on_ref else 0.0,
+            )  # fmt: skip
+        except ControllerFault as exc:
+            return Faulted(spec, str(exc))
 
 
-def run_all(cfg: Config, specs: list[RunSpec], jobs: int) -> list[SimResult]:
-    """Run every spec, `jobs` at a time, with a progress bar; results in spec order."""
+class FlightsLost(HeliError):
+    """A worker process died during the flights (a controller that ended it, os._exit)."""
+
+
+def run_all(cfg: Config, specs: list[RunSpec], jobs: int) -> list[SimResult | Faulted]:
+    """Run every spec, `jobs` at a time, with a progress bar; results in spec order, a
+    run whose controller faulted as Faulted. A process pool that loses a worker says so
+    (FlightsLost) instead of waiting for it for ever, as multiprocessing.Pool does."""
     worker = _Worker(cfg)
-    results: dict[RunSpec, SimResult] = {}
+    results: dict[RunSpec, SimResult | Faulted] = {}
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task(f"simulating {len(specs)} run(s)", total=len(specs))
         if jobs <= 1 or len(specs) == 1:
@@ -106,11 +130,27 @@ def run_all(cfg: Config, specs: list[RunSpec], jobs: int) -> list[SimResult]:
                 results[spec] = worker(spec)
                 bar.advance(task)
         else:
-            with get_context("fork").Pool(min(jobs, len(specs))) as pool:
-                for spec, res in zip(specs, pool.imap(worker, specs), strict=True):
+            pool = ProcessPoolExecutor(min(jobs, len(specs)), mp_context=get_context("fork"))
+            try:
+                for spec, res in zip(specs, pool.map(worker, specs), strict=True):
                     results[spec] = res
                     bar.advance(task)
+            except BrokenProcessPool:
+                raise FlightsLost(
+                    "a worker process died during the flights (a controller that ends its "
+                    "process, os._exit?)"
+                ) from None
+            finally:
+                pool.shutdown(wait=False, cancel_futures=True)
     return [results[s] for s in specs]
+
+
+def flown(runs: list[SimResult | Faulted]) -> list[SimResult]:
+    """The runs that flew to the end; each faulted one reported in one line."""
+    for r in runs:
+        if isinstance(r, Faulted):
+            console.print(r.line(), soft_wrap=True, highlight=False, markup=False)
+    return [r for r in runs if isinstance(r, SimResult)]
 
 
 def print_table(title: str, table: dict[str, dict[str, float]]) -> None:
@@ -132,9 +172,10 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     e = cfg.experiment
     specs = [RunSpec(c, r, s, cfg.run.seed, e.start) for s in scens for r in refs for c in ctrls]
     t0 = time.perf_counter()
-    runs = run_all(cfg, specs, args.jobs)
+    every = run_all(cfg, specs, args.jobs)
     elapsed = time.perf_counter() - t0
     how = f"started {start_text(cfg, e.start)}, {e.direction}, seed {cfg.run.seed}"
+    runs = flown(every)
     for s in scens:
         table = report.jiae_table([r for r in runs if r.scenario == s])
         print_table(f"{s} scenario ({how})", table)
@@ -144,11 +185,14 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
         for s in scens:
             for ref in refs:
                 group = [r for r in runs if r.scenario == s and r.reference == ref]
-                figures.tracking_figure(group, args.out / f"{s}_{ref}_tracking.png")
-                figures.voltage_figure(group, args.out / f"{s}_{ref}_voltages.png")
+                if group:  # not where every controller faulted
+                    figures.tracking_figure(group, args.out / f"{s}_{ref}_tracking.png")
+                    figures.voltage_figure(group, args.out / f"{s}_{ref}_voltages.png")
         console.print(f"wrote {len(runs)} CSV file(s) and figures to {args.out}")
-    console.print(f"{len(runs)} run(s) in {elapsed:.1f} s")
-    return 0
+    faulted = len(every) - len(runs)
+    ended = f", {faulted} FAULT" if faulted else ""
+    console.print(f"{len(every)} run(s) in {elapsed:.1f} s{ended}")
+    return 1 if faulted else 0
 
 
 def start_text(cfg: Config, start: str) -> str:
@@ -171,8 +215,12 @@ def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
         for r in TRACKING for c in ctrls
     ]  # fmt: skip
     t0 = time.perf_counter()
-    runs = run_all(cfg, specs, args.jobs)
+    every = run_all(cfg, specs, args.jobs)
     elapsed = time.perf_counter() - t0
+    runs = flown(every)
+    if len(runs) < len(every):  # the comparison needs every run
+        console.print(f"no report: {len(every) - len(runs)} of {len(every)} runs ended FAULT")
+        return 1
     by_spec = dict(zip(specs, runs, strict=True))
     steps = [r for sp, r in by_spec.items() if sp.reference == "step"]
     figures.step_figure(steps, out / "fig6_step_outputs.png", "output")

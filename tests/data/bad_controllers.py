@@ -1,10 +1,12 @@
 """Controllers that misbehave (docs/controllers.md, what the service survives): each
 flies 0 V for half a second, then breaks the contract in its own way. (StartsAThread
-leaves a thread running for an hour: fly it only in a child process.)"""
+leaves a thread running for an hour and EndsItsProcess ends the process: fly them only
+in a child process.)"""
 
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -217,3 +219,12 @@ class StartsAThread(_Bad):
             self.started = True
             threading.Thread(target=time.sleep, args=(3600.0,), name="left_running").start()
         return (0.0, 0.0)
+
+
+class EndsItsProcess(_Bad):
+    """os._exit(3) at the half-second: no exception, no contract can catch it."""
+
+    name = "ends_its_process"
+
+    def bad(self, t):
+        os._exit(3)
