@@ -24,6 +24,7 @@ from heli_hil.commandline import (
     add_bus_argument,
     add_config_argument,
     config_from,
+    console_script,
     positive,
     summary,
 )
@@ -232,5 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+script = console_script(main, PROG)  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

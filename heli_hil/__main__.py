@@ -1,7 +1,5 @@
 """`python -m heli_hil` is `heli-hil`."""
 
-import sys
+from heli_hil.cli import script
 
-from heli_hil.cli import main
-
-sys.exit(main())
+script()

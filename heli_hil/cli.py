@@ -32,6 +32,7 @@ from heli_hil.commandline import (
     add_config_argument,
     add_rig_argument,
     config_from,
+    console_script,
     path_flag,
     positive,
 )
@@ -320,5 +321,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return result.exit_code
 
 
+script = console_script(main, PROG)  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

@@ -10,15 +10,20 @@ service disarmed it."""
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import textwrap
+import threading
+import traceback
 import warnings
-from collections.abc import Mapping
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from heli_hil.config import Config, load_config
-from heli_hil.errors import EXIT_REFUSED
+from heli_hil.errors import EXIT_INTERNAL, EXIT_REFUSED
 
 CONFIG_HELP = "YAML merged over configs/default.yaml, key by key (flags override it)"
 BUS_HELP = "python-can channel: vcan0, can0, udp_multicast[:GROUP], virtual (docs/protocol.md)"
@@ -116,3 +121,54 @@ def config_from(path: Path | None, flags: Mapping[str, Any] | None = None) -> Co
     """The run's config: defaults, then the --config file, then the flags."""
     over = flag_overrides(flags or {})
     return load_config(path, over or None)
+
+
+Main = Callable[[Sequence[str] | None], int]
+EXIT_INTERRUPTED = 130  # a Ctrl-C that ended the script, as the shell reports it
+
+
+def console_script(main: Main, prog: str) -> Callable[[Sequence[str] | None], NoReturn]:
+    """The console script of `main` (what pyproject.toml's [project.scripts] names):
+    `main`'s exit code, however it ends (a return, sys.exit, argparse), through `leave`."""
+
+    def script(argv: Sequence[str] | None = None) -> NoReturn:
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code  # type: ignore[assignment]
+        except BaseException as exc:  # a Ctrl-C or a bug: Python's own end, if it can
+            if not leftover_threads():
+                raise
+            traceback.print_exc()
+            code = EXIT_INTERRUPTED if isinstance(exc, KeyboardInterrupt) else EXIT_INTERNAL
+        leave(prog, code)
+
+    return script
+
+
+def leftover_threads() -> list[threading.Thread]:
+    """The threads still alive that Python would wait for at exit (not daemons). heli_hil
+    starts none it does not join: these are a controller's (or a plugin's) left over."""
+    main = threading.main_thread()
+    return [t for t in threading.enumerate() if t is not main and not t.daemon and t.is_alive()]
+
+
+def leave(prog: str, code: int | str | None) -> NoReturn:
+    """End the process with `code` (as sys.exit takes it). Where threads are left over
+    (`leftover_threads`), which would keep it alive for ever after the rig was made safe
+    and the log written, even past SIGTERM, name them in one line and end at once
+    (os._exit, after flushing)."""
+    left = leftover_threads()
+    if not left:
+        sys.exit(code)
+    if isinstance(code, str):  # sys.exit's message
+        print(code, file=sys.stderr)
+    status = code if isinstance(code, int) else 0 if code is None else 1  # as sys.exit
+    counts = Counter(t.name for t in left)
+    names = ", ".join(f"{n!r}" + (f" (x{k})" if k > 1 else "") for n, k in counts.items())
+    print(f"{prog}: ending without waiting for {len(left)} thread(s) still running that "
+          f"{prog} did not start: {names}", file=sys.stderr)  # fmt: skip
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a reader gone (| head), or closed
+            stream.flush()
+    os._exit(status)

@@ -279,6 +279,7 @@ def test_experiment_run_reports_a_faulted_flight_and_flies_the_others():
     faults = [line for line in out.splitlines() if line.startswith("FAULT: ")]
     assert len(faults) == 1 and "controller 'raises_system_exit' raised SystemExit: 0" in faults[0]
     assert "│ iPD " in out and "2 run(s) in" in out and "1 FAULT" in out, out
+    assert "ending without waiting" not in proc.stderr, proc.stderr  # the pool's own, joined
 
 
 def test_experiment_run_ends_when_a_worker_process_dies():
@@ -288,6 +289,26 @@ def test_experiment_run_ends_when_a_worker_process_dies():
     err = proc.stderr.strip()
     assert proc.returncode == 2 and "a worker process died during the flights" in err, err
     assert len(err.splitlines()) == 1, err
+
+
+@pytest.mark.parametrize(
+    "command",
+    [("heli_hil", "--backend", "sim", "--lockstep", "--no-telemetry", "--duration", "2"),
+     ("heli_hil.tools.experiment", "preflight", "--duration", "2")],
+)  # fmt: skip
+def test_a_thread_left_running_is_named_and_does_not_keep_the_process(command, tmp_path):
+    """A controller's thread (not a daemon, an hour long) kept heli-hil and the preflight
+    alive for ever after the rig was safe, even past SIGTERM: now they end with their
+    own exit code, the thread named in one line (heli_hil.commandline.leave)."""
+    module, *args = command
+    proc = subprocess.run(
+        [sys.executable, "-m", module, *args, "--controller", f"{BAD}:StartsAThread"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, (proc.stdout, proc.stderr)
+    assert "SAFE" in proc.stdout or "preflight PASSED" in proc.stdout, proc.stdout
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "ending without waiting for" in last and "'left_running'" in last, proc.stderr
 
 
 def test_preflight_passes_a_shipped_controller(capsys):

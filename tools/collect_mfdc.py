@@ -8,13 +8,19 @@ iPD loop holding a hover point with the eq. (54) probe as behaviour compensator
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 from rich.console import Console
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, positive, summary
+from heli_hil.commandline import (
+    Parser,
+    add_config_argument,
+    config_from,
+    console_script,
+    positive,
+    summary,
+)
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
 from heli_hil.tools.mfdc_data import collect_simulated, save_training_data
@@ -60,5 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+script = console_script(main, "heli-collect-mfdc")  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

@@ -10,14 +10,13 @@ Any other option is heli-hil's (heli-hil --help), checked before anything starts
 
 from __future__ import annotations
 
-import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
-from heli_hil.commandline import Parser, add_bus_argument, positive, summary
+from heli_hil.commandline import Parser, add_bus_argument, console_script, positive, summary
 from heli_hil.console import fail
 from heli_hil.tools.devclient import DeviceProcess
 
@@ -60,5 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             dev.stop()
 
 
+script = console_script(main, "heli-demo")  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

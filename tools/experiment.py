@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +28,7 @@ from heli_hil.commandline import (
     Parser,
     add_config_argument,
     config_from,
+    console_script,
     path_flag,
     positive,
     summary,
@@ -141,7 +141,7 @@ def run_all(cfg: Config, specs: list[RunSpec], jobs: int) -> list[SimResult | Fa
                     "process, os._exit?)"
                 ) from None
             finally:
-                pool.shutdown(wait=False, cancel_futures=True)
+                pool.shutdown(cancel_futures=True)  # its threads joined: none left at exit
     return [results[s] for s in specs]
 
 
@@ -656,5 +656,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail("heli-experiment", exc)
 
 
+script = console_script(main, "heli-experiment")  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

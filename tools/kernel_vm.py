@@ -27,7 +27,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from heli_hil.commandline import Parser, positive, summary
+from heli_hil.commandline import Parser, console_script, positive, summary
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
 
@@ -246,5 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+script = console_script(main, PROG)  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

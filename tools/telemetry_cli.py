@@ -12,7 +12,6 @@ import argparse
 import collections
 import json
 import signal
-import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -25,6 +24,7 @@ from heli_hil.commandline import (
     add_config_argument,
     add_rig_argument,
     config_from,
+    console_script,
     positive,
     summary,
 )
@@ -276,5 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return fail(PROG, exc)
 
 
+script = console_script(main, PROG)  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()

@@ -8,14 +8,13 @@ only if data and weights pass the checks of docs/mfdc.md (else exit 2, nothing w
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from rich.console import Console
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, summary
+from heli_hil.commandline import Parser, add_config_argument, config_from, console_script, summary
 from heli_hil.config import ConfigError
 from heli_hil.console import fail
 from heli_hil.controllers.weights import save_weights
@@ -105,5 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+script = console_script(main, "heli-train-mfdc")  # [project.scripts]
+
 if __name__ == "__main__":
-    sys.exit(main())
+    script()
