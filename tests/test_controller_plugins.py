@@ -230,6 +230,23 @@ def test_a_file_controller_flies_over_the_bus_as_offline(device, tmp_path):
                             "--duration", "10", "--jobs", "1"]) == 0  # fmt: skip
 
 
+def test_a_lockstep_flight_in_process_is_bit_equal_to_the_offline_run_from_rest(tmp_path):
+    """docs/controllers.md, step 3: heli-hil --backend sim --lockstep and heli-experiment
+    run --start rest on the same scenario give the same columns, bit for bit (over the
+    bus the command's 1 mV steps make them differ by an encoder count now and then)."""
+    log, out = tmp_path / "hil.csv", tmp_path / "off"
+    config = ["--config", str(EXAMPLE_CONFIG), "--duration", "5"]
+    assert cli.main(["--backend", "sim", "--lockstep", "--controller", EXAMPLE_FILE, *config,
+                     "--no-telemetry", "--log", str(log)]) == 0  # fmt: skip
+    rest = ["--start", "rest", "--scenario", "nominal", "--out", str(out), "--jobs", "1"]
+    assert experiment.main(["run", "--controller", EXAMPLE_FILE, *config, *rest]) == 0
+    hil_run = np.genfromtxt(log, delimiter=",", names=True)
+    offline = np.genfromtxt(out / "nominal_circle_gravity_pd.csv", delimiter=",", names=True)
+    assert len(hil_run) == len(offline) == 1001
+    for name in hil_run.dtype.names:  # every column of the log; offline adds the true angles
+        assert np.array_equal(hil_run[name], offline[name]), name
+
+
 def test_the_example_plugin_installs_lists_and_flies(tmp_path):
     """Issue bar: pip-installed (here into a target folder on PYTHONPATH: the venv stays
     as CI made it), it is listed and flies by its name, as the file does."""

@@ -115,7 +115,7 @@ def preflight(cfg: Config, spec: str) -> tuple[list[Flight], list[Check]]:
     for case in cases(cfg):
         f = Flight(case.label, case.reference)
         flights.append(f)
-        ctrl = _checked(cfg, spec, f.steps)
+        ctrl = _checked(cfg, spec, f.steps)  # the first two runs timed, the fresh one not
         where = f"{case.label} {case.reference}"
         try:
             first = _fly(case, ctrl)
@@ -140,7 +140,7 @@ def preflight(cfg: Config, spec: str) -> tuple[list[Flight], list[Check]]:
     n_steps = sum(len(f.steps) for f in flights)
     checks.append(Check(
         "no exception; two finite volts every step", ok,
-        contract or f"{len(flights)} flights, {n_steps} steps",
+        contract or f"{len(flights)} flights of 3 runs, {n_steps} steps timed",
     ))  # fmt: skip
     checks.append(Check(
         "no health check trips", health is None if ok else None,
