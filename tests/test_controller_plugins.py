@@ -179,6 +179,15 @@ def test_a_real_ctrl_c_in_a_step_is_a_stop_not_a_fault():
 TIMEOUT_MARGIN_S = 0.2  # the alarm's delivery on this loaded VM (the old lag: up to 0.5 s)
 
 
+def test_an_offline_flight_of_a_blocked_step_is_interrupted_not_hung():
+    """`heli-experiment run` (simulate) holds a controller to the service's step timeout
+    too: a step that blocks is a ControllerFault, not a run that never returns."""
+    cfg = load_config(overrides={"service": {"controller_timeout_s": 0.3}})
+    with pytest.raises(ControllerFault, match=r"controller_timeout_s \(0.3 s\): interrupted"):
+        simulate(cfg, f"{BAD}:BlocksForever", "circle", "nominal", duration=1.0)
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)  # the alarm is off again
+
+
 def test_a_blocked_step_is_interrupted_at_the_timeout():
     """service.controller_timeout_s (2 s) is when a blocked step is interrupted, within
     TIMEOUT_MARGIN_S, not up to a quarter of it later (the alarm's period, 0.5 s): the

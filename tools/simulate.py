@@ -5,6 +5,7 @@ a seed; for one flight, or for a batch of draws at once (docs/campaigns.md, *Bat
 from __future__ import annotations
 
 from collections.abc import Collection, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,8 @@ def simulate(
 ) -> SimResult:
     """Run `controller` on `reference` in `scenario` from rest and return the series;
     both may be given by name (a --controller spec) or as ready objects. A controller
-    that breaks its contract raises ControllerFault. With `settle_s` the loop first holds
+    that breaks its contract raises ControllerFault (one that blocks, once its step has
+    run service.controller_timeout_s). With `settle_s` the loop first holds
     the reference's start point that long, unrecorded (t < 0), so the recorded run
     starts on the reference. With `supervise` the service's health checks
     (heli_hil.supervision) watch every cycle, with a healthy rig's report at the
@@ -84,14 +86,18 @@ def simulate(
     recorded, as when a real-time loop misses cycles (compare a HIL log with the
     cycles its k column lacks)."""
     made = make_controller(controller, cfg) if isinstance(controller, str) else controller
-    ctrl = made if isinstance(made, CheckedController) else CheckedController(made)
+    # a controller given held to its contract is armed by its caller (the preflight's);
+    # else this flight holds it to the service's step timeout, so that none hangs a run
+    mine = not isinstance(made, CheckedController)
+    ctrl = CheckedController(made, timeout_s=cfg.service.controller_timeout_s) if mine else made
     ref = make_reference(reference, cfg.references) if isinstance(reference, str) else reference
     seed = cfg.run.seed if seed is None else seed
     first = -round(settle_s / cfg.run.period_s)
     backend = OfflineBackend.flight(cfg, cfg.scenario(scenario), seed, first=first,
                                     skipped=skipped, supervised=supervise)  # fmt: skip
     health = HealthMonitor.from_config(cfg) if supervise else None
-    data = _fly(cfg, backend, ctrl, ref, duration, first, health)
+    with ctrl if mine else nullcontext():
+        data = _fly(cfg, backend, ctrl, ref, duration, first, health)
     return SimResult(ctrl.name, ref.name, scenario, seed, data)
 
 
