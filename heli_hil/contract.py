@@ -1,5 +1,5 @@
 """What the framework holds every controller to (docs/controllers.md), in one place for
-the service, the offline loop and the preflight: `step` returns two finite volts, raises
+every flight (heli_hil.loop) and the preflight: `step` returns two finite volts, raises
 nothing, keeps its internals' names, and stays within its time budget. A controller
 that breaks it ends the run with a ControllerFault naming what it did, where and when;
 the service then makes the rig safe as for any other fault. "Raises nothing" counts a
