@@ -1,6 +1,7 @@
 """heli-experiment: how runs start, which way they go, and the seed bands of the paper
 report (issue 11, *a fair comparison*)."""
 
+import contextlib
 import math
 
 import numpy as np
@@ -105,3 +106,41 @@ def test_a_run_without_true_angles_is_scored_on_the_measured_ones():
     assert SimResult("ipd", "recording", "hil", 0, hil).j_iae() == pytest.approx(0.1)
     offline = hil | {"theta_true": np.full(11, 0.3), "psi_true": np.zeros(11)}
     assert SimResult("ipd", "circle", "uncertain", 0, offline).j_iae() == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize(
+    ("spec", "error"),
+    [
+        ('{"target": 3', "--fault '{\"target\": 3' is not JSON"),
+        ("encoder.pitch", "give TARGET KIND"),
+        ("encoder.pitch drift counts_per_z=5", "counts_per_z: Extra inputs are not permitted"),
+    ],
+)
+def test_a_bad_fault_for_the_campaign_is_one_line_before_any_flight(spec, error, capsys):
+    assert experiment.main(["faults", "--fault", spec]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("heli-experiment: error: ") and error in err
+    assert err.count("\n") == 1
+
+
+def test_the_campaign_flies_the_faults_it_is_given(monkeypatch, capsys):
+    """`--fault` replaces the matrix: the spec as heli-devsim takes it, with its parameters."""
+    from heli_hil.tools import fault_campaign
+
+    flown = []
+
+    def fly_one(cfg, spec, **kw):
+        flown.append(spec)
+        return fault_campaign.Outcome(fault_campaign.label(spec), False, "-", None, None, 0.0,
+                                      "SAFE")  # fmt: skip
+
+    monkeypatch.setattr(fault_campaign, "fly_one", fly_one)
+    monkeypatch.setattr(fault_campaign, "network_namespace", contextlib.nullcontext)
+    argv = ["faults", "--fault", "encoder.pitch drift counts_per_s=50", "--fault",
+            '{"target": "amplifier.yaw", "kind": "gain", "factor": 0.25}']  # fmt: skip
+    assert experiment.main(argv) == 0
+    assert flown == [
+        {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 50},
+        {"target": "amplifier.yaw", "kind": "gain", "factor": 0.25},
+    ]
+    assert "| encoder.pitch drift counts_per_s=50 | no |" in capsys.readouterr().out

@@ -17,7 +17,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.console import Console
@@ -390,6 +390,11 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
     f.add_argument("--only", action="append", help="faults whose label starts with this")
     f.add_argument(
+        "--fault", action="append", metavar="SPEC",
+        help="fly this fault instead of the matrix, as heli-devsim fault takes it "
+        "('encoder.pitch drift counts_per_s=50' or JSON); repeat for more",
+    )  # fmt: skip
+    f.add_argument(
         "--healthy", action="store_true",
         help="no fault: fly every controller on circle, square, harmonic in both scenarios "
         "(80 s each) and report any check that trips",
@@ -586,6 +591,23 @@ def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:
     return 0 if passed else 1
 
 
+def fault_spec(text: str) -> dict[str, Any]:
+    """A --fault argument as a fault mapping, checked as the device checks it (a
+    FaultError naming the problem, before any flight)."""
+    import json
+
+    from heli_hil.device_sim.cli import fault_from_words
+    from heli_hil.device_sim.faults import FaultError, parse_fault
+
+    words = [text] if text.lstrip().startswith("{") else text.split()
+    try:
+        spec = fault_from_words(words)
+    except json.JSONDecodeError as exc:
+        raise FaultError(f"--fault {text!r} is not JSON ({exc.msg})") from None
+    parse_fault(spec)
+    return spec
+
+
 def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     from heli_hil.tools.fault_campaign import header, run_campaign, run_healthy, summary
 
@@ -602,6 +624,7 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
         return 1 if tripped else 0
 
     make_controller(args.controller, cfg)  # a spec or config that fails ends here, before a flight
+    specs = [fault_spec(f) for f in args.fault] if args.fault else None
     duration = cfg.run.duration_s if args.duration is not None else args.at + 7.0
     if not 0 < args.at < duration:
         raise ConfigError("--at must lie inside the flight (0 < at < --duration)")
@@ -614,6 +637,7 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     rows = run_campaign(
         cfg, controller=args.controller, reference=args.reference, scenario=args.scenario,
         at=args.at, duration=duration, lockstep=not args.realtime, only=args.only,
+        specs=specs,
     )  # fmt: skip
     print(summary(rows))
     if args.out is not None:

@@ -213,9 +213,11 @@ def _inject_at(svc: Service, dev: DeviceProcess, spec: dict[str, Any], at: float
 def run_campaign(
     cfg: Config, *, controller: str, reference: str, scenario: str, at: float,
     duration: float, lockstep: bool, only: Sequence[str] | None = None,
+    specs: Sequence[dict[str, Any]] | None = None,
 ) -> list[Outcome]:  # fmt: skip
-    """Every fault of FAULTS (or those whose label starts with one of `only`)."""
-    specs = [s for s in FAULTS if not only or any(label(s).startswith(o) for o in only)]
+    """Every fault of `specs` (default FAULTS), or those whose label starts with one of
+    `only`."""
+    specs = [s for s in specs or FAULTS if not only or any(label(s).startswith(o) for o in only)]
     out = []
     with network_namespace(), tempfile.TemporaryDirectory() as tmp:
         for spec in specs:
