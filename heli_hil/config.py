@@ -565,6 +565,13 @@ class SupervisionConfig(_Strict):
     residual_fast_s: Pos
     residual_slow_s: Pos
     residual_hold_s: NonNeg
+    balance: bool
+    balance_filter_s: Pos
+    balance_slow_s: Pos
+    balance_settle_s: NonNeg
+    balance_limit: Pos
+    balance_hold_s: NonNeg
+    balance_dynamic_share: Pos
     envelope: bool
     envelope_margin_deg: NonNeg
 

@@ -45,6 +45,19 @@ that need a hold of more than a period watch (`watch`: after the command is out)
   `residual_slow_s` mean by more than `residual_limit`, rad/s^2, for `residual_hold_s`)
   is a fault no other check sees without a volt monitor: an amplifier that stopped
   driving. Off the stops only (contact is a force the model does not have).
+- `balance`: the pitch's gravity balance (eq. 2 at quasi-steady state): the torque the
+  volts in force give, k_pp V_theta + k_py V_psi, against the torque that holds the
+  measured pitch, m_h g l_cm cos(theta) plus b_p theta' and Lambda_1 theta'' (nominal
+  model), both through the same low-pass of `balance_filter_s`. Their ratio is the rig's
+  thrust gain as this flight shows it (off the nominal by its gain errors, constant in a
+  flight); a `balance_slow_s` mean of it is the baseline, and the low-passed ratio
+  leaving it by more than `balance_limit` (relative) for `balance_hold_s` is a fault:
+  the angle the counter reads is not the one the volts hold, a pitch encoder that
+  drifted. Judged only at quasi-steady state (the damping and inertia torques under
+  `balance_dynamic_share` of gravity's: the nominal model's b_p and J are uncertain)
+  and `balance_settle_s` after the pitch left the stops' margin. Gravity's torque has
+  no slope at level, so it sees a drift once the true pitch is far enough from the
+  measured one for cos to differ by the limit (docs/faults.md).
 - `envelope` (off unless asked for; on while collecting MFDDC data, `heli-hil --probe`):
   once the arm has lifted off its rest stop (its pitch twice `envelope_margin_deg` from
   both stops), the pitch within `envelope_margin_deg` of a stop, or a channel at its
@@ -201,6 +214,55 @@ class _Residual:
         return [abs(a - b) for a, b in zip(self.fast, self.slow, strict=True)]
 
 
+class _Balance:
+    """The `balance` check's state: the low-pass (two first-order lags of half
+    `balance_filter_s` each) of the torque the volts give and of gravity's torque on the
+    measured pitch, the pitch through the same filter for its rate and acceleration, and
+    the baseline ratio (eq. 2, nominal Table 1 parameters)."""
+
+    def __init__(self, cfg: Config):
+        p: HeliParams = cfg.rig.params.to_params()
+        s, dt = cfg.supervision, cfg.run.period_s
+        self._k = (p.k_pp, p.k_py)
+        self._mgl, self._b, self._j = p.m_heli * p.gravity * p.l_cm, p.b_p, p.lambda1
+        self._tau = s.balance_filter_s / 2.0
+        self._a = dt / self._tau  # each lag's step
+        self.slow_a = dt / s.balance_slow_s
+        self._share = s.balance_dynamic_share
+        # torque, gravity and pitch after one lag and two: (q1, q2, g1, g2, t1, t2)
+        self._x: tuple[float, ...] | None = None
+        self.slow: float | None = None  # the baseline ratio
+        self.n = 0  # ratios averaged into it
+        self.since: float | None = None  # when a departure began
+        self.off_since: float | None = None  # when the pitch last left the stops' margin
+
+    def reset(self) -> None:
+        """On a stop, or not yet settled: no baseline, no departure."""
+        self.slow, self.n, self.since = None, 0, None
+
+    def update(self, theta: float, u: tuple[float, float]) -> float | None:
+        """One sample; returns the low-passed ratio where the arm is quasi-steady, else
+        None. Each signal passes two lags (x1, then x2 of x1): the filtered pitch's rate
+        is (x1 - x2) / tau and its acceleration (theta - 2 x1 + x2) / tau^2."""
+        torque = self._k[0] * u[0] + self._k[1] * u[1]
+        gravity = self._mgl * math.cos(theta)
+        if self._x is None:
+            self._x = (torque, torque, gravity, gravity, theta, theta)
+        q1, q2, g1, g2, t1, t2 = self._x
+        a, tau = self._a, self._tau
+        q1 += a * (torque - q1)
+        g1 += a * (gravity - g1)
+        t1 += a * (theta - t1)
+        q2 += a * (q1 - q2)
+        g2 += a * (g1 - g2)
+        t2 += a * (t1 - t2)
+        self._x = (q1, q2, g1, g2, t1, t2)
+        dyn = (self._b * (t1 - t2) + self._j * (theta - 2.0 * t1 + t2) / tau) / tau
+        if abs(dyn) > self._share * g2:
+            return None
+        return q2 / (g2 + dyn)
+
+
 class _Coast:
     """The `coast` check's figures: the nominal model (eq. 2), each channel's count
     size, the margin and the sampling slack."""
@@ -225,8 +287,10 @@ class HealthMonitor:
         rest_pitch: float,
         residual: _Residual | None = None,
         coast: _Coast | None = None,
+        balance: _Balance | None = None,
     ):
         self.cfg, self.clamps, self._residual, self._coast = cfg, clamps, residual, coast
+        self._balance = balance
         m = cfg.si("pitch_margin_deg")
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
         self._rest = rest_pitch
@@ -256,6 +320,7 @@ class HealthMonitor:
             cfg.rig.si("rest_pose_deg")[0],
             _Residual(cfg) if cfg.supervision.residual else None,
             _Coast(cfg) if cfg.supervision.coast else None,
+            _Balance(cfg) if cfg.supervision.balance else None,
         )  # fmt: skip
 
     def check(
@@ -312,7 +377,7 @@ class HealthMonitor:
     def watch(self, t: float, y: tuple[float, float], u: tuple[float, float],
               new: bool = True) -> None:  # fmt: skip
         """The checks that take a hold of more than a period to trip (`frozen`,
-        `coast`, `saturated_still`, `residual`), on the same sample and volts as its
+        `coast`, `saturated_still`, `residual`, `balance`), on the same sample and volts as its
         gates: the service runs them after the cycle's command is written and logged,
         and a trip ends the run before the next one (docs/faults.md)."""
         if not new:
@@ -323,6 +388,42 @@ class HealthMonitor:
             self._coasting(self._coast, t, y[0], u)
         if self._residual is not None:
             self._plant(self._residual, t, y, u)
+        if self._balance is not None:
+            self._balanced(self._balance, t, y[0], u)
+
+    def _balanced(self, b: _Balance, t: float, pitch: float, u: tuple[float, float]) -> None:
+        """The `balance` check, once the pitch has been off the stops `balance_settle_s`:
+        the baseline is the mean of the quasi-steady ratios since (their running mean
+        until it spans `balance_slow_s`, then a lag of that time constant)."""
+        c = self.cfg
+        ratio = b.update(pitch, u)
+        lo, hi = self._off_stops
+        if not lo <= pitch <= hi:
+            b.off_since = None
+        elif b.off_since is None:
+            b.off_since = t
+        if b.off_since is None or t - b.off_since < c.balance_settle_s:
+            b.reset()
+            return
+        if ratio is None:
+            b.since = None
+            return
+        if b.slow is None:
+            b.slow = ratio
+        b.n += 1
+        off = ratio / b.slow - 1.0
+        if abs(off) <= c.balance_limit:
+            b.since = None
+            b.slow += max(b.slow_a, 1.0 / b.n) * (ratio - b.slow)
+            return
+        start = b.since = t if b.since is None else b.since
+        if t - start >= c.balance_hold_s:
+            raise HealthFault(
+                "balance", f"pitch's volts give {abs(off):.1%} {'more' if off > 0 else 'less'} "
+                f"torque than its reading needs against gravity (eq. 2) for {t - start:.2f} s: "
+                "the angle is not where it reads, or the thrust not what the volts give",
+                {"pitch_balance_off": off},
+            )  # fmt: skip
 
     def _plant(
         self, res: _Residual, t: float, y: tuple[float, float], u: tuple[float, float]

@@ -179,6 +179,60 @@ def test_no_false_alarm_in_a_healthy_80_s_flight(controller, reference, scenario
     assert len(run.t) == 16001
 
 
+def _lockstep_drift(at: float, duration: float, **supervision):
+    """The service in lockstep on the sim backend (iPD-MFDDC, circle, uncertain plant)
+    with a pitch encoder drift of 100 counts/s (8.8 deg/s) from `at` s: its run and the
+    peak true error (deg) from the onset to the cycle it faulted in (or its end)."""
+    from heli_hil.controllers.registry import make_controller
+    from heli_hil.device_sim.board_backend import SimBackend
+    from heli_hil.device_sim.faults import parse_fault
+    from heli_hil.references import reference_of
+    from heli_hil.service import Service
+    from heli_hil.telemetry import NoTelemetry
+    from heli_hil.tools.fault_campaign import trip_time, true_peak_error
+
+    over = {"service": {"realtime": {"mlockall": False}}, "supervision": supervision}
+    cfg = load_config(overrides=over)
+    spec = {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 100.0}
+    backend = SimBackend(cfg, lockstep=True, scenario="uncertain", seed=cfg.run.seed)
+    backend.board.hw.faults.add(parse_fault({**spec, "at_s": at}), 0.0)
+    svc = Service(cfg, backend, make_controller("ipd_mfdc", cfg), reference_of(cfg, "circle"),
+                  NoTelemetry(), duration=duration, lockstep=True)  # fmt: skip
+    with backend:
+        res = svc.run()
+    return res, true_peak_error(cfg, "uncertain", res, spec, at, trip_time(cfg, res))
+
+
+def test_a_pitch_encoder_drift_mid_flight_is_caught_by_the_gravity_balance():
+    """Issue 32: 8 s into a 16 s circle the other checks see nothing for 8 s (the true
+    pitch on its upper stop); `balance` sees the volts hold a torque the reading does
+    not need, within docs/faults.md's bound (here 0.55 s, 3.9 deg)."""
+    res, peak = _lockstep_drift(8.0, 16.0)
+    assert res.detection is not None and res.detection.check == "balance", res.fault
+    assert res.tripped_t is not None and 8.0 < res.tripped_t <= 8.0 + 1.5
+    assert peak < 10.0
+    res, peak = _lockstep_drift(8.0, 16.0, balance=False)
+    assert res.fault is None and peak > 40.0  # what it was: SAFE, the arm on its stop
+
+
+@pytest.mark.parametrize("end", ["low", "high"])
+def test_a_healthy_uncertain_flight_is_not_flagged_at_its_thrust_gains_ends(end):
+    """The uncertain plant with Table 1's thrust gains at either end of their Monte
+    Carlo range (k_pp, k_yy +-15 %, and the input-gain deltas of Section V-C on top):
+    `balance` judges against the flight's own thrust gain, so no end trips it."""
+    cfg = load_config()
+    mc = cfg.montecarlo.uncertainty
+    pick = 0 if end == "low" else 1
+    plant = {k: mc[f"plant.{k}"].uniform[pick] for k in ("k_pp", "k_yy")}
+    scenario = cfg.scenario("uncertain").model_copy(
+        update={"plant": cfg.scenario("uncertain").plant.model_copy(update=plant)}
+    )
+    cfg = cfg.with_scenario(end, scenario)
+    for reference in ("circle", "square"):
+        run = simulate(cfg, "ipd_mfdc", reference, end, supervise=True)
+        assert len(run.t) == 16001
+
+
 def coasting_yaw(stop_at: int | None = None, brake: float = 0.0, n: int = 120):
     """A noiseless yaw reading moving at 6 deg/s (quantised to its counts) with the pitch
     hovering, and volts that give eq. (2)'s nominal model a yaw acceleration of -brake
