@@ -377,6 +377,20 @@ def test_an_injected_fault_is_detected_and_the_rig_made_safe(netns, tmp_path, fa
 
 
 @pytest.mark.realtime
+def test_the_real_time_fault_campaign_injects_its_fault_when_the_flight_reaches_it(netns, tmp_path):
+    """`heli-experiment faults --realtime` gives the fault over the device's control socket
+    once the flight has flown `--at` seconds (a lifted pitch counter reading 0, its rest
+    count, is a jump at once)."""
+    from heli_hil.tools.fault_campaign import fly_one
+
+    o = fly_one(load_config(), {"target": "encoder.pitch", "kind": "off"}, controller="ipd",
+                reference="circle", scenario="uncertain", at=2.5, duration=4.0,
+                lockstep=False, tmp=tmp_path)  # fmt: skip
+    assert o.detected and o.check == "jump", o.end
+    assert o.detect_s is not None and o.detect_s < 0.5
+
+
+@pytest.mark.realtime
 def test_a_link_that_delays_frames_is_no_sensor_fault_in_real_time(netns, tmp_path):
     """A healthy noiseless rig whose frames are held back 20 ms at a time (bus delay, in
     windows): the samples that follow a window were taken earlier than the cycle that

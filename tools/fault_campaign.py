@@ -201,10 +201,11 @@ def what_tripped(fault: str | None) -> str:
 
 
 def _inject_at(svc: Service, dev: DeviceProcess, spec: dict[str, Any], at: float) -> None:
-    """Inject `spec` when the real-time flight reaches `at` seconds."""
+    """Inject `spec` when the real-time flight reaches `at` seconds (its loop's rows:
+    one per cycle flown)."""
     period = svc.period
     while not svc.stop.is_set():
-        if svc.cycles * period >= at:
+        if svc.loop is not None and svc.loop.rows * period >= at:
             dev.ask("fault", fault=spec)
             return
         svc.stop.wait(0.005)
