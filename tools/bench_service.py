@@ -56,18 +56,27 @@ class DidNotStart(RuntimeError):
 
 
 def checkout(rev: str, into: Path) -> Path:
-    """REV's tree laid out as its wheel installs it (its pyproject's package-dir), for
-    PYTHONPATH: the same interpreter and dependencies, that revision's code."""
+    """REV's tree laid out as its wheel installs it (`laid_out`), for PYTHONPATH: the same
+    interpreter and dependencies, that revision's code."""
     src = into / "src"
     src.mkdir(parents=True)
     archive = subprocess.run(
         ["git", "-C", str(REPO), "archive", rev], capture_output=True, check=True
     ).stdout
     subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    return laid_out(src, into / "site")
+
+
+def laid_out(src: Path, site: Path) -> Path:
+    """The tree at `src` laid out at `site` as its wheel installs it (its pyproject's
+    package-dir and package-data), for PYTHONPATH. Both sides of an A/B fly so: this
+    tree's code from the editable install measured 5-13 % slower than the same code laid
+    out so (docs/benchmarks-log.md, 2026-12-22), a bias of the layout, not of the code."""
     tool = tomllib.loads((src / "pyproject.toml").read_text())["tool"]["setuptools"]
-    site = into / "site"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     for package, folder in sorted(tool["package-dir"].items()):  # parents first
-        shutil.copytree(src / folder, site / package.replace(".", "/"), dirs_exist_ok=True)
+        shutil.copytree(src / folder, site / package.replace(".", "/"), dirs_exist_ok=True,
+                        ignore=ignore)  # fmt: skip
     for package, patterns in tool.get("package-data", {}).items():
         for pattern in patterns:
             for f in (src / tool["package-dir"].get(package, package)).glob(pattern):
@@ -305,10 +314,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         tmp = Path(tmp_)
         if args.config is not None and not args.config.exists():
             args.config = CONFIG_DIR / args.config  # a shipped one: rates/1khz.yaml
-        sides: dict[str, Path | None] = {"this tree": None}
+        sides: dict[str, Path | None] = {"this tree": laid_out(REPO, tmp / "here")}
         if args.compare:
             try:
-                sides = {args.compare: checkout(args.compare, tmp / "rev"), "this tree": None}
+                sides = {args.compare: checkout(args.compare, tmp / "rev"), **sides}
             except subprocess.CalledProcessError as exc:
                 why = " ".join((exc.stderr or b"").decode(errors="replace").split())
                 print(f"bench_service: cannot check out --compare {args.compare}: {why}")
