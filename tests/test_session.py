@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -308,30 +309,38 @@ def test_ctrl_c_on_the_demo_ends_safe_with_the_device_confirming(netns):
     from heli_hil.tools.demo import DEMO_BUS
 
     listener = open_bus(DEMO_BUS, P.DEVICE_TX)
+    status: list[dict] = []
+    reading = threading.Event()
+    reading.set()
+
+    def read() -> None:  # every frame as it comes: a socket left unread drops datagrams
+        while reading.is_set():
+            msg = listener.recv(timeout=0.1)
+            if msg is not None and msg.arbitration_id == P.STATUS:
+                status.append(P.decode(msg, P.DEVICE_TX))
+
+    reader = threading.Thread(target=read, name="status_listener", daemon=True)
+    reader.start()
     demo = subprocess.Popen(
         [sys.executable, "-m", "heli_hil.tools.demo", "--duration", "60", "--no-telemetry",
          "--config", TOLERANT],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
-        status = []
-
-        def armed_and_flying():
-            msg = listener.recv(timeout=0.5)
-            if msg is not None and msg.arbitration_id == P.STATUS:
-                status.append(P.decode(msg, P.DEVICE_TX))
-            return bool(status) and status[-1]["enabled"] and status[-1]["rx_count"] > 50
-
-        wait_until(armed_and_flying, "the demo never flew", timeout=60)
+        wait_until(lambda: bool(status) and status[-1]["enabled"] and status[-1]["rx_count"] > 50,
+                   "the demo never flew", timeout=60)  # fmt: skip
         os.killpg(demo.pid, signal.SIGINT)  # as the terminal does
-        while demo.poll() is None:  # the status frames of the way out, to the end
-            msg = listener.recv(timeout=0.2)
-            if msg is not None and msg.arbitration_id == P.STATUS:
-                status.append(P.decode(msg, P.DEVICE_TX))
-        code, out, err = finish(demo)
+        code, out, err = finish(demo)  # the demo stops the device once the rig is safe
+        seen = -1  # the frames of the way out still on their way: until they stop coming
+        end = time.monotonic() + 3.0
+        while len(status) != seen and time.monotonic() < end:
+            seen = len(status)
+            time.sleep(0.3)
     finally:
         if demo.poll() is None:
             os.killpg(demo.pid, signal.SIGKILL)
+        reading.clear()
+        reader.join()
         listener.shutdown()
     assert code == 0, out + err
     assert ": SAFE" in out and "unconfirmed" not in out + err, out + err
