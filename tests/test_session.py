@@ -223,12 +223,26 @@ def test_a_service_stalled_past_the_device_watchdog_ends_fault_at_zero_volts(
     lock.write_text(f"service:\n  sample_lead_s: {lead}\n")
     proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--duration", "60",
                "--config", str(lock))  # fmt: skip
+    from heli_hil.bus import open_bus
+
     wait_until(lambda: flying(dev), "service never got going")
+    listener = open_bus(dev.bus, P.DEVICE_TX)
+
+    def reported() -> bool:  # the device's status frame saying so, as the service reads it
+        while (msg := listener.recv(timeout=0.05)) is not None:
+            if msg.arbitration_id == P.STATUS and P.decode(msg, P.DEVICE_TX)["watchdog_expired"]:
+                return True
+        return False
+
     os.kill(proc.pid, signal.SIGSTOP)
     try:
         wait_until(lambda: dev.ask("status")["watchdog_expired"], "the watchdog never tripped")
+        # stopped until the device has also said so on the bus (its next status frame):
+        # resumed before, the service flies a cycle more before it reads the report
+        wait_until(reported, "the device never reported its watchdog on the bus")
     finally:
         os.kill(proc.pid, signal.SIGCONT)
+        listener.shutdown()
     code, out, err = finish(proc)
     assert code == 1 and ": FAULT" in out and ": SAFE" not in out, (out, err)
     st = dev.ask("status")
