@@ -261,3 +261,7 @@ telemetry:               # Zenoh (docs/telemetry.md)
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
   wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber
+  ros2:                  # the telemetry as ROS 2 topics, rmw_zenoh's wire format (docs/ros2.md)
+    enabled: false
+    domain_id: 0         # ROS_DOMAIN_ID, 0-232
+    namespace: null      # null: /<service.rig>

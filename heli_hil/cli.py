@@ -93,6 +93,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
     p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    p.add_argument(
+        "--ros2", action="store_true",
+        help="also publish the telemetry as ROS 2 topics, rmw_zenoh's format (docs/ros2.md)",
+    )  # fmt: skip
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
     p.add_argument(
@@ -123,6 +127,7 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
         "telemetry.listen": args.zenoh_listen,
         "telemetry.connect": args.zenoh_connect,
         "telemetry.wait_for_subscriber_s": args.wait_for_subscriber,
+        "telemetry.ros2.enabled": True if args.ros2 else None,
     }
 
 
@@ -292,7 +297,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(PROG, exc)
         try:
             telemetry = (
-                Telemetry(cfg.telemetry, cfg.service.rig)
+                Telemetry(
+                    cfg.telemetry,
+                    cfg.service.rig,
+                    ros2_namespace=cfg.ros2_namespace(),
+                    pitch_stops=cfg.rig.si("pitch_stops_deg"),
+                )
                 if cfg.telemetry.enabled
                 else NoTelemetry()
             )

@@ -7,6 +7,7 @@ field (e.g. ``controllers.ipd.alpha: Field required``).
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -579,6 +580,39 @@ class SupervisionConfig(_Strict):
 IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 
 
+ROS_NAME_TOKEN = r"[A-Za-z][A-Za-z0-9_]*"  # a ROS 2 name's token: no leading digit, no "__"
+ROS_DOMAIN_ID_MAX = 232  # ROS_DOMAIN_ID's range on Linux (0-101 leaves the DDS ports free)
+
+
+class Ros2Config(_Strict):
+    """The telemetry as ROS 2 topics on rmw_zenoh's conventions (docs/ros2.md)."""
+
+    enabled: bool
+    domain_id: Annotated[int, Field(ge=0, le=ROS_DOMAIN_ID_MAX)]
+    namespace: str | None  # None: "/" + service.rig
+
+    @field_validator("namespace")
+    @classmethod
+    def _ros_namespace(cls, ns: str | None) -> str | None:
+        if ns is not None:
+            ros_namespace(ns)
+        return ns
+
+
+def ros_namespace(ns: str) -> str:
+    """`ns` as an absolute ROS 2 namespace ("/heli", "/lab/heli"); ValueError naming
+    what is wrong if it is not one."""
+    full = ns if ns.startswith("/") else "/" + ns
+    tokens = full[1:].split("/") if full != "/" else []
+    for tok in tokens:
+        if not re.fullmatch(ROS_NAME_TOKEN, tok) or "__" in tok:
+            raise ValueError(
+                f"{ns!r} is not a ROS 2 namespace: each part a letter then letters, digits "
+                "or single underscores (e.g. /heli)"
+            )
+    return full
+
+
 class TelemetryConfig(_Strict):
     enabled: bool
     mode: Literal["peer", "client"]
@@ -588,6 +622,7 @@ class TelemetryConfig(_Strict):
     status_rate_hz: Pos
     timing_rate_hz: Pos
     wait_for_subscriber_s: NonNeg
+    ros2: Ros2Config
 
     @field_validator("listen", "connect")
     @classmethod
@@ -620,6 +655,24 @@ class Config(_Strict):
     quanser: QuanserConfig
     telemetry: TelemetryConfig
     source_dir: Path = CONFIG_DIR
+
+    @model_validator(mode="after")
+    def _ros2_namespace(self) -> Config:
+        """The ROS 2 namespace defaults to the rig's name, which must then be a ROS name."""
+        ros2 = self.telemetry.ros2
+        if ros2.enabled and ros2.namespace is None:
+            try:
+                ros_namespace(self.service.rig)
+            except ValueError:
+                raise ValueError(
+                    f"telemetry.ros2.namespace: the rig's name {self.service.rig!r} is not a "
+                    "ROS 2 name; set telemetry.ros2.namespace (e.g. /heli)"
+                ) from None
+        return self
+
+    def ros2_namespace(self) -> str:
+        """The ROS 2 namespace the telemetry's topics are under."""
+        return ros_namespace(self.telemetry.ros2.namespace or self.service.rig)
 
     @model_validator(mode="after")
     def _clamps_within_amplifiers(self) -> Config:

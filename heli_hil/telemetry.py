@@ -17,12 +17,15 @@ import time
 from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from heli_hil.config import TelemetryConfig
 from heli_hil.errors import HeliError
+
+if TYPE_CHECKING:
+    from heli_hil.ros2.node import Ros2Node
 
 SCHEMA_VERSION = 2  # 2: every field typed, no null, no $ref (the Foxglove app's reader)
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
@@ -128,7 +131,10 @@ def encoding(stream: str) -> zenoh.Encoding:
 class Telemetry:
     """Publishes the service's streams under heli/<rig>/..."""
 
-    def __init__(self, cfg: TelemetryConfig, rig: str):
+    def __init__(self, cfg: TelemetryConfig, rig: str, *, ros2_namespace: str | None = None,
+                 pitch_stops: tuple[float, float] | None = None):  # fmt: skip
+        """`ros2_namespace` (Config.ros2_namespace) and the rig's `pitch_stops` (rad, the
+        model's joint limits) for the ROS 2 topics when cfg.ros2 enables them."""
         self._session = open_session(cfg)
         self._rig = rig
 
@@ -151,6 +157,15 @@ class Telemetry:
         state = self._pub["state"]
         self._matching = state.declare_matching_listener(self._on_matching)
         self._state_matched = state.matching_status.matching
+        self._ros2: Ros2Node | None = None
+        if cfg.ros2.enabled:  # the same session: what the telemetry connects to, ROS sees
+            if pitch_stops is None:
+                raise TelemetryError("ROS 2 telemetry needs the rig's pitch stops (its model)")
+            from heli_hil.ros2.node import Ros2Node  # rosbags' typestore only when asked
+
+            self._ros2 = Ros2Node(
+                self._session, cfg.ros2.domain_id, ros2_namespace or "/" + rig, rig, pitch_stops
+            )
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self._state_matched = status.matching
@@ -158,12 +173,18 @@ class Telemetry:
     def wants(self, stream: str) -> bool:
         """Whether a sample on `stream` would reach anyone now (status and timing are
         always sent: they are rare, and a late subscriber's first look at the run)."""
-        return self._state_matched if stream == "state" else True
+        if stream != "state":
+            return True
+        return self._state_matched or (self._ros2 is not None and self._ros2.wants_state())
 
     def wait_for_subscriber(self, timeout: float) -> bool:
-        """Wait until the state stream has a subscriber (routes set up), up to `timeout`."""
+        """Wait until the state stream has a subscriber (routes set up), or with ROS 2 on a
+        ROS topic of the state does, up to `timeout`."""
         deadline = time.monotonic() + timeout
+        ros2 = self._ros2
         while not self._pub["state"].matching_status.matching:
+            if ros2 is not None and ros2.wants_state():
+                return True
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
@@ -176,7 +197,12 @@ class Telemetry:
         """Put one sample on `stream`, numbered. `reliable` waits for room in a full
         queue instead of dropping (CongestionControl.BLOCK, bounded by Zenoh's
         wait_before_close): only for samples outside the loop that must arrive, the
-        first status and the last."""
+        first status and the last. With ROS 2 on, the payload also goes to its publisher
+        thread (heli_hil.ros2.node)."""
+        if self._ros2 is not None:
+            self._ros2.put(stream, payload)
+            if stream == "state" and not self._state_matched:
+                return  # only ROS takes it: no JSON to encode
         self._seq[stream] += 1
         body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
                           separators=(",", ":"))  # fmt: skip
@@ -189,6 +215,8 @@ class Telemetry:
             self._pub[stream].put(body)
 
     def close(self) -> None:
+        if self._ros2 is not None:
+            self._ros2.close()
         self._matching.undeclare()
         self._token.undeclare()
         for p in self._pub.values():

@@ -5,6 +5,7 @@ series the experiment report, the figures and the MFDDC data loader take."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -21,17 +22,20 @@ class RecordingError(HeliError, ValueError):
 
 
 class Recorder:
-    """Writes telemetry payloads to MCAP and counts what is missing per stream."""
+    """Writes telemetry payloads to MCAP and counts what is missing per stream: as the
+    JSON streams (the default), or with `ros2` (a Ros2Bag, heli_hil.ros2.bag) as the ROS 2
+    topics the service publishes with telemetry.ros2 on."""
 
-    def __init__(self, path: Path, rig: str):
+    def __init__(self, path: Path, rig: str, ros2: Callable[[Writer], Any] | None = None):
         self._fh: BinaryIO = path.open("wb")
         self._w = Writer(self._fh)
-        self._w.start(profile="", library="heli_hil")
+        self._w.start(profile="" if ros2 is None else "ros2", library="heli_hil")
         self._rig = rig
         self._ch: dict[str, int] = {}
+        self.ros2 = None if ros2 is None else ros2(self._w)
         for stream in STREAMS:
-            if stream != "state":  # the state channel's schema needs the first sample's
-                self._channel(stream, b"")  # internals: it is registered with it
+            if stream != "state" and ros2 is None:  # the state channel's schema needs the
+                self._channel(stream, b"")  # first sample's internals: registered with it
         self.count = dict.fromkeys(STREAMS, 0)
         self.missing = dict.fromkeys(STREAMS, 0)
         self.invalid = 0
@@ -61,6 +65,9 @@ class Recorder:
             self.missing[stream] += seq - last - 1
         self._last[stream] = seq
         self.count[stream] += 1
+        if self.ros2 is not None:
+            self.ros2.add(stream, json.loads(payload), t_ns)
+            return
         channel = self._channel(stream, payload)
         self._w.add_message(channel, log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq)
 

@@ -118,9 +118,23 @@ def cmd_echo(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     if args.out.suffix != ".mcap":
         raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
-    rig = _config(args).service.rig
+    cfg = _config(args)
+    rig = cfg.service.rig
+    ros2 = None
+    if args.profile == "ros2":
+        from heli_hil.ros2.bag import Ros2Bag
+
+        try:
+            namespace = cfg.ros2_namespace()
+        except ValueError as exc:
+            raise ConfigError(f"--profile ros2: {exc}; set telemetry.ros2.namespace") from None
+        stops = cfg.rig.si("pitch_stops_deg")
+
+        def ros2(w):
+            return Ros2Bag(w, rig, namespace, stops)
+
     try:  # before any subscription: a path that cannot be written records nothing
-        recorder = Recorder(args.out, rig)
+        recorder = Recorder(args.out, rig, ros2)
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
     try:
@@ -173,6 +187,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         + ", ".join(f"{s} {c[s]} samples ({m[s]} missing)" for s in STREAMS),
         flush=True,
     )
+    if recorder.ros2 is not None:
+        topics = ", ".join(f"{t} {n}" for t, n in recorder.ros2.counts.items())
+        print(f"{PROG}: ROS 2 messages: {topics}", flush=True)
     return 0
 
 
@@ -251,6 +268,10 @@ def parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--duration", type=positive, help="seconds at most (default: until the service's run ends)"
     )
+    rec.add_argument(
+        "--profile", choices=["json", "ros2"], default="json",
+        help="json: the JSON streams (default); ros2: the ROS 2 topics, CDR (docs/ros2.md)",
+    )  # fmt: skip
     fox = sub.choices["foxglove"]
     fox.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     fox.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")

@@ -1,0 +1,141 @@
+"""The service as a ROS 2 node on rmw_zenoh's conventions (docs/ros2.md), on the
+telemetry's own Zenoh session: a node token, a publisher and its token per topic, the
+attachment on every sample, CDR payloads.
+
+Nothing of it runs in the control loop but a queue put: the loop hands each payload to a
+bounded queue (a full one drops it and counts it) and a publisher thread builds, serializes
+and puts the messages (rosbags' serializer costs about 10 us a message here, three per
+state sample). State samples are handed over only while a ROS subscriber matches one of
+their topics (Zenoh's matching listeners keep the flags). robot_description and /tf_static
+are TRANSIENT_LOCAL, which rmw_zenoh maps onto a Zenoh advanced publisher with a cache of
+`depth` samples, publisher detection and, when RELIABLE, sample-miss detection by a
+sporadic heartbeat every 500 ms (rmw_publisher_data.cpp): the same here, so that a late
+subscriber (RViz, robot_state_publisher) gets the model."""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from heli_hil.ros2 import messages, model, wire
+from heli_hil.ros2.messages import STATE_TOPICS, TOPICS
+from heli_hil.ros2.wire import Durability, Reliability
+
+NODE_NAME = "heli_hil"
+QUEUE_SIZE = 64  # samples waiting for the publisher thread (320 ms at 200 Hz) before drops
+HEARTBEAT_S = 0.5  # rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD
+
+
+@dataclass
+class _Publisher:
+    """One topic's publisher, its token's GID and its sequence numbers."""
+
+    pub: Any  # zenoh.Publisher or zenoh.ext.AdvancedPublisher
+    token: zenoh.LivelinessToken
+    gid: bytes
+    seq: int = 0
+    matched: bool = False
+
+    def put(self, payload: bytes) -> None:
+        self.seq += 1
+        self.pub.put(payload, attachment=wire.attachment(self.seq, time.time_ns(), self.gid))
+
+
+class Ros2Node:
+    """Publishes the telemetry under `namespace` on `domain_id` as rmw_zenoh does."""
+
+    def __init__(self, session: zenoh.Session, domain_id: int, namespace: str, rig: str,
+                 pitch_stops: tuple[float, float]):  # fmt: skip
+        self.node = wire.Node(domain_id, str(session.zid()), 0, namespace, NODE_NAME)
+        self._node_token = session.liveliness().declare_token(self.node.token())
+        self._msgs = messages.Messages(rig)
+        self._pubs: dict[str, _Publisher] = {}
+        self._listeners: list[Any] = []
+        for eid, (name, topic) in enumerate(TOPICS.items(), start=1):
+            self._pubs[name] = self._declare(session, eid, name, topic)
+        self.dropped = 0  # payloads the full queue refused
+        self._queue: queue.Queue[tuple[str, dict[str, Any], int] | None] = queue.Queue(QUEUE_SIZE)
+        now = time.time_ns()
+        self._pubs["robot_description"].put(messages.robot_description(model.urdf(pitch_stops)))
+        self._pubs["tf_static"].put(messages.tf_static(now))
+        self._thread = threading.Thread(target=self._run, name="heli-ros2", daemon=True)
+        self._thread.start()
+
+    def _declare(self, session: zenoh.Session, eid: int, name: str,
+                 topic: messages.Topic) -> _Publisher:  # fmt: skip
+        fq = wire.fully_qualified(self.node.namespace, topic.name)
+        h = messages.type_hash(topic.msgtype)
+        key = wire.topic_keyexpr(self.node.domain_id, fq, topic.msgtype, h)
+        token_key = self.node.publisher_token(eid, fq, topic.msgtype, h, topic.qos)
+        qos = topic.qos
+        opts: dict[str, Any] = {
+            "congestion_control": zenoh.CongestionControl.DROP,  # RELIABLE + KEEP_LAST
+            "reliability": zenoh.Reliability.RELIABLE
+            if qos.reliability == Reliability.RELIABLE
+            else zenoh.Reliability.BEST_EFFORT,
+        }
+        if qos.durability == Durability.TRANSIENT_LOCAL:
+            pub = zenoh.ext.declare_advanced_publisher(
+                session, key, **opts, cache=zenoh.ext.CacheConfig(qos.depth),
+                publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                    heartbeat=None, sporadic_heartbeat=HEARTBEAT_S
+                ) if qos.reliability == Reliability.RELIABLE else None,
+            )  # fmt: skip
+            entry = _Publisher(pub, session.liveliness().declare_token(token_key),
+                               wire.gid(token_key), matched=True)  # fmt: skip
+        else:
+            pub = session.declare_publisher(key, **opts)
+            entry = _Publisher(pub, session.liveliness().declare_token(token_key),
+                               wire.gid(token_key))  # fmt: skip
+
+            def on_matching(status: zenoh.MatchingStatus, e: _Publisher = entry) -> None:
+                e.matched = status.matching
+
+            self._listeners.append(pub.declare_matching_listener(on_matching))
+            entry.matched = pub.matching_status.matching
+        return entry
+
+    def wants_state(self) -> bool:
+        """Whether a ROS subscriber takes any topic made from a state sample."""
+        p = self._pubs
+        return p["joint_states"].matched or p["reference"].matched or p["tf"].matched
+
+    def put(self, stream: str, payload: dict[str, Any]) -> None:
+        """Hand one telemetry payload to the publisher thread; never waits."""
+        try:
+            self._queue.put_nowait((stream, payload, time.time_ns()))
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            stream, payload, wall_ns = item
+            if stream == "state":
+                pubs = [self._pubs[t] for t in STATE_TOPICS]
+                if any(p.matched for p in pubs):
+                    built = self._msgs.state(payload, wall_ns)
+                    for name, p in zip(STATE_TOPICS, pubs, strict=True):
+                        if p.matched:
+                            p.put(built[name])
+            elif self._pubs["diagnostics"].matched:
+                self._pubs["diagnostics"].put(self._msgs.diagnostics(stream, payload, wall_ns))
+
+    def close(self) -> None:
+        """Publish what is queued, then withdraw the publishers and the tokens."""
+        with contextlib.suppress(queue.Full):
+            self._queue.put(None, timeout=1.0)
+        self._thread.join(timeout=2.0)
+        for listener in self._listeners:
+            listener.undeclare()
+        for p in self._pubs.values():
+            p.token.undeclare()
+            p.pub.undeclare()
+        self._node_token.undeclare()
