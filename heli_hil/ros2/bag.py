@@ -79,4 +79,3 @@ class Ros2Bag:
     @property
     def counts(self) -> dict[str, int]:
         return {self.topics[n]: c for n, c in self._seq.items()}
-
