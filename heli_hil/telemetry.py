@@ -197,22 +197,21 @@ class Telemetry:
         """Put one sample on `stream`, numbered. `reliable` waits for room in a full
         queue instead of dropping (CongestionControl.BLOCK, bounded by Zenoh's
         wait_before_close): only for samples outside the loop that must arrive, the
-        first status and the last. With ROS 2 on, the payload also goes to its publisher
-        thread (heli_hil.ros2.node)."""
-        if self._ros2 is not None:
+        first status and the last. With ROS 2 on, its topics made from the payload go out
+        too (heli_hil.ros2.node)."""
+        if stream != "state" or self._state_matched or self._ros2 is None:
+            self._seq[stream] += 1
+            body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
+                              separators=(",", ":"))  # fmt: skip
+            if reliable:
+                self._session.put(
+                    key(self._rig, stream), body, encoding=encoding(stream),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )  # fmt: skip
+            else:
+                self._pub[stream].put(body)
+        if self._ros2 is not None:  # after the JSON: its subscribers are not kept waiting
             self._ros2.put(stream, payload)
-            if stream == "state" and not self._state_matched:
-                return  # only ROS takes it: no JSON to encode
-        self._seq[stream] += 1
-        body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
-                          separators=(",", ":"))  # fmt: skip
-        if reliable:
-            self._session.put(
-                key(self._rig, stream), body, encoding=encoding(stream),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )  # fmt: skip
-        else:
-            self._pub[stream].put(body)
 
     def close(self) -> None:
         if self._ros2 is not None:

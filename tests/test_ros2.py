@@ -7,14 +7,15 @@ read back by rosbags' AnyReader and by mcap-ros2-support."""
 
 import json
 import math
+import re
 import subprocess
 import sys
 import threading
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
-import yourdfpy
 import zenoh
 import zenoh.ext
 from mcap.reader import make_reader
@@ -25,6 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 from heli_hil import cli
 from heli_hil.ros2 import messages, model, wire
 from heli_hil.ros2.messages import TOPICS
+from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
 from tests.harness import free_port, heli_hil, wait_until
 
@@ -97,6 +99,8 @@ def _matrix(xyz, q) -> np.ndarray:
 
 
 def test_the_urdf_parses_its_joints_are_the_joint_states_and_tf_is_its_kinematics(tmp_path):
+    import yourdfpy  # 2-5 s to import (trimesh): only in the test that parses the URDF
+
     stops = (-0.7, 0.7)
     path = tmp_path / "heli.urdf"
     path.write_text(model.urdf(stops))
@@ -138,6 +142,15 @@ def test_a_bad_ros2_config_is_one_line(tmp_path, yaml_text, message, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_a_ros2_recording_of_a_rig_without_a_ros_name_is_refused_in_one_line(tmp_path, capsys):
+    out = tmp_path / "run.mcap"
+    argv = ["record", "--profile", "ros2", "--out", str(out), "--rig", "rig-1"]
+    assert telemetry_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--profile ros2: 'rig-1' is not a ROS 2 namespace" in err and len(err.splitlines()) == 1
+    assert not out.exists()  # refused before anything was written
 
 
 # -- a real-time flight ---------------------------------------------------------------------
@@ -192,13 +205,23 @@ def test_a_flight_is_a_ros2_node_to_a_plain_zenoh_subscriber_and_a_recording(tmp
          "--duration", "120"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
     )  # fmt: skip
+    # docs/ros2.md's client, run as written, connecting to the service's endpoint
+    doc = (Path(__file__).parents[1] / "docs" / "ros2.md").read_text()
+    code = doc.split("## Write your own client")[1].split("```python\n")[1].split("```")[0]
+    (tmp_path / "client.py").write_text(code)
+    cport = free_port()
+    client = subprocess.Popen(
+        [sys.executable, str(tmp_path / "client.py"), f"tcp/127.0.0.1:{cport}", str(DOMAIN), RIG],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
+    )  # fmt: skip
     late: list[bytes] = []
     try:
         assert "recording" in recorder.stdout.readline(), recorder.stderr.read()
         flight = heli_hil(
-            "--backend", "sim", "--controller", "ipd", "--duration", "3", "--ros2",
+            "--backend", "sim", "--controller", "ipd", "--duration", "2", "--ros2",
             "--config", str(cfg), "--zenoh-connect", f"tcp/127.0.0.1:{port}",
             "--zenoh-connect", f"tcp/127.0.0.1:{rport}", "--wait-for-subscriber", "30",
+            "--zenoh-listen", f"tcp/127.0.0.1:{cport}",
         )  # fmt: skip
         js_key = wire.topic_keyexpr(DOMAIN, f"/{RIG}/joint_states", messages.JOINT_STATE,
                                     messages.type_hash(messages.JOINT_STATE))  # fmt: skip
@@ -216,9 +239,11 @@ def test_a_flight_is_a_ros2_node_to_a_plain_zenoh_subscriber_and_a_recording(tmp
         assert flight.returncode == 0 and ": SAFE" in out.splitlines()[0], (out, err)
         rec_out, rec_err = recorder.communicate(timeout=60)
         assert recorder.returncode == 0, rec_err
+        doc_out, doc_err = client.communicate(timeout=60)
+        assert client.returncode == 0, doc_err
         adv.undeclare()
     finally:
-        for p in (recorder, locals().get("flight")):
+        for p in (recorder, client, locals().get("flight")):
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.communicate(timeout=30)
@@ -253,7 +278,7 @@ def test_a_flight_is_a_ros2_node_to_a_plain_zenoh_subscriber_and_a_recording(tmp
         assert all(p[:4] == b"\x00\x01\x00\x00" for p, _ in samples), fq  # CDR LE header
         decoded[fq] = [KILTED.deserialize_cdr(p, msgtype) for p, _ in samples]
     js = decoded[f"/{RIG}/joint_states"]
-    assert len(js) >= 0.95 * cycles, (len(js), cycles)  # 601 in a 3 s flight
+    assert len(js) >= 0.95 * cycles, (len(js), cycles)  # 401 in a 2 s flight
     assert all(m.name == list(model.JOINTS) for m in js)
     stamps = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in js]
     assert np.median(np.diff(stamps)) == pytest.approx(0.005, abs=1e-6)  # the loop's grid
@@ -289,3 +314,8 @@ def test_a_flight_is_a_ros2_node_to_a_plain_zenoh_subscriber_and_a_recording(tmp
     assert schemas == {"ros2msg"}
     assert got[f"/{RIG}/joint_states"] == len(bag_js) and got["/diagnostics"] > 0
     assert "ROS 2 messages" in rec_out and not math.isnan(bag_js[-1].velocity[0])
+    # the documented client saw the node's tokens, the joint states and the run's end
+    assert f"NN @ros2_lv/{DOMAIN}/" in doc_out and "MP @ros2_lv" in doc_out, doc_out
+    # (it connects once the service listens, Zenoh retrying: it may miss the first samples)
+    assert re.search(r"^joint_states \d+: pitch [-+]\d", doc_out, re.M), doc_out
+    assert doc_out.rstrip().endswith("service SAFE"), doc_out

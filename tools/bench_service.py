@@ -10,7 +10,8 @@ flights flown side by side compare). Reports per side the median of the service'
 compute and lateness percentiles, missed cycles, and the device's CPU time per second
 of flight, with the ratios REV / this tree; `--json FILE` keeps every flight. A bare
 sleep loop at the same period, flown first, shows what the machine itself misses, and
-the bus I/O floor what a device's frames alone cost it (`io_floor`).
+the bus I/O floor what a device's frames alone cost it (`io_floor`). `--ros2` flies this
+tree against itself with the ROS 2 topics on (docs/ros2.md), alternating the same way.
 Bounded: every flight ends by itself.
 """
 
@@ -48,6 +49,9 @@ J_IAE = re.compile(r"J_IAE \(eq\. 63, measured angles\): ([\d.]+) deg")
 AGE = re.compile(r"sample age at the read p50/p99/max (\d+)/(\d+)/(\d+) us")
 RESPONSE = re.compile(r"deadline to command written p50/p99/max (\d+)/(\d+)/(\d+) us")
 GAP = re.compile(r"longest between two commands written: ([\d.]+) ms")
+
+
+ROS2_SIDE = "this tree, ros2 on"
 
 
 class DidNotStart(RuntimeError):
@@ -194,11 +198,25 @@ def io_floor(encoder_rate_hz: float, period: float, seconds: float) -> dict[str,
             "encoder_rate_hz": encoder_rate_hz}  # fmt: skip
 
 
+# a ROS 2 subscriber without ROS: every topic of the domain, as rmw_zenoh's are keyed
+ROS2_SUBSCRIBER = """import json, sys, threading, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+s.declare_subscriber("0/**", lambda sample: None)
+print("ready", flush=True)
+threading.Event().wait()
+"""
+
+
 def fly(
     site: Path | None, tmp: Path, seconds: float, period: float, config: Path | None,
-    recorder: bool,
+    recorder: bool, ros2: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
-    """One flight of the chain with the code at `site` (None: this tree)."""
+    """One flight of the chain with the code at `site` (None: this tree); with `ros2`, the
+    service publishes its ROS 2 topics (heli-hil --ros2) to a subscriber of them all."""
     env = dict(os.environ)
     if site is not None:
         env["PYTHONPATH"] = str(site)
@@ -228,6 +246,16 @@ def fly(
         assert rec.stdout is not None
         rec.stdout.readline()  # "recording ..." once it listens
         args += ["--zenoh-connect", f"tcp/127.0.0.1:{rec_port}", "--wait-for-subscriber", "20"]
+    ros_sub = None
+    if ros2:
+        ros_port = free_port()
+        ros_sub = subprocess.Popen(
+            [sys.executable, "-c", ROS2_SUBSCRIBER, f"tcp/127.0.0.1:{ros_port}"],
+            stdout=subprocess.PIPE, text=True, preexec_fn=die_with_parent, cwd=tmp,
+        )  # fmt: skip
+        assert ros_sub.stdout is not None
+        ros_sub.stdout.readline()  # "ready" once it listens
+        args += ["--ros2", "--zenoh-connect", f"tcp/127.0.0.1:{ros_port}"]
     try:
         svc = subprocess.Popen(
             [sys.executable, "-m", "heli_hil", "--bus", spec, "--controller", "ipd_mfdc",
@@ -245,7 +273,7 @@ def fly(
         stdout, stderr = svc.communicate()
         dev_cpu, svc_cpu = steady_cpu(samples[:-1]) if len(samples) > 8 else (math.nan,) * 2
     finally:
-        for p in (rec, dev):
+        for p in (rec, ros_sub, dev):
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(timeout=30)
@@ -305,6 +333,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--compare", metavar="REV", help="also fly git revision REV, alternating")
     p.add_argument("--rounds", type=int, default=3, help="flights per side (default 3)")
     p.add_argument("--no-recorder", action="store_true", help="telemetry on, nobody subscribed")
+    p.add_argument(
+        "--ros2", action="store_true",
+        help="fly this tree with its ROS 2 topics off and on (a subscriber to them), alternating",
+    )  # fmt: skip
     p.add_argument("--json", type=Path, help="write every flight and the summary here")
     args = p.parse_args(argv)
     with network_namespace() as ns, tempfile.TemporaryDirectory() as tmp_:
@@ -315,7 +347,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.config is not None and not args.config.exists():
             args.config = CONFIG_DIR / args.config  # a shipped one: rates/1khz.yaml
         sides: dict[str, Path | None] = {"this tree": laid_out(REPO, tmp / "here")}
-        if args.compare:
+        if args.ros2:  # the same code, the ROS 2 topics on: the side named so
+            sides = {ROS2_SIDE: sides["this tree"], **sides}
+            args.compare = ROS2_SIDE
+        if args.compare and not args.ros2:
             try:
                 sides = {args.compare: checkout(args.compare, tmp / "rev"), **sides}
             except subprocess.CalledProcessError as exc:
@@ -347,7 +382,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in order if r % 2 == 0 else order[::-1]:
                 try:
                     f = fly(sides[name], tmp, args.seconds, args.period, args.config,
-                            not args.no_recorder)  # fmt: skip
+                            not args.no_recorder, ros2=name == ROS2_SIDE)  # fmt: skip
                 except DidNotStart as exc:  # e.g. a config key that revision does not know
                     print(f"bench_service: {name} cannot fly this run: {exc} (give --config "
                           "a file both revisions accept)")  # fmt: skip

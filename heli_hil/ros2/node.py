@@ -2,21 +2,20 @@
 telemetry's own Zenoh session: a node token, a publisher and its token per topic, the
 attachment on every sample, CDR payloads.
 
-Nothing of it runs in the control loop but a queue put: the loop hands each payload to a
-bounded queue (a full one drops it and counts it) and a publisher thread builds, serializes
-and puts the messages (rosbags' serializer costs about 10 us a message here, three per
-state sample). State samples are handed over only while a ROS subscriber matches one of
-their topics (Zenoh's matching listeners keep the flags). robot_description and /tf_static
-are TRANSIENT_LOCAL, which rmw_zenoh maps onto a Zenoh advanced publisher with a cache of
-`depth` samples, publisher detection and, when RELIABLE, sample-miss detection by a
-sporadic heartbeat every 500 ms (rmw_publisher_data.cpp): the same here, so that a late
-subscriber (RViz, robot_state_publisher) gets the model."""
+The messages are built and put in the loop's telemetry stage, after the command is written
+(heli_hil.loop), and only for the topics a ROS subscriber takes (Zenoh's matching listeners
+keep the flags): three messages a state sample, about 45 us here with rosbags' serializer,
+in the cycle's slack, not between the read and the write. A publisher thread was measured
+and refused: under load the OS preempts it while it holds the GIL, and the SCHED_FIFO
+loop then waits for the GIL (wake-up lateness p99 5-14 ms against 4 us without it,
+docs/benchmarks-log.md). robot_description and /tf_static are TRANSIENT_LOCAL, which
+rmw_zenoh maps onto a Zenoh advanced publisher with a cache of `depth` samples, publisher
+detection and, when RELIABLE, sample-miss detection by a sporadic heartbeat every 500 ms
+(rmw_publisher_data.cpp): the same here, so that a late subscriber (RViz,
+robot_state_publisher) gets the model."""
 
 from __future__ import annotations
 
-import contextlib
-import queue
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -29,7 +28,6 @@ from heli_hil.ros2.messages import STATE_TOPICS, TOPICS
 from heli_hil.ros2.wire import Durability, Reliability
 
 NODE_NAME = "heli_hil"
-QUEUE_SIZE = 64  # samples waiting for the publisher thread (320 ms at 200 Hz) before drops
 HEARTBEAT_S = 0.5  # rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD
 
 
@@ -60,13 +58,9 @@ class Ros2Node:
         self._listeners: list[Any] = []
         for eid, (name, topic) in enumerate(TOPICS.items(), start=1):
             self._pubs[name] = self._declare(session, eid, name, topic)
-        self.dropped = 0  # payloads the full queue refused
-        self._queue: queue.Queue[tuple[str, dict[str, Any], int] | None] = queue.Queue(QUEUE_SIZE)
         now = time.time_ns()
         self._pubs["robot_description"].put(messages.robot_description(model.urdf(pitch_stops)))
         self._pubs["tf_static"].put(messages.tf_static(now))
-        self._thread = threading.Thread(target=self._run, name="heli-ros2", daemon=True)
-        self._thread.start()
 
     def _declare(self, session: zenoh.Session, eid: int, name: str,
                  topic: messages.Topic) -> _Publisher:  # fmt: skip
@@ -109,30 +103,20 @@ class Ros2Node:
         return p["joint_states"].matched or p["reference"].matched or p["tf"].matched
 
     def put(self, stream: str, payload: dict[str, Any]) -> None:
-        """Hand one telemetry payload to the publisher thread; never waits."""
-        try:
-            self._queue.put_nowait((stream, payload, time.time_ns()))
-        except queue.Full:
-            self.dropped += 1
-
-    def _run(self) -> None:
-        while (item := self._queue.get()) is not None:
-            stream, payload, wall_ns = item
-            if stream == "state":
-                pubs = [self._pubs[t] for t in STATE_TOPICS]
-                if any(p.matched for p in pubs):
-                    built = self._msgs.state(payload, wall_ns)
-                    for name, p in zip(STATE_TOPICS, pubs, strict=True):
-                        if p.matched:
-                            p.put(built[name])
-            elif self._pubs["diagnostics"].matched:
-                self._pubs["diagnostics"].put(self._msgs.diagnostics(stream, payload, wall_ns))
+        """Publish the ROS topics made from one telemetry payload that anyone takes."""
+        wall_ns = time.time_ns()
+        if stream == "state":
+            pubs = [self._pubs[t] for t in STATE_TOPICS]
+            if any(p.matched for p in pubs):
+                built = self._msgs.state(payload, wall_ns)
+                for name, p in zip(STATE_TOPICS, pubs, strict=True):
+                    if p.matched:
+                        p.put(built[name])
+        elif self._pubs["diagnostics"].matched:
+            self._pubs["diagnostics"].put(self._msgs.diagnostics(stream, payload, wall_ns))
 
     def close(self) -> None:
-        """Publish what is queued, then withdraw the publishers and the tokens."""
-        with contextlib.suppress(queue.Full):
-            self._queue.put(None, timeout=1.0)
-        self._thread.join(timeout=2.0)
+        """Withdraw the publishers and the tokens."""
         for listener in self._listeners:
             listener.undeclare()
         for p in self._pubs.values():
