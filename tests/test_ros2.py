@@ -318,4 +318,5 @@ def test_a_flight_is_a_ros2_node_to_a_plain_zenoh_subscriber_and_a_recording(tmp
     assert f"NN @ros2_lv/{DOMAIN}/" in doc_out and "MP @ros2_lv" in doc_out, doc_out
     # (it connects once the service listens, Zenoh retrying: it may miss the first samples)
     assert re.search(r"^joint_states \d+: pitch [-+]\d", doc_out, re.M), doc_out
-    assert doc_out.rstrip().endswith("service SAFE"), doc_out
+    states = [line.split()[1] for line in doc_out.splitlines() if line.startswith("service ")]
+    assert states[-1] == "SAFE" and "RUNNING" in states, doc_out
