@@ -339,6 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     p.add_argument("--json", type=Path, help="write every flight and the summary here")
     args = p.parse_args(argv)
+    if args.ros2 and args.compare:
+        p.error("--ros2 flies this tree against itself: not with --compare")
     with network_namespace() as ns, tempfile.TemporaryDirectory() as tmp_:
         if ns is None:
             print("bench_service needs root and iproute2 (it makes its own network namespace)")
