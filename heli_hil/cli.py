@@ -127,7 +127,8 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
         "telemetry.listen": args.zenoh_listen,
         "telemetry.connect": args.zenoh_connect,
         "telemetry.wait_for_subscriber_s": args.wait_for_subscriber,
-        "telemetry.ros2.enabled": True if args.ros2 else None,
+        # --no-telemetry: no session, so no ROS 2 topics either (both flags: refused)
+        "telemetry.ros2.enabled": True if args.ros2 else (False if args.no_telemetry else None),
     }
 
 

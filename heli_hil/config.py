@@ -660,6 +660,11 @@ class Config(_Strict):
     def _ros2_namespace(self) -> Config:
         """The ROS 2 namespace defaults to the rig's name, which must then be a ROS name."""
         ros2 = self.telemetry.ros2
+        if ros2.enabled and not self.telemetry.enabled:
+            raise ValueError(
+                "telemetry.ros2.enabled needs telemetry.enabled: the ROS 2 topics go out on "
+                "the telemetry's Zenoh session (--ros2 with --no-telemetry)"
+            )
         if ros2.enabled and ros2.namespace is None:
             try:
                 ros_namespace(self.service.rig)

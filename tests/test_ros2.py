@@ -24,6 +24,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from heli_hil import cli
+from heli_hil.commandline import config_from
 from heli_hil.ros2 import messages, model, wire
 from heli_hil.ros2.messages import TOPICS
 from heli_hil.tools import telemetry_cli
@@ -133,6 +134,7 @@ def test_the_urdf_parses_its_joints_are_the_joint_states_and_tf_is_its_kinematic
         ("telemetry: {ros2: {enabled: true, domain_id: 300}}", "domain_id: Input should be less"),
         ("telemetry: {ros2: {enabled: true, namespace: /lab//heli}}", "not a ROS 2 namespace"),
         ("service: {rig: rig-1}\ntelemetry: {ros2: {enabled: true}}", "is not a ROS 2 name"),
+        ("telemetry: {enabled: false, ros2: {enabled: true}}", "ros2.enabled needs telemetry"),
     ],
 )
 def test_a_bad_ros2_config_is_one_line(tmp_path, yaml_text, message, capsys):
@@ -142,6 +144,13 @@ def test_a_bad_ros2_config_is_one_line(tmp_path, yaml_text, message, capsys):
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_no_telemetry_turns_the_ros2_topics_off_too(tmp_path):
+    cfg = tmp_path / "ros2.yaml"
+    cfg.write_text("telemetry: {ros2: {enabled: true}}")
+    args = cli.parser().parse_args(["--backend", "sim", "--config", str(cfg), "--no-telemetry"])
+    assert config_from(cfg, cli.flags(args)).telemetry.ros2.enabled is False
 
 
 def test_a_ros2_recording_of_a_rig_without_a_ros_name_is_refused_in_one_line(tmp_path, capsys):
