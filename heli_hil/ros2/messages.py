@@ -77,12 +77,16 @@ def _transform(ns: int, parent: str, child: str, xyz: tuple[float, float, float]
     )  # fmt: skip
 
 
-def _joint_state(ns: int, pos: Any, vel: Any, effort: Any) -> bytes:
-    msg = _T[JOINT_STATE](
-        header=_header(ns), name=list(model.JOINTS), position=np.asarray(pos, dtype=float),
-        velocity=np.asarray(vel, dtype=float), effort=np.asarray(effort, dtype=float),
+def _joint_state(n_velocity: int) -> Any:
+    """A JointState of the two joints, its numbers to be filled in (`_fill`)."""
+    return _T[JOINT_STATE](
+        header=_header(0), name=list(model.JOINTS), position=np.zeros(2),
+        velocity=np.zeros(n_velocity), effort=np.zeros(2),
     )  # fmt: skip
-    return serialize(msg, JOINT_STATE)
+
+
+def _stamp(header: Any, ns: int) -> None:
+    header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
 def robot_description(urdf: str) -> bytes:
@@ -127,6 +131,12 @@ class Messages:
         self._t0_ns: int | None = None
         self._k_last: int | None = None
         self._vel: list[DerivativeFilter] = []
+        # the state's messages, built once and refilled for each sample (their building
+        # cost as much as their serializing: 52 against 30 us a sample here)
+        self._js, self._ref = _joint_state(2), _joint_state(0)
+        self._tf = _T["tf2_msgs/msg/TFMessage"](
+            transforms=[_transform(0, *m) for m in model.moving(0.0, 0.0)]
+        )
 
     def stamp(self, t: float, wall_ns: int) -> int:
         if self._t0_ns is None:
@@ -149,13 +159,20 @@ class Messages:
         (its angles, no velocity, the controller's commanded volts as effort) and /tf
         from one state sample."""
         ns = self.stamp(s["t"], wall_ns)
-        y, r = s["y"], s["y_ref"]
-        vel = self._velocity(s["k"], s["t"], y)
-        tf = [_transform(ns, *m) for m in model.moving(y[0], y[1])]
+        y = s["y"]
+        js, ref = self._js, self._ref
+        for msg in (js, ref):
+            _stamp(msg.header, ns)
+        js.position[:], js.velocity[:], js.effort[:] = y, self._velocity(s["k"], s["t"], y), s["u"]
+        ref.position[:], ref.effort[:] = s["y_ref"], s["u_cmd"]
+        for tf, (_, _, _, q) in zip(self._tf.transforms, model.moving(y[0], y[1]), strict=True):
+            _stamp(tf.header, ns)
+            rot = tf.transform.rotation
+            rot.x, rot.y, rot.z, rot.w = q
         return {
-            "joint_states": _joint_state(ns, y, vel, s["u"]),
-            "reference": _joint_state(ns, r, (), s["u_cmd"]),
-            "tf": serialize(_T["tf2_msgs/msg/TFMessage"](transforms=tf), "tf2_msgs/msg/TFMessage"),
+            "joint_states": serialize(js, JOINT_STATE),
+            "reference": serialize(ref, JOINT_STATE),
+            "tf": serialize(self._tf, "tf2_msgs/msg/TFMessage"),
         }
 
     def diagnostics(self, stream: str, s: dict[str, Any], wall_ns: int) -> bytes:

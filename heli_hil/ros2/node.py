@@ -4,7 +4,7 @@ attachment on every sample, CDR payloads.
 
 The messages are built and put in the loop's telemetry stage, after the command is written
 (heli_hil.loop), and only for the topics a ROS subscriber takes (Zenoh's matching listeners
-keep the flags): three messages a state sample, about 45 us here with rosbags' serializer,
+keep the flags): three messages a state sample, 30-40 us here with rosbags' serializer,
 in the cycle's slack, not between the read and the write. A publisher thread was measured
 and refused: under load the OS preempts it while it holds the GIL, and the SCHED_FIFO
 loop then waits for the GIL (wake-up lateness p99 5-14 ms against 4 us without it,
