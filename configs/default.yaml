@@ -261,3 +261,13 @@ telemetry:               # Zenoh (docs/telemetry.md)
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
   wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber
+
+lab:                     # the lab network: TLS clients of one router (docs/lab.md); off: telemetry: above
+  enabled: false
+  router: tls/127.0.0.1:7447   # the router's endpoint (heli-lab router listens here)
+  dir: null              # the lab directory of heli-lab certs --out DIR (ca.pem, rigs/, stations/, operators/)
+  name: null             # this station's (or operator's) name, for heli-telemetry; heli-hil is the rig service.rig
+  ca: null               # or explicit files instead of the lab directory's
+  cert: null
+  key: null
+  acl: null              # the router's roles and permissions (default: the shipped configs/lab/acl.yaml)

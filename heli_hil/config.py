@@ -579,6 +579,18 @@ class SupervisionConfig(_Strict):
 IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 
 
+def ports_in_range(endpoints: list[str]) -> list[str]:
+    """Zenoh refuses a malformed endpoint itself but retries a connect to port 99999
+    for ever: an IP endpoint's port must be 0-65535."""
+    for ep in endpoints:
+        proto, _, address = ep.partition("/")
+        if proto in IP_PROTOCOLS:
+            port = address.split("?")[0].split("#")[0].rpartition(":")[2]
+            if not port.isdigit() or int(port) > 65535:
+                raise ValueError(f"endpoint {ep!r} needs HOST:PORT with a port 0-65535")
+    return endpoints
+
+
 class TelemetryConfig(_Strict):
     enabled: bool
     mode: Literal["peer", "client"]
@@ -592,15 +604,36 @@ class TelemetryConfig(_Strict):
     @field_validator("listen", "connect")
     @classmethod
     def _ports_in_range(cls, endpoints: list[str]) -> list[str]:
-        """Zenoh refuses a malformed endpoint itself but retries a connect to port 99999
-        for ever: an IP endpoint's port must be 0-65535."""
-        for ep in endpoints:
-            proto, _, address = ep.partition("/")
-            if proto in IP_PROTOCOLS:
-                port = address.split("?")[0].split("#")[0].rpartition(":")[2]
-                if not port.isdigit() or int(port) > 65535:
-                    raise ValueError(f"endpoint {ep!r} needs HOST:PORT with a port 0-65535")
-        return endpoints
+        return ports_in_range(endpoints)
+
+
+class LabConfig(_Strict):
+    """The lab network (docs/lab.md): off, the service and the tools are Zenoh peers as
+    `telemetry:` says; on, they are TLS clients of the lab router (heli-lab router),
+    known to it by their certificate from the lab CA."""
+
+    enabled: bool
+    router: str  # the router's endpoint: where it listens, and where clients connect
+    dir: Path | None  # the lab directory heli-lab certs wrote
+    name: str | None  # this station's or operator's name, for the telemetry tools
+    ca: Path | None  # explicit files, in place of those the lab directory holds
+    cert: Path | None
+    key: Path | None
+    acl: Path | None  # the router's roles and permissions (default: configs/lab/acl.yaml)
+
+    @field_validator("router")
+    @classmethod
+    def _tls_endpoint(cls, endpoint: str) -> str:
+        if not endpoint.startswith("tls/"):
+            raise ValueError(f"{endpoint!r}: the lab router is a TLS endpoint, tls/HOST:PORT")
+        ports_in_range([endpoint])
+        return endpoint
+
+    @model_validator(mode="after")
+    def _files_known(self) -> LabConfig:
+        if self.enabled and self.dir is None and None in (self.ca, self.cert, self.key):
+            raise ValueError("lab.enabled needs lab.dir (heli-lab certs --out DIR), or ca+cert+key")
+        return self
 
 
 class Config(_Strict):
@@ -619,6 +652,7 @@ class Config(_Strict):
     supervision: SupervisionConfig
     quanser: QuanserConfig
     telemetry: TelemetryConfig
+    lab: LabConfig
     source_dir: Path = CONFIG_DIR
 
     @model_validator(mode="after")

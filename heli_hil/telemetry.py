@@ -23,6 +23,7 @@ import zenoh
 
 from heli_hil.config import TelemetryConfig
 from heli_hil.errors import HeliError
+from heli_hil.lab.client import LabClient
 
 SCHEMA_VERSION = 2  # 2: every field typed, no null, no $ref (the Foxglove app's reader)
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
@@ -35,10 +36,11 @@ class TelemetryError(HeliError, RuntimeError):
     """Zenoh could not be set up, with the reason in one line."""
 
 
-def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
+def zenoh_config(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Config:
     """The session config: a Zenoh file if given, else peer mode, no multicast scouting,
-    and the configured endpoints (127.0.0.1 by default)."""
-    if cfg.config_file is not None:
+    and the configured endpoints (127.0.0.1 by default); in the lab, a TLS client of the
+    lab router instead of the endpoints (heli_hil.lab.client)."""
+    if cfg.config_file is not None and lab is None:
         try:
             return zenoh.Config.from_file(str(cfg.config_file))
         except Exception as exc:  # zenoh raises its own error type
@@ -48,6 +50,8 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     c.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    if lab is not None:
+        lab.apply(c)
     # room for 80 ms of state samples if the TX thread is late (the default is 2
     # batches), and never more than 50 us of waiting before a sample is dropped
     for queue in ("real_time", "data"):
@@ -67,18 +71,30 @@ def zenoh_reason(exc: BaseException) -> str:
     return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip().rstrip(".")
 
 
-def open_session(cfg: TelemetryConfig) -> zenoh.Session:
+def open_session(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Session:
     try:
-        return zenoh.open(zenoh_config(cfg))
+        return zenoh.open(zenoh_config(cfg, lab))
     except Exception as exc:
-        where = f"listen {cfg.listen}, connect {cfg.connect}"
+        where = (
+            f"listen {cfg.listen}, connect {cfg.connect}" if lab is None
+            else f"lab router {lab.router} as {lab.name}, certificate {lab.cert}"
+        )  # fmt: skip
         raise TelemetryError(
             f"cannot open a Zenoh session ({where}): {zenoh_reason(exc)}"
         ) from None
 
 
+ALL_RIGS = "*"  # `--rig '*'`: every rig, a key-expression chunk's wildcard
+
+
 def key(rig: str, stream: str) -> str:
+    """The key of a rig's stream; with rig ALL_RIGS, the key expression of every rig's."""
     return f"heli/{rig}/{stream}"
+
+
+def rig_of(topic: str) -> str:
+    """The rig's name in a key heli/<rig>/<stream>."""
+    return topic.split("/")[1] if topic.count("/") >= 2 else ""
 
 
 def schema_name(stream: str) -> str:
@@ -128,8 +144,8 @@ def encoding(stream: str) -> zenoh.Encoding:
 class Telemetry:
     """Publishes the service's streams under heli/<rig>/..."""
 
-    def __init__(self, cfg: TelemetryConfig, rig: str):
-        self._session = open_session(cfg)
+    def __init__(self, cfg: TelemetryConfig, rig: str, lab: LabClient | None = None):
+        self._session = open_session(cfg, lab)
         self._rig = rig
 
         def publisher(stream: str, **extra: Any) -> zenoh.Publisher:

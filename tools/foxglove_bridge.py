@@ -1,8 +1,8 @@
 """The live telemetry as a Foxglove WebSocket server (`heli-telemetry foxglove`): every
-Zenoh sample of heli/<rig>/{state,status,timing} is relayed, as it arrives, to a
-Foxglove channel of the same topic, JSON-encoded with the same JSON Schema as the MCAP
-recordings (docs/telemetry.md). The saved layout `configs/foxglove/heli_hil.json` shows
-the paper's plots.
+Zenoh sample of heli/<rig>/{state,status,timing} (of one rig, or of every rig with rig
+"*") is relayed, as it arrives, to a Foxglove channel of the same topic, JSON-encoded
+with the same JSON Schema as the MCAP recordings (docs/telemetry.md). The saved layout
+`configs/foxglove/heli_hil.json` shows the paper's plots.
 
 The state channel is advertised with the first state sample (its schema lists that
 controller's internals), so no client can have subscribed to it yet when that sample
@@ -19,7 +19,14 @@ import foxglove
 import zenoh
 from foxglove.websocket import ChannelView, Client
 
-from heli_hil.telemetry import STREAMS, key, sample_internals, schema_name, stream_schema_bytes
+from heli_hil.telemetry import (
+    ALL_RIGS,
+    STREAMS,
+    key,
+    sample_internals,
+    schema_name,
+    stream_schema_bytes,
+)
 
 # messages queued per client before the oldest is dropped (the SDK's default is 1024):
 # some 2.5 MB of state samples, 20 s at 200 Hz, a second of a lockstep flight
@@ -53,10 +60,13 @@ class FoxgloveBridge:
         )  # fmt: skip
         self.count = dict.fromkeys(STREAMS, 0)
         self._lock = threading.Lock()  # the order of the logs: relays and the release
-        self._rig = rig
-        # the state channel is advertised with the first state sample: its schema lists
-        # that controller's internals
-        self._channels = {s: _channel(key(rig, s), s, b"") for s in STREAMS if s != "state"}
+        # channels by topic. The state channel is advertised with the first state sample
+        # (its schema lists that controller's internals); with every rig, each rig's
+        # channels are advertised with its first samples
+        self._channels: dict[str, foxglove.Channel] = (
+            {} if rig == ALL_RIGS
+            else {key(rig, s): _channel(key(rig, s), s, b"") for s in STREAMS if s != "state"}
+        )  # fmt: skip
         self._held: dict[str, list[tuple[bytes, int]]] = {}  # a new channel's first samples
         self._releases: list[threading.Thread] = []
         self._closing = False
@@ -86,17 +96,18 @@ class FoxgloveBridge:
 
     def _relay(self, stream: str, sample: zenoh.Sample) -> None:
         payload, t_ns = sample.payload.to_bytes(), time.time_ns()
+        topic = str(sample.key_expr)
         with self._lock:
             self.count[stream] += 1
-            held = self._held.get(stream)
-            if stream not in self._channels:
-                channel = self._channels[stream] = _channel(key(self._rig, stream), stream, payload)
-                held = self._held[stream] = []
-                release = threading.Thread(target=self._release, args=(stream, channel.id()))
+            held = self._held.get(topic)
+            if topic not in self._channels:
+                channel = self._channels[topic] = _channel(topic, stream, payload)
+                held = self._held[topic] = []
+                release = threading.Thread(target=self._release, args=(topic, channel.id()))
                 self._releases.append(release)
                 release.start()
             if held is None:
-                self._channels[stream].log(payload, log_time=t_ns)
+                self._channels[topic].log(payload, log_time=t_ns)
                 return
             held.append((payload, t_ns))
             full = len(held) >= HOLD_MAX
@@ -104,22 +115,22 @@ class FoxgloveBridge:
             with self._changed:
                 self._changed.notify_all()
 
-    def _ready(self, stream: str, channel_id: int) -> bool:
+    def _ready(self, topic: str, channel_id: int) -> bool:
         """Whether a held channel may go: every client that subscribes to anything has
         subscribed to it (and there is one), the hold is full, or the bridge closes. Under
         the condition's lock; the held list only grows until _release takes it."""
         subs = self._subscribed.values()
-        full = len(self._held[stream]) >= HOLD_MAX
+        full = len(self._held[topic]) >= HOLD_MAX
         return full or self._closing or (bool(subs) and all(channel_id in s for s in subs))
 
-    def _release(self, stream: str, channel_id: int) -> None:
+    def _release(self, topic: str, channel_id: int) -> None:
         """Log a new channel's held samples once the clients had the chance to subscribe
         (at most HOLD_S after it was advertised), then let the relay log directly."""
         with self._changed:
-            self._changed.wait_for(lambda: self._ready(stream, channel_id), timeout=HOLD_S)
+            self._changed.wait_for(lambda: self._ready(topic, channel_id), timeout=HOLD_S)
         with self._lock:
-            channel = self._channels[stream]
-            for payload, t_ns in self._held.pop(stream):
+            channel = self._channels[topic]
+            for payload, t_ns in self._held.pop(topic):
                 channel.log(payload, log_time=t_ns)
 
     def close(self) -> None:

@@ -13,7 +13,15 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from heli_hil.errors import HeliError
-from heli_hil.telemetry import STREAMS, sample_internals, schema_name, stream_schema_bytes
+from heli_hil.telemetry import (
+    ALL_RIGS,
+    STREAMS,
+    key,
+    rig_of,
+    sample_internals,
+    schema_name,
+    stream_schema_bytes,
+)
 
 
 class RecordingError(HeliError, ValueError):
@@ -21,47 +29,56 @@ class RecordingError(HeliError, ValueError):
 
 
 class Recorder:
-    """Writes telemetry payloads to MCAP and counts what is missing per stream."""
+    """Writes telemetry payloads to MCAP, one channel per topic `heli/<rig>/<stream>`
+    (several rigs in one file are told apart by their topics), and counts what is
+    missing per stream, rig by rig. `rig` "*" records whichever rigs come."""
 
     def __init__(self, path: Path, rig: str):
         self._fh: BinaryIO = path.open("wb")
         self._w = Writer(self._fh)
         self._w.start(profile="", library="heli_hil")
-        self._rig = rig
         self._ch: dict[str, int] = {}
-        for stream in STREAMS:
-            if stream != "state":  # the state channel's schema needs the first sample's
-                self._channel(stream, b"")  # internals: it is registered with it
+        if rig != ALL_RIGS:  # one rig's status and timing channels exist even if empty;
+            for stream in STREAMS:  # the state channel's schema needs the first sample's
+                if stream != "state":  # internals: it is registered with it
+                    self._channel(key(rig, stream), stream, b"")
         self.count = dict.fromkeys(STREAMS, 0)
         self.missing = dict.fromkeys(STREAMS, 0)
         self.invalid = 0
         self._last: dict[str, int] = {}
 
-    def _channel(self, stream: str, payload: bytes) -> int:
-        """The stream's channel, registered with the schema both the recordings and the
+    def _channel(self, topic: str, stream: str, payload: bytes) -> int:
+        """The topic's channel, registered with the schema both the recordings and the
         live bridge use (heli_hil.telemetry.stream_schema)."""
-        if stream not in self._ch:
+        if topic not in self._ch:
             sid = self._w.register_schema(
                 name=schema_name(stream), encoding="jsonschema",
                 data=stream_schema_bytes(stream, sample_internals(stream, payload)),
             )  # fmt: skip
-            self._ch[stream] = self._w.register_channel(
-                topic=f"heli/{self._rig}/{stream}", message_encoding="json", schema_id=sid
+            self._ch[topic] = self._w.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid
             )
-        return self._ch[stream]
+        return self._ch[topic]
 
-    def add(self, stream: str, payload: bytes, t_ns: int) -> None:
+    @property
+    def rigs(self) -> list[str]:
+        """The rigs recorded (that sent at least one sample)."""
+        return sorted({rig_of(t) for t in self._last})
+
+    def add(self, topic: str, payload: bytes, t_ns: int) -> None:
+        """One sample of `topic` (heli/<rig>/<stream>), received at `t_ns`."""
+        stream = topic.rsplit("/", 1)[-1]
         try:
             seq = int(json.loads(payload)["seq"])
         except (ValueError, KeyError, TypeError):
             self.invalid += 1
             return
-        last = self._last.get(stream)
+        last = self._last.get(topic)
         if last is not None and seq > last + 1:
             self.missing[stream] += seq - last - 1
-        self._last[stream] = seq
+        self._last[topic] = seq
         self.count[stream] += 1
-        channel = self._channel(stream, payload)
+        channel = self._channel(topic, stream, payload)
         self._w.add_message(channel, log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq)
 
     def close(self) -> None:
@@ -69,24 +86,31 @@ class Recorder:
         self._fh.close()
 
 
-def read_stream(path: Path, stream: str) -> list[dict[str, Any]]:
-    """Every payload of one stream in a recording, in order."""
+def read_stream(path: Path, stream: str, rig: str | None = None) -> list[dict[str, Any]]:
+    """Every payload of one stream in a recording, in order: of `rig`, or of the one rig
+    the recording holds (RecordingError when it holds several and none was named)."""
     try:
         with path.open("rb") as fh:
-            out = []
+            out, rigs = [], set()
             for _, channel, message in make_reader(fh).iter_messages():
                 if channel.topic.endswith(f"/{stream}"):
-                    out.append(json.loads(message.data))
-            return out
+                    r = rig_of(channel.topic)
+                    if rig is None or r == rig:
+                        rigs.add(r)
+                        out.append(json.loads(message.data))
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
     except Exception as exc:  # mcap raises several types on a damaged file
         raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    if len(rigs) > 1:
+        raise RecordingError(f"{path} holds rigs {', '.join(sorted(rigs))}: name one (--rig)")
+    return out
 
 
-def state_columns(path: Path) -> dict[str, np.ndarray]:
-    """The state stream as columns (SI units, rad), internals included."""
-    rows = read_stream(path, "state")
+def state_columns(path: Path, rig: str | None = None) -> dict[str, np.ndarray]:
+    """The state stream (of `rig`, see read_stream) as columns (SI units, rad), internals
+    included."""
+    rows = read_stream(path, "state", rig)
     if len(rows) < 2:
         raise RecordingError(f"{path}: {len(rows)} state samples, need at least 2")
     cols: dict[str, np.ndarray] = {

@@ -1,9 +1,14 @@
 """`heli-telemetry`: watch, record and plot the service's telemetry (docs/telemetry.md).
 
-heli-telemetry echo   [--rig sim] [--stream state|status|timing|all] [--every 20]
-heli-telemetry record --out run.mcap [--duration S]
-heli-telemetry plot   run.mcap --out DIR
-heli-telemetry foxglove [--port 8765]   (a live view in Foxglove)
+heli-telemetry echo   [--rig sim|'*'] [--stream state|status|timing|all] [--every 20]
+heli-telemetry record [--rig sim|'*'] --out run.mcap [--duration S]
+heli-telemetry plot   run.mcap --out DIR [--rig NAME]
+heli-telemetry foxglove [--rig sim|'*'] [--port 8765]   (a live view in Foxglove)
+
+`--rig '*'` takes every rig at once (on the lab router: docs/lab.md); samples, channels and
+recordings keep each rig's own topic heli/<rig>/<stream>. With `lab.enabled` every tool is a
+TLS client of the lab router as the station `lab.name` (`--station NAME`) and declares the
+liveliness token lab/station/<name> while it runs.
 """
 
 from __future__ import annotations
@@ -17,8 +22,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import zenoh
-
 from heli_hil.commandline import (
     Parser,
     add_config_argument,
@@ -31,7 +34,8 @@ from heli_hil.commandline import (
 from heli_hil.config import Config, ConfigError
 from heli_hil.console import fail, output_dir
 from heli_hil.errors import HeliError
-from heli_hil.telemetry import STREAMS, key, open_session
+from heli_hil.lab.client import lab_client
+from heli_hil.telemetry import ALL_RIGS, STREAMS, key, open_session, rig_of
 from heli_hil.tools.recording import Recorder
 from heli_hil.units import rad2deg
 
@@ -41,16 +45,30 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 def _config(args: argparse.Namespace) -> Config:
     """A subscriber's config: it connects to the service (default endpoint) unless told
-    to listen."""
+    to listen (in the lab: to the lab router)."""
     return config_from(args.config, {
-        "service.rig": args.rig, "telemetry.listen": args.listen or [],
+        "service.rig": None if args.rig == ALL_RIGS else args.rig,
+        "telemetry.listen": args.listen or [],
         "telemetry.connect": args.connect or ([] if args.listen else [DEFAULT_CONNECT]),
+        "lab.name": getattr(args, "station", None),
     })  # fmt: skip
 
 
-def _session(args: argparse.Namespace) -> tuple[Config, zenoh.Session]:
-    cfg = _config(args)
-    return cfg, open_session(cfg.telemetry)
+class Station:
+    """A tool's Zenoh session, the rig (or ALL_RIGS) it watches, and in the lab the
+    station's liveliness token lab/station/<name>, held while the tool runs."""
+
+    def __init__(self, args: argparse.Namespace):
+        cfg = _config(args)
+        self.rig = ALL_RIGS if args.rig == ALL_RIGS else cfg.service.rig
+        lab = lab_client(cfg, cfg.lab.name, "lab.name (--station)")
+        self.session = open_session(cfg.telemetry, lab)
+        self._token = None if lab is None else self.session.liveliness().declare_token(lab.token)
+
+    def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+        self.session.close()
 
 
 def _stop_on_signals() -> threading.Event:
@@ -84,79 +102,90 @@ def _line(stream: str, d: dict) -> str:
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
-    cfg, session = _session(args)
-    rig = cfg.service.rig
+    st = Station(args)
     streams = STREAMS if args.stream == "all" else (args.stream,)
     q: collections.deque[tuple[str, bytes]] = collections.deque()
     subs = [
-        session.declare_subscriber(
-            key(rig, s), lambda smp, s=s: q.append((s, bytes(smp.payload.to_bytes())))
+        st.session.declare_subscriber(
+            key(st.rig, s), lambda smp: q.append((str(smp.key_expr), smp.payload.to_bytes()))
         )
         for s in streams
     ]
     stop = _stop_on_signals()
-    print(f"{PROG}: listening on heli/{rig}/ ({', '.join(streams)}); Ctrl-C to stop", flush=True)
+    print(f"{PROG}: listening on heli/{st.rig}/ ({', '.join(streams)}); Ctrl-C to stop", flush=True)
     n = 0
     try:
         while not stop.is_set() and (args.count is None or n < args.count):
             if not q:
                 time.sleep(0.01)
                 continue
-            stream, payload = q.popleft()
-            d = json.loads(payload)
+            topic, payload = q.popleft()
+            stream, d = topic.rsplit("/", 1)[1], json.loads(payload)
             if stream == "state" and d["seq"] % args.every:
                 continue
-            print(_line(stream, d), flush=True)
+            prefix = f"{rig_of(topic)}: " if st.rig == ALL_RIGS else ""
+            print(prefix + _line(stream, d), flush=True)
             n += 1
     finally:
         for s in subs:
             s.undeclare()
-        session.close()
+        st.close()
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     if args.out.suffix != ".mcap":
         raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
-    rig = _config(args).service.rig
+    cfg = _config(args)
+    rig = ALL_RIGS if args.rig == ALL_RIGS else cfg.service.rig
     try:  # before any subscription: a path that cannot be written records nothing
         recorder = Recorder(args.out, rig)
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
     try:
-        _, session = _session(args)
+        st = Station(args)
     except Exception:
         recorder.close()
         raise
     q: collections.deque[tuple[str, bytes, int]] = collections.deque()
-    alive = {"seen": False, "gone": False}
+    # each rig's liveliness token: seen (its service is up), gone (it left)
+    alive: dict[str, str] = {}
 
     def on_token(sample) -> None:
+        r = rig_of(str(sample.key_expr))
         if str(sample.kind).endswith("PUT"):
-            alive["seen"] = True
-        elif alive["seen"]:
-            alive["gone"] = True
+            alive[r] = "seen"
+        elif r in alive:
+            alive[r] = "gone"
 
     subs = [
-        session.declare_subscriber(
+        st.session.declare_subscriber(
             key(rig, s),
-            lambda smp, s=s: q.append((s, bytes(smp.payload.to_bytes()), time.time_ns())),
+            lambda smp: q.append((str(smp.key_expr), smp.payload.to_bytes(), time.time_ns())),
         )
         for s in STREAMS
     ]
-    token_sub = session.liveliness().declare_subscriber(key(rig, "alive"), on_token, history=True)
+    token_sub = st.session.liveliness().declare_subscriber(
+        key(rig, "alive"), on_token, history=True
+    )
     stop = _stop_on_signals()
     t_end = None if args.duration is None else time.monotonic() + args.duration
     print(f"{PROG}: recording heli/{rig}/ to {args.out}", flush=True)
-    ended = False  # the service's last status (SAFE or FAULT) marks the end of its run
+    # a rig's last status (SAFE or FAULT) marks the end of its run; the recording ends
+    # when every rig it has seen (by token or sample) has ended or left
+    ended: set[str] = set()
     try:
         while not stop.is_set():
             while q:
-                stream, payload, t_ns = q.popleft()
-                recorder.add(stream, payload, t_ns)
-                if stream == "status" and json.loads(payload).get("state") in ("SAFE", "FAULT"):
-                    ended = True
-            if ended or alive["gone"] or (t_end is not None and time.monotonic() >= t_end):
+                topic, payload, t_ns = q.popleft()
+                recorder.add(topic, payload, t_ns)
+                if topic.endswith("/status") and json.loads(payload).get("state") in (
+                    "SAFE", "FAULT",
+                ):  # fmt: skip
+                    ended.add(rig_of(topic))
+            seen = set(alive) | set(recorder.rigs)
+            done = {r for r in seen if r in ended or alive.get(r) == "gone"}
+            if (seen and done == seen) or (t_end is not None and time.monotonic() >= t_end):
                 break
             time.sleep(0.005)
     finally:
@@ -166,10 +195,11 @@ def cmd_record(args: argparse.Namespace) -> int:
         while q:  # what arrived before the subscribers closed is kept too
             recorder.add(*q.popleft())
         recorder.close()
-        session.close()
+        st.close()
     c, m = recorder.count, recorder.missing
+    rigs = f" ({len(recorder.rigs)} rigs: {', '.join(recorder.rigs)})" if rig == ALL_RIGS else ""
     print(
-        f"{PROG}: wrote {args.out}: "
+        f"{PROG}: wrote {args.out}{rigs}: "
         + ", ".join(f"{s} {c[s]} samples ({m[s]} missing)" for s in STREAMS),
         flush=True,
     )
@@ -182,7 +212,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from heli_hil.tools.report import jiae_deg, markdown_table
     from heli_hil.tools.simulate import SimResult
 
-    cols = state_columns(args.recording)
+    cols = state_columns(args.recording, args.rig)
     controller = args.label or args.recording.stem
     run = SimResult(controller, "recording", "hil", 0, cols)
     output_dir(args.out)
@@ -204,16 +234,15 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port {args.port}: must lie in 0-65535")
-    cfg, session = _session(args)
-    rig = cfg.service.rig
+    st = Station(args)
     try:
-        bridge = FoxgloveBridge(session, rig, args.host, args.port)
+        bridge = FoxgloveBridge(st.session, st.rig, args.host, args.port)
     except Exception as exc:  # the SDK raises its own types for a port in use
-        session.close()
+        st.close()
         raise ConfigError(f"cannot serve Foxglove on {args.host}:{args.port}: {exc}") from None
     stop = _stop_on_signals()
     print(
-        f"{PROG}: serving heli/{rig}/ to Foxglove on ws://{args.host}:{bridge.port} (in "
+        f"{PROG}: serving heli/{st.rig}/ to Foxglove on ws://{args.host}:{bridge.port} (in "
         "Foxglove: Open connection, Foxglove WebSocket; layout configs/foxglove/heli_hil.json);"
         " Ctrl-C to stop", flush=True,
     )  # fmt: skip
@@ -221,7 +250,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
         stop.wait(args.duration)
     finally:
         bridge.close()
-        session.close()
+        st.close()
     print(f"{PROG}: relayed " + ", ".join(f"{s} {n}" for s, n in bridge.count.items()))
     return 0
 
@@ -236,8 +265,12 @@ def parser() -> argparse.ArgumentParser:
     }
     for name, text in helps.items():
         s = sub.add_parser(name, help=text, description=text)
-        add_rig_argument(s)
+        add_rig_argument(s, metavar="NAME|'*'")
         add_config_argument(s)
+        s.add_argument(
+            "--station", metavar="NAME",
+            help="in the lab (lab.enabled): this station's name, its certificate's (lab.name)",
+        )  # fmt: skip
         s.add_argument(
             "--connect", action="append", help=f"Zenoh endpoint (default {DEFAULT_CONNECT})"
         )
@@ -262,6 +295,7 @@ def parser() -> argparse.ArgumentParser:
     pl.add_argument("recording", type=Path)
     pl.add_argument("--out", type=Path, required=True)
     pl.add_argument("--label", help="name for the run in figures (default: the file name)")
+    pl.add_argument("--rig", help="the rig to plot, of a recording of several")
     return p
 
 
