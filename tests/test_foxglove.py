@@ -161,7 +161,7 @@ def test_the_first_state_samples_wait_for_a_client_connected_before_them():
                 pass
             sub = {"id": 2, "channelId": msg["channels"][0]["id"]}
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [sub]}))
-            wait_until(bridge._channels["state"].has_sinks, "the state subscription")
+            wait_until(bridge._channels["heli/fox/state"].has_sinks, "the state subscription")
             put(n + 1)  # one after the subscription: the last the client waits for
             seqs = []
             while n + 1 not in seqs:

@@ -46,16 +46,20 @@ def _router_config(args: argparse.Namespace):
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from heli_hil.lab.router import serve
+    from heli_hil.lab.router import open_router
 
     p = _router_config(args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    session = open_router(p)
     who = ", ".join(f"{len(n)} {r}s" for r, n in p.members.items())
     print(f"{PROG}: router listening on {p.endpoint} (mutual TLS, CA {p.ca}; {who}); "
           "Ctrl-C to stop", flush=True)  # fmt: skip
-    serve(p, stop)
+    try:
+        stop.wait()
+    finally:
+        session.close()
     print(f"{PROG}: router stopped", flush=True)
     return 0
 

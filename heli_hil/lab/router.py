@@ -8,7 +8,6 @@ with a certificate but not in the directory may connect and do nothing (deny).""
 from __future__ import annotations
 
 import json
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,14 +63,10 @@ def plan(cfg: Config) -> RouterPlan:
     )  # fmt: skip
 
 
-def serve(p: RouterPlan, stop: threading.Event) -> None:
-    """Run the router until `stop` is set."""
+def open_router(p: RouterPlan) -> zenoh.Session:
+    """The router, listening once this returns (close the session to stop it)."""
     try:
-        session = zenoh.open(p.zenoh_config())
+        return zenoh.open(p.zenoh_config())
     except Exception as exc:
         why = zenoh_reason(exc)
         raise TelemetryError(f"cannot start the lab router on {p.endpoint}: {why}") from None
-    try:
-        stop.wait()
-    finally:
-        session.close()

@@ -1,0 +1,242 @@
+"""The lab network (docs/lab.md): a real `heli-lab router` process (eclipse-zenoh's router
+mode, mutual TLS, access control) on 127.0.0.1, certificates made by `heli-lab certs`,
+real heli-hil services and heli-telemetry stations as its TLS clients."""
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+from heli_hil.config import load_config
+from heli_hil.lab import cli as lab_cli
+from heli_hil.lab.acl import AclError, load_acl
+from heli_hil.lab.client import LabClient, lab_client
+from heli_hil.tools import telemetry_cli
+from heli_hil.tools.devclient import die_with_parent
+from heli_hil.tools.recording import RecordingError, read_stream
+from tests.harness import TOLERANT, DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
+
+RIGS = ("rig-a", "rig-b", "rig-c")  # rig-c flies nowhere: the control of the drops
+
+
+def child(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=die_with_parent,
+    )  # fmt: skip
+
+
+class Router:
+    """`heli-lab router --config lab.yaml` as a child process, on one port for life."""
+
+    def __init__(self, config: Path):
+        self.config = config
+        self.start()
+
+    def start(self) -> None:
+        self.proc = child("-m", "heli_hil.lab.cli", "router", "--config", str(self.config))
+        line = self.proc.stdout.readline()
+        assert "router listening on tls/127.0.0.1:" in line, line + self.proc.stderr.read()
+
+    def kill(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=30)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            self.proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory, netns):
+    """A lab directory, its config (TOLERANT's limits too) and the router, inside this
+    worker's network namespace (the udp_multicast buses of the flights are there)."""
+    root = tmp_path_factory.mktemp("lab")
+    args = ["certs", "--out", str(root / "lab"), "--station", "s1", "--station", "s2",
+            "--operator", "op1", *[a for r in RIGS for a in ("--rig", r)]]  # fmt: skip
+    assert lab_cli.main(args) == 0
+    assert lab_cli.main(["certs", "--out", str(root / "other"), "--station", "s1"]) == 0
+    cfg = yaml.safe_load(Path(TOLERANT).read_text())
+    cfg["lab"] = {"enabled": True, "dir": str(root / "lab"),
+                  "router": f"tls/127.0.0.1:{free_port()}"}  # fmt: skip
+    (root / "lab.yaml").write_text(yaml.safe_dump(cfg))
+    router = Router(root / "lab.yaml")
+    yield root, router
+    router.stop()
+
+
+def session_as(root: Path, name: str) -> zenoh.Session:
+    """A Zenoh client of the lab router with `name`'s certificate (as the tools open it)."""
+    cfg = load_config(root / "lab.yaml")
+    c = zenoh.Config()
+    lab_client(cfg, name).apply(c)
+    return zenoh.open(c)
+
+
+def test_the_lab_s_keys_are_0600_never_printed_and_names_are_unique(lab, capsys):
+    root, _ = lab
+    keys = sorted((root / "lab").rglob("*.key"))
+    assert len(keys) == 2 + 3 + len(RIGS)  # ca, router, s1, s2, op1, the rigs
+    assert all(k.stat().st_mode & 0o777 == 0o600 for k in keys)
+    assert lab_cli.main(["certs", "--out", str(root / "lab"), "--operator", "s1"]) == 2
+    out = capsys.readouterr()
+    assert "the name 's1' is taken (station)" in out.err and len(out.err.splitlines()) == 1
+    assert "PRIVATE KEY" not in out.out + out.err
+
+
+def test_a_bad_access_control_file_is_one_line(tmp_path):
+    bad = tmp_path / "acl.yaml"
+    bad.write_text("roles:\n  student:\n    publish: ['heli/**']\n")
+    with pytest.raises(AclError, match=r"roles: Value error, unknown role 'student'"):
+        load_acl(bad)
+    bad.write_text("roles:\n  station:\n    puts: ['heli/**']\n")
+    with pytest.raises(AclError, match=r"roles.station.puts: Extra inputs"):
+        load_acl(bad)
+
+
+def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
+    """No certificate, or one from another CA: the router refuses the TLS handshake
+    (the client trusts the router's certificate in both, so the refusal is the router's);
+    the lab's own station certificate gets in."""
+    root, _ = lab
+    good = lab_client(load_config(root / "lab.yaml"), "s1")
+    other = root / "other" / "stations"
+    for cert, key in ((None, None), (other / "s1.pem", other / "s1.key")):
+        c = zenoh.Config()
+        LabClient("s1", good.router, good.ca, good.cert, good.key).apply(c)
+        if cert is None:
+            for k in ("connect_certificate", "connect_private_key"):
+                c.insert_json5(f"transport/link/tls/{k}", "null")
+        else:
+            c.insert_json5("transport/link/tls/connect_certificate", json.dumps(str(cert)))
+            c.insert_json5("transport/link/tls/connect_private_key", json.dumps(str(key)))
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):
+            zenoh.open(c)
+    session_as(root, "s1").close()
+    # the tools say so in one line: heli-telemetry with the other lab's certificate
+    argv = ["echo", "--config", str(root / "lab.yaml"), "--station", "s1", "--count", "1"]
+    cfg = root / "other-lab.yaml"
+    data = yaml.safe_load((root / "lab.yaml").read_text())
+    data["lab"] |= {"cert": str(other / "s1.pem"), "key": str(other / "s1.key")}
+    cfg.write_text(yaml.safe_dump(data))
+    argv[2] = str(cfg)
+    assert telemetry_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "cannot open a Zenoh session (lab router tls/127.0.0.1:" in err, err
+    assert len(err.splitlines()) == 1 and ".rs:" not in err
+
+
+def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_path):
+    """Two heli-hil services on two devices through one router; one station records
+    both (`--rig '*'`) and the recording tells them apart. Meanwhile another station
+    puts into heli/** and onto the E-stops all flight long: a subscriber that would see
+    them sees none (an operator's E-stop put is seen: the control), and both runs end
+    SAFE."""
+    root, _ = lab
+    conf = str(root / "lab.yaml")
+    devs = [DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep") for _ in range(2)]
+    watcher = session_as(root, "s2")  # a station: telemetry, and the rigs' tokens
+    svcs, rec = [], None
+    try:
+        for dev, rig in zip(devs, RIGS, strict=False):
+            args = ["--lockstep", "--controller", "ipd", "--duration", "1", "--rig", rig]
+            svcs.append(hil(dev.bus, *args, "--config", conf, "--wait-for-subscriber", "60"))
+
+        def tokens() -> set[str]:
+            return {str(r.ok.key_expr) for r in watcher.liveliness().get("heli/*/alive") if r.ok}
+
+        # both services up and waiting for a subscriber: the recording sees both from seq 1
+        wait_until(lambda: tokens() >= {"heli/rig-a/alive", "heli/rig-b/alive"}, "two rigs")
+        rec_file = tmp_path / "both.mcap"
+        rec = child("-m", "heli_hil.tools.telemetry_cli", "record", "--rig", "*", "--out",
+                    str(rec_file), "--config", conf, "--station", "s1")  # fmt: skip
+        assert "recording heli/*/" in rec.stdout.readline()
+        seen: dict[str, list] = {"state": [], "estop-a": [], "estop-c": []}
+        watcher.declare_subscriber("heli/*/state", lambda s: seen["state"].append(
+            json.loads(s.payload.to_bytes())))  # fmt: skip
+        rig_a, rig_c = session_as(root, "rig-a"), session_as(root, "rig-c")
+        rig_a.declare_subscriber(
+            "heli/rig-a/estop", lambda s: seen["estop-a"].append(s.payload.to_string())
+        )
+        rig_c.declare_subscriber(
+            "heli/rig-c/estop", lambda s: seen["estop-c"].append(s.payload.to_string())
+        )
+        station, operator = session_as(root, "s1"), session_as(root, "op1")
+        flying = threading.Event()
+        flying.set()
+
+        def forge() -> None:
+            forged = json.dumps({"v": 2, "seq": 1, "forged": True})
+            while flying.is_set():
+                for k in ("heli/rig-a/state", "heli/rig-b/status", "heli/rig-a/estop",
+                          "heli/rig-c/estop", "heli/new/state"):  # fmt: skip
+                    station.put(k, forged)
+                operator.put("heli/rig-c/estop", "operator")
+                threading.Event().wait(0.01)
+
+        forger = threading.Thread(target=forge)
+        forger.start()
+        try:
+            outs = [s.communicate(timeout=120) for s in svcs]
+        finally:
+            flying.clear()
+            forger.join()
+        for s, (out, err) in zip(svcs, outs, strict=True):
+            assert s.returncode == 0 and "SAFE" in out, out + err
+        rec_out, rec_err = rec.communicate(timeout=60)
+        assert rec.returncode == 0, rec_err
+        for sess in (station, operator, rig_a, rig_c):
+            sess.close()
+    finally:
+        watcher.close()
+        for p in [*svcs, *([rec] if rec else [])]:
+            if p.poll() is None:
+                p.kill()
+        for d in devs:
+            d.stop()
+    assert "(2 rigs: rig-a, rig-b)" in rec_out, rec_out
+    assert seen["state"] and not any("forged" in d for d in seen["state"])
+    assert seen["estop-a"] == [] and set(seen["estop-c"]) == {"operator"}
+    for rig in ("rig-a", "rig-b"):
+        states = read_stream(rec_file, "state", rig)
+        statuses = read_stream(rec_file, "status", rig)
+        assert len(states) > 10 and not any("forged" in d for d in states)
+        assert states[0]["seq"] == 1 and statuses[-1]["state"] == "SAFE"
+    with pytest.raises(RecordingError, match="holds rigs rig-a, rig-b: name one"):
+        read_stream(rec_file, "state")
+
+
+def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab):
+    """kill -9 of the router during a real-time flight (the in-process simulated board):
+    the service flies on (ends SAFE, exit 0, on its own Ctrl-C), and the station's
+    telemetry resumes when the router is back on the same port."""
+    root, router = lab
+    svc = child("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration",
+                "60", "--rig", "rig-c", "--config", str(root / "lab.yaml"))  # fmt: skip
+    station = session_as(root, "s2")
+    got: list[int] = []
+    station.declare_subscriber(
+        "heli/rig-c/state", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
+    )
+    try:
+        wait_until(lambda: len(got) > 20, "telemetry before the kill")
+        router.kill()
+        before = got[-1]
+        router.start()
+        wait_until(lambda: got[-1] > before + 200, "telemetry after the router came back")
+        assert svc.poll() is None, "the service stopped with the router"
+        svc.send_signal(signal.SIGINT)
+        out, err = svc.communicate(timeout=60)
+    finally:
+        station.close()
+        if svc.poll() is None:
+            svc.kill()
+    assert svc.returncode == 0 and "SAFE" in out, out + err
+    assert "FAULT" not in out
