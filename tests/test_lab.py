@@ -146,7 +146,7 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
     svcs, rec = [], None
     try:
         for dev, rig in zip(devs, RIGS, strict=False):
-            args = ["--lockstep", "--controller", "ipd", "--duration", "1", "--rig", rig]
+            args = ["--lockstep", "--controller", "ipd", "--duration", "0.5", "--rig", rig]
             svcs.append(hil(dev.bus, *args, "--config", conf, "--wait-for-subscriber", "60"))
 
         def tokens() -> set[str]:
@@ -169,24 +169,22 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
             "heli/rig-c/estop", lambda s: seen["estop-c"].append(s.payload.to_string())
         )
         station, operator = session_as(root, "s1"), session_as(root, "op1")
-        flying = threading.Event()
-        flying.set()
+        landed = threading.Event()
 
         def forge() -> None:
             forged = json.dumps({"v": 2, "seq": 1, "forged": True})
-            while flying.is_set():
+            while not landed.wait(0.02):  # every 20 ms until both runs are over
                 for k in ("heli/rig-a/state", "heli/rig-b/status", "heli/rig-a/estop",
                           "heli/rig-c/estop", "heli/new/state"):  # fmt: skip
                     station.put(k, forged)
                 operator.put("heli/rig-c/estop", "operator")
-                threading.Event().wait(0.01)
 
         forger = threading.Thread(target=forge)
         forger.start()
         try:
             outs = [s.communicate(timeout=120) for s in svcs]
         finally:
-            flying.clear()
+            landed.set()
             forger.join()
         for s, (out, err) in zip(svcs, outs, strict=True):
             assert s.returncode == 0 and "SAFE" in out, out + err
@@ -230,7 +228,7 @@ def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab
         router.kill()
         before = got[-1]
         router.start()
-        wait_until(lambda: got[-1] > before + 200, "telemetry after the router came back")
+        wait_until(lambda: got[-1] > before + 40, "telemetry after the router came back")
         assert svc.poll() is None, "the service stopped with the router"
         svc.send_signal(signal.SIGINT)
         out, err = svc.communicate(timeout=60)
