@@ -238,3 +238,10 @@ def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab
             svc.kill()
     assert svc.returncode == 0 and "SAFE" in out, out + err
     assert "FAULT" not in out
+
+
+def test_docs_lab_shows_the_shipped_access_control_as_it_is():
+    from heli_hil.lab.acl import table
+
+    doc = (Path(__file__).parents[1] / "docs" / "lab.md").read_text()
+    assert table(load_acl()) in doc
