@@ -48,7 +48,7 @@ from heli_hil.controllers.registry import (
     make_probing_controller,
 )
 from heli_hil.csvio import OutputFile
-from heli_hil.lab.client import lab_client
+from heli_hil.lab.client import RIG_DIRS, lab_client
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.safety import State
 from heli_hil.service import RunResult, Service
@@ -279,7 +279,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         backend_name, channel = backend_choice(args)
         cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
-        lab = lab_client(cfg, cfg.service.rig, "service.rig") if cfg.telemetry.enabled else None
+        lab = (
+            lab_client(cfg, cfg.service.rig, "service.rig", RIG_DIRS)
+            if cfg.telemetry.enabled
+            else None
+        )
         log = open_log(args.log) if args.log is not None else None
     except ConfigError as exc:
         return fail(PROG, exc)

@@ -16,7 +16,7 @@ import zenoh
 from heli_hil.config import load_config
 from heli_hil.lab import cli as lab_cli
 from heli_hil.lab.acl import AclError, load_acl
-from heli_hil.lab.client import LabClient, lab_client
+from heli_hil.lab.client import RIG_DIRS, LabClient, lab_client
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
 from heli_hil.tools.recording import RecordingError, read_stream
@@ -76,7 +76,7 @@ def session_as(root: Path, name: str) -> zenoh.Session:
     """A Zenoh client of the lab router with `name`'s certificate (as the tools open it)."""
     cfg = load_config(root / "lab.yaml")
     c = zenoh.Config()
-    lab_client(cfg, name).apply(c)
+    lab_client(cfg, name, dirs=RIG_DIRS if name in RIGS else ("stations", "operators")).apply(c)
     return zenoh.open(c)
 
 

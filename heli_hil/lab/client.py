@@ -13,7 +13,8 @@ import zenoh
 
 from heli_hil.config import Config, ConfigError
 
-ROLE_DIRS = ("rigs", "stations", "operators")  # heli_hil.lab.certs: role_dir of each role
+RIG_DIRS = ("rigs",)  # heli_hil.lab.certs.role_dir of the roles: a service is a rig,
+STATION_DIRS = ("stations", "operators")  # a tool a station or an operator
 STATION_TOKEN = "lab/station/{name}"  # what a station's tool declares while it runs
 
 
@@ -46,9 +47,12 @@ class LabClient:
         return STATION_TOKEN.format(name=self.name)
 
 
-def lab_client(cfg: Config, name: str | None, what: str = "lab.name") -> LabClient | None:
-    """The lab client `name` (a rig: service.rig; a station or operator: lab.name) of
-    this config, or None when the lab is off; ConfigError naming a missing file."""
+def lab_client(
+    cfg: Config, name: str | None, what: str = "lab.name", dirs: tuple[str, ...] = STATION_DIRS
+) -> LabClient | None:
+    """The lab client `name` (a rig: service.rig, in `rigs/`; a station or operator:
+    lab.name, in `dirs`) of this config, or None when the lab is off; ConfigError naming
+    a missing file."""
     lab = cfg.lab
     if not lab.enabled:
         return None
@@ -57,11 +61,12 @@ def lab_client(cfg: Config, name: str | None, what: str = "lab.name") -> LabClie
     found = None
     if lab.dir is not None:
         base = cfg.resolve(lab.dir)
-        found = next((base / d for d in ROLE_DIRS if (base / d / f"{name}.pem").exists()), None)
+        found = next((base / d for d in dirs if (base / d / f"{name}.pem").exists()), None)
         if found is None and None in (lab.cert, lab.key):
+            flags = "--rig" if dirs == RIG_DIRS else "--station|--operator"
             raise ConfigError(
-                f"{what} {name!r}: no certificate {name}.pem in {base}/{{{','.join(ROLE_DIRS)}}}"
-                f" (make one: heli-lab certs --out {base} --station|--rig|--operator {name})"
+                f"{what} {name!r}: no certificate {name}.pem in {base}/{{{','.join(dirs)}}}"
+                f" (make one: heli-lab certs --out {base} {flags} {name})"
             )
 
     def pick(explicit: Path | None, default: Path | None) -> Path:
