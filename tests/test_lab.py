@@ -2,6 +2,7 @@
 mode, mutual TLS, access control) on 127.0.0.1, certificates made by `heli-lab certs`,
 real heli-hil services and heli-telemetry stations as its TLS clients."""
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -158,10 +159,14 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
         rec = child("-m", "heli_hil.tools.telemetry_cli", "record", "--rig", "*", "--out",
                     str(rec_file), "--config", conf, "--station", "s1")  # fmt: skip
         assert "recording heli/*/" in rec.stdout.readline()
+        # the recorder is station s1 while it runs: its token, as a rig's dead-man sees it
+        rig_a = session_as(root, "rig-a")
+        stations = {str(r.ok.key_expr) for r in rig_a.liveliness().get("lab/station/*") if r.ok}
+        assert stations == {"lab/station/s1"}, stations
         seen: dict[str, list] = {"state": [], "estop-a": [], "estop-c": []}
         watcher.declare_subscriber("heli/*/state", lambda s: seen["state"].append(
             json.loads(s.payload.to_bytes())))  # fmt: skip
-        rig_a, rig_c = session_as(root, "rig-a"), session_as(root, "rig-c")
+        rig_c = session_as(root, "rig-c")
         rig_a.declare_subscriber(
             "heli/rig-a/estop", lambda s: seen["estop-a"].append(s.payload.to_string())
         )
@@ -245,3 +250,47 @@ def test_docs_lab_shows_the_shipped_access_control_as_it_is():
 
     doc = (Path(__file__).parents[1] / "docs" / "lab.md").read_text()
     assert table(load_acl()) in doc
+
+
+DEVICE = {"enabled": True, "watchdog_expired": False, "motor_volts": [0.0, 0.0]}
+STATUS = {"v": 2, "seq": 1, "state": "RUNNING", "fault": "", "device": DEVICE}
+
+
+def test_every_rig_at_once_in_echo_and_foxglove():
+    """`--rig '*'` (peers on 127.0.0.1, no lab): echo names each line's rig, and the
+    Foxglove bridge advertises a channel per rig and stream."""
+    from websockets.sync.client import connect
+
+    from heli_hil.telemetry import open_session
+    from heli_hil.tools.foxglove_bridge import FoxgloveBridge
+
+    port = free_port()
+    echo = child("-m", "heli_hil.tools.telemetry_cli", "echo", "--rig", "*", "--stream",
+                 "status", "--count", "4", "--listen", f"tcp/127.0.0.1:{port}")  # fmt: skip
+    assert "listening on heli/*/" in echo.stdout.readline()
+    cfg = load_config(overrides={"telemetry": {"listen": [], "connect": [f"tcp/127.0.0.1:{port}"]}})
+    session = open_session(cfg.telemetry)
+    bridge = FoxgloveBridge(session, "*", "127.0.0.1", 0)
+    try:
+        with connect(f"ws://127.0.0.1:{bridge.port}", subprotocols=["foxglove.sdk.v1"],
+                     open_timeout=30) as ws:  # fmt: skip
+            while echo.poll() is None:  # until echo has printed its 4 lines
+                for rig in ("rig-x", "rig-y"):
+                    session.put(f"heli/{rig}/status", json.dumps(STATUS))
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    echo.wait(0.05)
+            topics: set[str] = set()
+            while len(topics) < 2:
+                if (msg := json.loads(ws.recv(timeout=30)))["op"] == "advertise":
+                    topics |= {c["topic"] for c in msg["channels"]}
+    finally:
+        bridge.close()
+        session.close()
+        if echo.poll() is None:
+            echo.kill()
+    out, err = echo.communicate(timeout=30)
+    assert echo.returncode == 0, err
+    assert topics == {"heli/rig-x/status", "heli/rig-y/status"}
+    lines = out.splitlines()
+    assert {line.split(":")[0] for line in lines} == {"rig-x", "rig-y"}, lines
+    assert all(": status #      1 RUNNING" in line for line in lines)
