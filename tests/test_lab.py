@@ -4,6 +4,7 @@ real heli-hil services and heli-telemetry stations as its TLS clients."""
 
 import contextlib
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -92,7 +93,8 @@ def test_the_lab_s_keys_are_0600_never_printed_and_names_are_unique(lab, capsys)
     assert "PRIVATE KEY" not in out.out + out.err
 
 
-def test_a_bad_access_control_file_is_one_line(tmp_path):
+def test_a_bad_access_control_file_or_lab_directory_is_one_line(lab, tmp_path, capsys):
+    root, _ = lab
     bad = tmp_path / "acl.yaml"
     bad.write_text("roles:\n  student:\n    publish: ['heli/**']\n")
     with pytest.raises(AclError, match=r"roles: Value error, unknown role 'student'"):
@@ -100,6 +102,24 @@ def test_a_bad_access_control_file_is_one_line(tmp_path):
     bad.write_text("roles:\n  station:\n    puts: ['heli/**']\n")
     with pytest.raises(AclError, match=r"roles.station.puts: Extra inputs"):
         load_acl(bad)
+    # the router refuses to start on it, and on a lab directory holding a certificate the
+    # lab CA did not sign (another lab's station copied in), naming the file
+    conf = yaml.safe_load((root / "lab.yaml").read_text())
+    conf["lab"]["acl"] = str(bad)
+    (tmp_path / "bad-acl.yaml").write_text(yaml.safe_dump(conf))
+    assert lab_cli.main(["acl", "--config", str(tmp_path / "bad-acl.yaml")]) == 2
+    forged = tmp_path / "forged"
+    shutil.copytree(root / "lab", forged)
+    shutil.copy(root / "other" / "stations" / "s1.pem", forged / "stations" / "s1.pem")
+    conf["lab"] |= {"acl": None, "dir": str(forged)}
+    (tmp_path / "forged.yaml").write_text(yaml.safe_dump(conf))
+    assert lab_cli.main(["router", "--config", str(tmp_path / "forged.yaml")]) == 2
+    assert lab_cli.main(["certs", "--out", str(forged), "--rig", "a/b"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 3, err
+    assert "roles.station.puts: Extra inputs are not permitted" in err[0]
+    assert f"{forged}/stations/s1.pem: not signed by the lab CA" in err[1]
+    assert "rig name 'a/b': use letters, digits, '_' and '-' only" in err[2]
 
 
 def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
@@ -182,6 +202,8 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
                 for k in ("heli/rig-a/state", "heli/rig-b/status", "heli/rig-a/estop",
                           "heli/rig-c/estop", "heli/new/state"):  # fmt: skip
                     station.put(k, forged)
+                rig_a.put("heli/rig-b/state", forged)  # a rig as another
+                operator.put("heli/rig-a/state", forged)  # an operator as a rig
                 operator.put("heli/rig-c/estop", "operator")
 
         forger = threading.Thread(target=forge)
