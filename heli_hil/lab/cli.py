@@ -53,7 +53,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     session = open_router(p)
-    who = ", ".join(f"{len(n)} {r}s" for r, n in p.members.items())
+    who = ", ".join(f"{r}s {len(n)}" for r, n in p.members.items())
     print(f"{PROG}: router listening on {p.endpoint} (mutual TLS, CA {p.ca}; {who}); "
           "Ctrl-C to stop", flush=True)  # fmt: skip
     try:
