@@ -267,11 +267,10 @@ def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab
     assert "FAULT" not in out
 
 
-def test_docs_lab_shows_the_shipped_access_control_as_it_is():
-    from heli_hil.lab.acl import table
-
+def test_docs_lab_shows_the_shipped_access_control_as_it_is(capsys):
+    assert lab_cli.main(["acl", "--table"]) == 0
     doc = (Path(__file__).parents[1] / "docs" / "lab.md").read_text()
-    assert table(load_acl()) in doc
+    assert capsys.readouterr().out.strip() in doc
 
 
 DEVICE = {"enabled": True, "watchdog_expired": False, "motor_volts": [0.0, 0.0]}

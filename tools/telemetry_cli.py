@@ -62,6 +62,8 @@ class Station:
         cfg = _config(args)
         self.rig = ALL_RIGS if args.rig == ALL_RIGS else cfg.service.rig
         lab = lab_client(cfg, cfg.lab.name, "lab.name (--station)")
+        if lab is not None and (args.connect or args.listen):
+            raise ConfigError("--connect/--listen: in the lab (lab.enabled) tools dial lab.router")
         self.session = open_session(cfg.telemetry, lab)
         self._token = None if lab is None else self.session.liveliness().declare_token(lab.token)
 

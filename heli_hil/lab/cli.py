@@ -2,7 +2,7 @@
 
 heli-lab certs  --out DIR [--rig NAME ...] [--station NAME ...] [--operator NAME ...]
 heli-lab router --config lab.yaml   (eclipse-zenoh's router, mutual TLS, access control)
-heli-lab acl    [--config lab.yaml] (the access control as the router gets it, JSON)
+heli-lab acl    [--config lab.yaml] [--table] (the access control the router applies)
 """
 
 from __future__ import annotations
@@ -13,10 +13,14 @@ import signal
 import threading
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from heli_hil.commandline import Parser, add_config_argument, config_from, console_script, summary
 from heli_hil.console import fail
 from heli_hil.errors import HeliError
+
+if TYPE_CHECKING:
+    from heli_hil.lab.router import RouterPlan
 
 PROG = "heli-lab"
 
@@ -39,7 +43,7 @@ def cmd_certs(args: argparse.Namespace) -> int:
     return 0
 
 
-def _router_config(args: argparse.Namespace):
+def _router_config(args: argparse.Namespace) -> RouterPlan:
     from heli_hil.lab.router import plan
 
     return plan(config_from(args.config, {"lab.router": args.listen}))
@@ -65,6 +69,12 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_acl(args: argparse.Namespace) -> int:
+    if args.table:  # the roles' permissions, as docs/lab.md shows them
+        from heli_hil.lab.acl import load_acl, table
+
+        cfg = config_from(args.config)
+        print(table(load_acl(cfg.resolve(cfg.lab.acl) if cfg.lab.acl is not None else None)))
+        return 0
     print(json.dumps(_router_config(args).access_control, indent=2))
     return 0
 
@@ -87,11 +97,14 @@ def parser() -> argparse.ArgumentParser:
                    "127.0.0.1 (only when the CA is made)")  # fmt: skip
     for name, text in (
         ("router", "Run the lab router: Zenoh's router mode, mutual TLS, access control."),
-        ("acl", "Print the access control the router would get (Zenoh JSON)."),
+        ("acl", "Print the access control the router applies (Zenoh JSON), or the table."),
     ):
         s = sub.add_parser(name, help=text, description=text)
         add_config_argument(s)
         s.add_argument("--listen", help="the router's endpoint (default: lab.router)")
+    sub.choices["acl"].add_argument(
+        "--table", action="store_true", help="the roles' permissions as a markdown table"
+    )
     return p
 
 
