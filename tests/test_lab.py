@@ -15,6 +15,7 @@ import pytest
 import yaml
 import zenoh
 
+from heli_hil import cli
 from heli_hil.config import load_config
 from heli_hil.lab import cli as lab_cli
 from heli_hil.lab.acl import AclError, load_acl
@@ -149,9 +150,19 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     cfg.write_text(yaml.safe_dump(data))
     argv[2] = str(cfg)
     assert telemetry_cli.main(argv) == 2
-    err = capsys.readouterr().err
-    assert "cannot open a Zenoh session (lab router tls/127.0.0.1:" in err, err
-    assert len(err.splitlines()) == 1 and ".rs:" not in err
+    # and a rig whose router is not there refuses to start (nothing armed)
+    data["lab"] = {
+        "enabled": True,
+        "dir": str(root / "lab"),
+        "router": f"tls/127.0.0.1:{free_port()}",
+    }
+    cfg.write_text(yaml.safe_dump(data))
+    argv = ["--backend", "sim", "--controller", "ipd", "--rig", "rig-c", "--config", str(cfg)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and not any(".rs:" in e for e in err), err
+    assert all("cannot open a Zenoh session (lab router tls/127.0.0.1:" in e for e in err)
+    assert "as s1, certificate" in err[0] and "as rig-c, certificate" in err[1]
 
 
 def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_path):
