@@ -19,7 +19,7 @@ from heli_hil import cli
 from heli_hil.config import load_config
 from heli_hil.lab import cli as lab_cli
 from heli_hil.lab.acl import AclError, load_acl
-from heli_hil.lab.client import RIG_DIRS, LabClient, lab_client
+from heli_hil.lab.client import RIG_DIRS, STATION_DIRS, lab_client
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
 from heli_hil.tools.recording import RecordingError, read_stream
@@ -79,7 +79,7 @@ def session_as(root: Path, name: str) -> zenoh.Session:
     """A Zenoh client of the lab router with `name`'s certificate (as the tools open it)."""
     cfg = load_config(root / "lab.yaml")
     c = zenoh.Config()
-    lab_client(cfg, name, dirs=RIG_DIRS if name in RIGS else ("stations", "operators")).apply(c)
+    lab_client(cfg, name, dirs=RIG_DIRS if name in RIGS else STATION_DIRS).apply(c)
     return zenoh.open(c)
 
 
@@ -132,7 +132,7 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     other = root / "other" / "stations"
     for cert, key in ((None, None), (other / "s1.pem", other / "s1.key")):
         c = zenoh.Config()
-        LabClient("s1", good.router, good.ca, good.cert, good.key).apply(c)
+        good.apply(c)
         if cert is None:
             for k in ("connect_certificate", "connect_private_key"):
                 c.insert_json5(f"transport/link/tls/{k}", "null")
