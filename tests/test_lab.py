@@ -253,11 +253,19 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
 def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab):
     """kill -9 of the router during a real-time flight (the in-process simulated board):
     the service flies on (ends SAFE, exit 0, on its own Ctrl-C), and the station's
-    telemetry resumes when the router is back on the same port."""
+    telemetry resumes when the router is back on the same port. The station is
+    docs/lab.md's own client ("Write your own lab client"), as written."""
     root, router = lab
     svc = child("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration",
                 "60", "--rig", "rig-c", "--config", str(root / "lab.yaml"))  # fmt: skip
-    station = session_as(root, "s2")
+    doc = (Path(__file__).parents[1] / "docs" / "lab.md").read_text()
+    code = doc.split("## Write your own lab client")[1].split("```python\n")[1].split("```")[0]
+    scope: dict = {"__name__": "lab_client_of_the_docs"}
+    exec(code, scope)  # its lab_session, not its __main__
+    lab_dir, endpoint = root / "lab", load_config(root / "lab.yaml").lab.router
+    station = scope["lab_session"](endpoint, str(lab_dir / "ca.pem"),
+                                   str(lab_dir / "stations" / "s2.pem"),
+                                   str(lab_dir / "stations" / "s2.key"))  # fmt: skip
     got: list[int] = []
     station.declare_subscriber(
         "heli/rig-c/state", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
