@@ -265,3 +265,13 @@ telemetry:               # Zenoh (docs/telemetry.md)
     enabled: false
     domain_id: 0         # ROS_DOMAIN_ID, 0-232
     namespace: null      # null: /<service.rig>
+
+lab:                     # the lab network: TLS clients of one router (docs/lab.md); off: telemetry: above
+  enabled: false
+  router: tls/127.0.0.1:7447   # the router's endpoint (heli-lab router listens here)
+  dir: null              # the lab directory of heli-lab certs --out DIR (ca.pem, rigs/, stations/, operators/)
+  name: null             # this station's (or operator's) name, for heli-telemetry; heli-hil is the rig service.rig
+  ca: null               # or explicit files instead of the lab directory's
+  cert: null
+  key: null
+  acl: null              # the router's roles and permissions (default: the shipped configs/lab/acl.yaml)
