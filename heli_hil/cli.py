@@ -308,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     cfg.telemetry,
                     cfg.service.rig,
                     lab,
-                    ros2_namespace=cfg.ros2_namespace(),
+                    ros2_namespace=cfg.ros2_namespace() if cfg.telemetry.ros2.enabled else None,
                     pitch_stops=cfg.rig.si("pitch_stops_deg"),
                 )
                 if cfg.telemetry.enabled
