@@ -153,12 +153,19 @@ def test_no_telemetry_turns_the_ros2_topics_off_too(tmp_path):
     assert config_from(cfg, cli.flags(args)).telemetry.ros2.enabled is False
 
 
-def test_a_ros2_recording_of_a_rig_without_a_ros_name_is_refused_in_one_line(tmp_path, capsys):
+@pytest.mark.parametrize(
+    ("rig", "message"),
+    [("rig-1", "--profile ros2: 'rig-1' is not a ROS 2 namespace"),
+     ("*", "--profile ros2 records one rig")],
+)  # fmt: skip
+def test_a_ros2_recording_of_no_ros_name_or_every_rig_is_refused_in_one_line(
+    tmp_path, capsys, rig, message
+):
     out = tmp_path / "run.mcap"
-    argv = ["record", "--profile", "ros2", "--out", str(out), "--rig", "rig-1"]
+    argv = ["record", "--profile", "ros2", "--out", str(out), "--rig", rig]
     assert telemetry_cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert "--profile ros2: 'rig-1' is not a ROS 2 namespace" in err and len(err.splitlines()) == 1
+    assert message in err and len(err.splitlines()) == 1, err
     assert not out.exists()  # refused before anything was written
 
 
