@@ -14,7 +14,6 @@ from mcap.writer import Writer
 from heli_hil.ros2 import messages, model, wire
 from heli_hil.ros2.messages import TOPICS, TYPESTORE
 
-PROFILE = "ros2"
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}  # RMW_DURATION_INFINITE
 
 
