@@ -57,13 +57,13 @@ class Ros2Node:
         self._pubs: dict[str, _Publisher] = {}
         self._listeners: list[Any] = []
         for eid, (name, topic) in enumerate(TOPICS.items(), start=1):
-            self._pubs[name] = self._declare(session, eid, name, topic)
+            self._pubs[name] = self._declare(session, eid, topic)
         now = time.time_ns()
         self._pubs["robot_description"].put(messages.robot_description(model.urdf(pitch_stops)))
         self._pubs["tf_static"].put(messages.tf_static(now))
 
-    def _declare(self, session: zenoh.Session, eid: int, name: str,
-                 topic: messages.Topic) -> _Publisher:  # fmt: skip
+    def _declare(self, session: zenoh.Session, eid: int, topic: messages.Topic) -> _Publisher:
+        """The topic's publisher (`eid` its entity id in the node) and its token."""
         fq = wire.fully_qualified(self.node.namespace, topic.name)
         h = messages.type_hash(topic.msgtype)
         key = wire.topic_keyexpr(self.node.domain_id, fq, topic.msgtype, h)
