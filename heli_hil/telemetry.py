@@ -229,7 +229,7 @@ class Telemetry:
             else:
                 self._pub[stream].put(body)
         if self._ros2 is not None:  # after the JSON: its subscribers are not kept waiting
-            self._ros2.put(stream, payload)
+            self._ros2.put(stream, payload, reliable=reliable)
 
     def close(self) -> None:
         if self._ros2 is not None:

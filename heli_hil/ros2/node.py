@@ -41,9 +41,16 @@ class _Publisher:
     seq: int = 0
     matched: bool = False
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, session: zenoh.Session | None = None) -> None:
+        """Put one sample, numbered; through `session` with CongestionControl.BLOCK (the
+        first status and the last, as the JSON stream's: heli_hil.telemetry)."""
         self.seq += 1
-        self.pub.put(payload, attachment=wire.attachment(self.seq, time.time_ns(), self.gid))
+        att = wire.attachment(self.seq, time.time_ns(), self.gid)
+        if session is None:
+            self.pub.put(payload, attachment=att)
+        else:
+            session.put(self.pub.key_expr, payload, attachment=att,
+                        congestion_control=zenoh.CongestionControl.BLOCK)  # fmt: skip
 
 
 class Ros2Node:
@@ -51,6 +58,7 @@ class Ros2Node:
 
     def __init__(self, session: zenoh.Session, domain_id: int, namespace: str, rig: str,
                  pitch_stops: tuple[float, float]):  # fmt: skip
+        self._session = session
         self.node = wire.Node(domain_id, str(session.zid()), 0, namespace, NODE_NAME)
         self._node_token = session.liveliness().declare_token(self.node.token())
         self._msgs = messages.Messages(rig)
@@ -102,8 +110,9 @@ class Ros2Node:
         p = self._pubs
         return p["joint_states"].matched or p["reference"].matched or p["tf"].matched
 
-    def put(self, stream: str, payload: dict[str, Any]) -> None:
-        """Publish the ROS topics made from one telemetry payload that anyone takes."""
+    def put(self, stream: str, payload: dict[str, Any], *, reliable: bool = False) -> None:
+        """Publish the ROS topics made from one telemetry payload that anyone takes;
+        `reliable` (a status outside the loop) waits for room rather than dropping."""
         wall_ns = time.time_ns()
         if stream == "state":
             pubs = [self._pubs[t] for t in STATE_TOPICS]
@@ -113,7 +122,10 @@ class Ros2Node:
                     if p.matched:
                         p.put(built[name])
         elif self._pubs["diagnostics"].matched:
-            self._pubs["diagnostics"].put(self._msgs.diagnostics(stream, payload, wall_ns))
+            self._pubs["diagnostics"].put(
+                self._msgs.diagnostics(stream, payload, wall_ns),
+                self._session if reliable else None,
+            )
 
     def close(self) -> None:
         """Withdraw the publishers and the tokens."""
