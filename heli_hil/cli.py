@@ -6,6 +6,7 @@
     heli-hil --bus vcan0 --probe --log data.csv  (MFDDC training data, docs/mfdc.md)
     heli-hil --bus vcan0 --controller ./my_ctrl.py:MyPD   (your own, docs/controllers.md)
     heli-hil --list-controllers
+    heli-hil doctor [--json]    (what this machine gives the real-time loop, docs/realtime.md)
 
 Telemetry goes out over Zenoh. Exit codes: 0 the run ended SAFE, 1 FAULT, 2 a user
 mistake (command line, config, output path, or a rig that does not match the run;
@@ -24,6 +25,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from heli_hil import doctor
 from heli_hil.backends import BackendRefused, backend_names, make_backend
 from heli_hil.commandline import (
     Parser,
@@ -270,6 +272,9 @@ def list_controllers() -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["doctor"]:  # the one subcommand; every other command line flies
+        return doctor.main(argv[1:])
     args = parser().parse_args(argv)
     if args.list_controllers:
         print("\n".join(list_controllers()))

@@ -54,29 +54,50 @@ class _LatencyHold:
 LATENCY = _LatencyHold()
 
 
+def set_fifo(priority: int) -> str | None:
+    """SCHED_FIFO at `priority` for this thread; the reason in one line when refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"SCHED_FIFO {priority} refused ({exc}); normal scheduling"
+    return None
+
+
+def pin(cpu: int) -> str | None:
+    """This thread on `cpu` alone; the reason in one line when refused."""
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except (OSError, ValueError) as exc:
+        return f"affinity to CPU {cpu} refused ({exc})"
+    return None
+
+
+def lock_memory() -> str | None:
+    """mlockall(MCL_CURRENT); the reason in one line when refused."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.mlockall(MCL_CURRENT) != 0:
+        return f"mlockall refused ({os.strerror(ctypes.get_errno())})"
+    return None
+
+
+def unlock_memory() -> None:
+    """munlockall: this process's pages may be paged out again."""
+    ctypes.CDLL(None).munlockall()
+
+
 def make_realtime(cfg: RealtimeConfig) -> list[str]:
     """Ask for SCHED_FIFO, CPU affinity, mlockall and a zero CPU wake-up latency as
     configured; returns one line for each that was refused (the caller says so once)."""
-    refused = []
-    if cfg.hold_cpu_latency and (why := LATENCY.hold()) is not None:
-        refused.append(why)
+    tried = []
+    if cfg.hold_cpu_latency:
+        tried.append(LATENCY.hold())
     if cfg.sched_fifo_priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.sched_fifo_priority))
-        except (PermissionError, OSError, AttributeError) as exc:
-            refused.append(
-                f"SCHED_FIFO {cfg.sched_fifo_priority} refused ({exc}); normal scheduling"
-            )
+        tried.append(set_fifo(cfg.sched_fifo_priority))
     if cfg.cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cfg.cpu})
-        except (OSError, ValueError) as exc:
-            refused.append(f"affinity to CPU {cfg.cpu} refused ({exc})")
+        tried.append(pin(cfg.cpu))
     if cfg.mlockall:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.mlockall(MCL_CURRENT) != 0:
-            refused.append(f"mlockall refused ({os.strerror(ctypes.get_errno())})")
-    return refused
+        tried.append(lock_memory())
+    return [why for why in tried if why is not None]
 
 
 def undo_realtime() -> None:
