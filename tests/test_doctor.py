@@ -71,8 +71,6 @@ def test_an_unprivileged_user_gets_each_refusal_and_its_fix(tmp_path):
     cpu = max(os.sched_getaffinity(0)) + 1
     cfg = tmp_path / "rt.yaml"
     cfg.write_text(f"service:\n  realtime:\n    cpu: {cpu}\n    spin_s: 0.00001\n")
-    cfg.chmod(0o644)
-    tmp_path.chmod(0o755)
     run = doctor("--config", str(cfg), prefix=tuple(NOBODY))
     assert run.returncode == 1, run.stdout + run.stderr
     lines = run.stdout.splitlines()
