@@ -56,12 +56,15 @@ def test_collect_train_and_fly_on_the_rig(netns, tmp_path):
     assert trained.returncode == 0, trained.stdout + trained.stderr
     assert "checks passed" in trained.stdout
 
+    # 20 s: one lap of the circle and the square (period_s 20). J_IAE(MFDDC)/J_IAE(iPD)
+    # was 0.27-0.31 over the first 10, 20 and 40 s alike (2026-12-22): a longer flight
+    # compares the same thing, at twice the cost
     flown = {}
     for ref in REFS:
         for ctrl in ("ipd", "ipd_mfdc"):
             extra = ["--weights", str(weights)] if ctrl == "ipd_mfdc" else []
             log = tmp_path / f"{ctrl}_{ref}.csv"
-            args = ("--controller", ctrl, "--reference", ref, "--duration", "40", "--log",
+            args = ("--controller", ctrl, "--reference", ref, "--duration", "20", "--log",
                     str(log), *extra)  # fmt: skip
             code, text = fly(netns, tmp_path, *args)
             assert code == 0, text  # SAFE: stable, no check tripped
