@@ -197,7 +197,9 @@ def test_a_lockstep_device_stalled_within_its_watchdog_is_waited_for(device):
     2 s floor but within the lockstep watchdog it reports (30 s here), is waited for,
     and the flight ends SAFE."""
     dev, _ = device
-    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--lockstep", "--duration", "60",
+    # 10 s in lockstep is 2000 cycles: the stall comes some 50-200 cycles in (the flight
+    # is seen from cycle 50), and a stall after the end fails the compute check below
+    proc = hil(dev.bus, "--controller", "ipd", "--no-telemetry", "--lockstep", "--duration", "10",
                "--config", LONG_LIMITS)  # fmt: skip
     wait_until(lambda: flying(dev), "service never got going")
     os.kill(dev.proc.pid, signal.SIGSTOP)
