@@ -2,6 +2,7 @@
 outside the repository, and run from another directory: the configs and weights come as
 package data, every import name is under heli_hil."""
 
+import fcntl
 import shutil
 import site
 import subprocess
@@ -16,11 +17,9 @@ from heli_hil.tools.devclient import DeviceProcess, fresh_bus_spec
 ROOT = Path(__file__).parents[1]
 
 
-@pytest.fixture(scope="module")
-def installed(tmp_path_factory):
+def build_and_install(tmp: Path) -> tuple[Path, Path]:
     """The wheel, and a venv holding it (dependencies from this environment, by path:
-    the wheel is installed with --no-deps, nothing comes from the repository)."""
-    tmp = tmp_path_factory.mktemp("wheel")
+    the wheel is installed with --no-deps, nothing comes from the repository), in `tmp`."""
     src = tmp / "src"  # a copy: the build leaves nothing in (nor takes stale files from) the tree
     skip = shutil.ignore_patterns(".venv", "build", "results", "*.egg-info", "__pycache__", ".*")
     shutil.copytree(ROOT, src, ignore=skip)
@@ -47,6 +46,26 @@ def installed(tmp_path_factory):
     )  # fmt: skip
     assert inst.returncode == 0, inst.stderr
     return wheel, venv
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory, worker_id):
+    """build_and_install, once for the whole run: pytest-xdist's workers take this
+    module's tests apart, and each would build its own (the run's temporary folder,
+    above each worker's, holds the one build, under a lock, as pytest-xdist documents)."""
+    if worker_id == "master":  # not distributed
+        return build_and_install(tmp_path_factory.mktemp("wheel"))
+    run_tmp = tmp_path_factory.getbasetemp().parent
+    with (run_tmp / "wheel.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when closed, or when a worker dies
+        tmp, done = run_tmp / "wheel", run_tmp / "wheel" / "installed"
+        if done.exists():
+            return next(tmp.glob("heli_hil-*.whl")), tmp / "venv"
+        shutil.rmtree(tmp, ignore_errors=True)  # a build that failed in another worker
+        tmp.mkdir()
+        built = build_and_install(tmp)
+        done.touch()
+        return built
 
 
 def run(venv, tmp_path, *cmd, timeout=300):
