@@ -36,6 +36,15 @@ def data_file(recorded, tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def learned(data_file, tmp_path_factory):
+    """The weights `heli-train-mfdc --data data_file` writes (at the defaults): one
+    training, which three tests judge."""
+    out = tmp_path_factory.mktemp("learned") / "learned.yaml"
+    assert train_mfdc.main(["--data", str(data_file), "--out", str(out)]) == 0
+    return out
+
+
 def test_recording_has_the_papers_sample_count(recorded):
     assert len(recorded["t"]) == 4001  # 20 s at 5 ms, Section V-B
     assert set(COLUMNS) <= set(recorded)
@@ -105,11 +114,10 @@ def test_window_outside_the_data_is_refused(data_file, tmp_path):
     assert code == 2
 
 
-def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, data_file, tmp_path):
+def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, learned):
     """Issue bar: weights learned from simulated data (not the preset) make iPD-MFDDC
     stable and better than iPD on circle, square and harmonic, uncertain scenario."""
-    out = tmp_path / "learned.yaml"
-    assert train_mfdc.main(["--data", str(data_file), "--out", str(out)]) == 0
+    out = learned
     doc = yaml.safe_load(out.read_text())
     assert doc["provenance"]["converged"]
     assert doc["provenance"]["window_s"] == list(cfg.mfdc.train.window_s)
@@ -126,11 +134,9 @@ def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, data_fil
         assert mfdc < ipd, ref
 
 
-def test_shipped_weights_are_what_the_documented_commands_produce(data_file, tmp_path):
-    out = tmp_path / "w.yaml"
-    assert train_mfdc.main(["--data", str(data_file), "--out", str(out)]) == 0
+def test_shipped_weights_are_what_the_documented_commands_produce(learned):
     shipped = np.array(load_weights(CONFIG_DIR / "weights" / "learned_sim.yaml"))
-    assert np.allclose(np.array(load_weights(out)), shipped, atol=1e-6)
+    assert np.allclose(np.array(load_weights(learned)), shipped, atol=1e-6)
 
 
 def test_paper_preset_loads_and_differs(cfg):
@@ -185,7 +191,7 @@ def test_a_gap_inside_the_window_is_refused(recorded, tmp_path):
     assert_refused(run_trainer(data, out), out, "3 lost sample(s) between t = 11.995 and 12.015")
 
 
-def test_a_gap_outside_the_window_is_named_and_trains(recorded, data_file, tmp_path):
+def test_a_gap_outside_the_window_is_named_and_trains(recorded, learned, tmp_path):
     data = _with_lost_samples(recorded, tmp_path, 2.0, 3)
     loaded = load_training_data(data)
     assert loaded.gaps == ((pytest.approx(1.995), pytest.approx(2.015)),)
@@ -193,9 +199,7 @@ def test_a_gap_outside_the_window_is_named_and_trains(recorded, data_file, tmp_p
     proc = run_trainer(data, out)
     assert proc.returncode == 0, proc.stderr
     assert "gap: 3 sample(s) lost after t = 1.995 s" in proc.stdout
-    ref = tmp_path / "ref.yaml"
-    assert train_mfdc.main(["--data", str(data_file), "--out", str(ref)]) == 0
-    assert np.allclose(load_weights(out), load_weights(ref), atol=1e-6)  # the window is the same
+    assert np.allclose(load_weights(out), load_weights(learned), atol=1e-6)  # the same window
 
 
 def test_closed_loop_data_is_refused(cfg, tmp_path):
