@@ -3,6 +3,7 @@
 import argparse
 import copy
 import importlib
+import json
 import os
 import re
 import subprocess
@@ -245,13 +246,37 @@ def _console_scripts() -> dict[str, str]:
     return tomllib.loads(pyproject.read_text())["project"]["scripts"]
 
 
-def _help(target: str, *argv: str, env: dict[str, str] | None = None) -> str:
+# each argv's stdout and exit code from one process: the script's imports (1-2 s here)
+# are paid once, not once an argv
+HELPS = """
+import contextlib, io, json, sys
+from {module} import {func} as main
+done = []
+for argv in json.loads(sys.argv[1]):
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        try:
+            code = main(argv)
+        except SystemExit as exc:
+            code = exc.code
+    done.append((code, out.getvalue()))
+print(json.dumps(done))
+"""
+
+
+def _helps(target: str, *argvs: list[str], env: dict[str, str] | None = None) -> list[str]:
+    """What the console script `target` prints for each argv (a --help), each asserted
+    to exit 0."""
     module, func = target.split(":")
-    code = f"import sys; from {module} import {func}; sys.exit({func}({list(argv)!r}))"
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=60, env=env)  # fmt: skip
-    assert proc.returncode == 0, (target, argv, proc.stderr)
-    return proc.stdout
+    proc = subprocess.run(
+        [sys.executable, "-c", HELPS.format(module=module, func=func), json.dumps(argvs)],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, (target, argvs, proc.stderr)
+    done = json.loads(proc.stdout)
+    for argv, (code, _) in zip(argvs, done, strict=True):
+        assert code in (0, None), (target, argv, code, proc.stderr)
+    return [text for _, text in done]
 
 
 def _description(text: str) -> str:
@@ -266,12 +291,13 @@ def test_every_console_scripts_help_is_whole_sentences(script):
     """Every console script (and each of its subcommands) says what it does in whole
     sentences: the first paragraph of its module's docstring, never cut mid-sentence."""
     target = _console_scripts()[script]
-    text = _help(target, "--help")
+    (text,) = _helps(target, ["--help"])
     helps = {"": text}
     # subcommands: argparse's `{a,b} ...`, or an epilog's `SCRIPT {a,b}`
-    for choices in re.findall(rf"\{{([\w,-]+)\}} \.\.\.|{script} \{{([\w,-]+)\}}", text):
-        for sub in "".join(choices).split(","):
-            helps[sub] = _help(target, sub, "--help")
+    subs = [sub for choices in re.findall(rf"\{{([\w,-]+)\}} \.\.\.|{script} \{{([\w,-]+)\}}", text)
+            for sub in "".join(choices).split(",")]  # fmt: skip
+    if subs:
+        helps |= zip(subs, _helps(target, *([sub, "--help"] for sub in subs)), strict=True)
     for sub, out in helps.items():
         description = _description(out)
         assert description.endswith((".", ")")), (script, sub, description)
@@ -315,8 +341,8 @@ def test_no_name_is_split_at_a_hyphen_in_an_80_column_help(script, monkeypatch):
     options, subs = _names(target, ["--help"], monkeypatch)
     pending = [([], [*options, *subs, *extra])]
     pending += [([sub], _names(target, [sub, "--help"], monkeypatch)[0]) for sub in subs + extra]
-    for argv, names in pending:
-        text = _help(target, *argv, "--help", env=env)
+    texts = _helps(target, *([*argv, "--help"] for argv, _ in pending), env=env)
+    for (argv, names), text in zip(pending, texts, strict=True):
         assert not re.search(r"\w-\n", text), (script, argv, text)
         for name in names:
             assert re.search(rf"(?<![\w-]){re.escape(name)}(?![\w-])", text), (script, argv, name)
