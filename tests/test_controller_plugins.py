@@ -359,7 +359,9 @@ def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
     contract, not the p99, failed it; half a second of stall is far beyond what the
     machine shows."""
     over = {"run": {"duration_s": 2.0}}
-    if cls == "SlowButWithinBudget":
+    if cls == "SlowButWithinBudget":  # its steps sleep: 1 s flights, 200 steps each (the
+        # preflight times 2 of its 3 runs of 12 flights: 4800 steps, each 0.7 ms or more)
+        over["run"]["duration_s"] = 1.0
         over["service"] = {"controller_budget_s": 0.01, "controller_overruns": 50}
         over["device"] = {"watchdog_timeout_s": 1.0}
     _, checks = preflight(load_config(overrides=over), f"{BAD}:{cls}")
