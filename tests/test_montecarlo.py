@@ -107,17 +107,17 @@ def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path)
 def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     out = tmp_path / "mc"
     args = [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",
-            "ipd", "--draws", "30", "--seed", "3", "--jobs", "1", "--batch", "1", "--out",
+            "ipd", "--draws", "10", "--seed", "3", "--jobs", "1", "--batch", "1", "--out",
             str(out), *SHORT]  # fmt: skip
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rows = out / "draws.csv"
     wait_until(lambda: rows.exists() and len(read_rows(rows)) >= 2, "no rows", 120)
-    proc.send_signal(signal.SIGINT)  # Ctrl-C, with 28 flights (3 s or more) to go
+    proc.send_signal(signal.SIGINT)  # Ctrl-C, with 8 flights (1 s or more) to go
     # (under pytest-xdist the child inherits SIGINT ignored: the command installs its own)
     text, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (text, err)
     kept = read_rows(rows)
-    assert 2 <= len(kept) < 30 and "--resume flies the rest" in text
+    assert 2 <= len(kept) < 10 and "--resume flies the rest" in text
     # a last line cut short (kill -9 mid-write) is dropped, not misread
     with rows.open("a") as fh:
         fh.write("7,ipd,12")
