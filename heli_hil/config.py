@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -215,7 +215,13 @@ class ControllerParams(_Strict):
     """A controller's parameters, its section controllers.<name>: strict (a misspelt
     key is an error), frozen and finite. A controller declares its model beside its
     code as its class attribute `Params` (heli_hil.controller.Controller); the
-    installed ones' sections are validated when the config is loaded."""
+    installed ones' sections are validated when the config is loaded.
+
+    `tunables` names the parameters `heli-experiment tune` may search, each by its path
+    in the section (`kp.0`: the first entry of kp) with its bounds (low, high); a bound
+    pair of one sign is searched on a log scale (docs/identify-and-tune.md)."""
+
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {}
 
 
 class ControllersConfig(_Strict):
@@ -290,6 +296,30 @@ class MfdcCollectConfig(_Strict):
     hover_deg: Pair
     probe_scale: NonNeg
     seed: int
+
+
+class ExciteConfig(_Strict):
+    """heli-experiment excite (docs/identify-and-tune.md): a multisine on the reference
+    about a hover point, and a random telegraph signal added to the command."""
+
+    duration_s: Pos = 60.0
+    hover_deg: Pair = (-10.0, 0.0)  # the reference's centre (pitch, yaw)
+    amplitude_deg: tuple[NonNeg, NonNeg] = (14.0, 40.0)  # the multisine's peak, per axis
+    band_hz: PosPair = (0.05, 0.6)  # its lowest and highest frequency
+    components: Annotated[int, Field(ge=1, le=50)] = 8
+    command_v: tuple[NonNeg, NonNeg] = (1.5, 4.0)  # the telegraph signal's volts
+    hold_s: Pos = 0.2  # the telegraph may switch sign once each hold
+    start_s: NonNeg = 6.0  # the excitation fades in from here (lift-off before)
+    controller: str = "ipd"  # the closed loop it excites (a --controller spec)
+    seed: int = 1
+
+    @model_validator(mode="after")
+    def _band(self) -> ExciteConfig:
+        if not self.band_hz[0] < self.band_hz[1]:
+            raise ValueError("band_hz must be [low, high] with low < high")
+        if self.start_s + 10.0 > self.duration_s:
+            raise ValueError("duration_s must leave at least 10 s of excitation after start_s")
+        return self
 
 
 class ExperimentConfig(_Strict):
@@ -612,6 +642,7 @@ class Config(_Strict):
     controllers: ControllersConfig
     references: ReferencesConfig
     experiment: ExperimentConfig
+    excite: ExciteConfig = ExciteConfig()
     montecarlo: MonteCarloConfig
     mfdc: MfdcConfig
     device: DeviceConfig

@@ -4,6 +4,9 @@ heli-experiment run --controller ipd --reference circle --scenario uncertain --o
 heli-experiment paper --out DIR
 heli-experiment preflight --controller ./my_ctrl.py:MyPD
 heli-experiment montecarlo --controller all --reference circle --draws 100 --out DIR
+heli-experiment excite --bus udp_multicast --lockstep --out DIR
+heli-experiment identify DIR/excite.csv --out DIR
+heli-experiment tune --controller ipd --objective p95 --draws 100 --trials 30 --out DIR
 """
 
 from __future__ import annotations
@@ -452,6 +455,38 @@ def parser() -> argparse.ArgumentParser:
     pf.add_argument(
         "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
     )
+    ex = sub.add_parser(
+        "excite", help="a safe excitation flight for identify (any backend, or offline)",
+        description="Fly the excitation of the config's excite section (a multisine on the "
+        "reference, a random telegraph added to the command) through the clamps and the "
+        "supervision: on a backend as heli-hil does (--bus, --backend sim|quanser, "
+        "--lockstep), or --backend offline; the log goes to DIR/excite.csv "
+        "(docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    ex.add_argument("--out", type=Path, required=True, help="folder for excite.csv and its config")
+    ex.add_argument("--backend", help="can (with --bus), sim, quanser, or offline (no rig)")
+    ex.add_argument("--bus", help="the can backend's bus, as heli-hil takes it")
+    ex.add_argument("--board", help="the quanser backend's board, TYPE:ID")
+    ex.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
+    ex.add_argument("--scenario", default="nominal", help="the plant of --backend offline")
+    ex.add_argument("--seed", type=int, help="the excitation's seed (default: excite.seed)")
+    ex.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    idf = sub.add_parser(
+        "identify", help="fit eq. (2)'s terms to a flight log or MCAP recording",
+        description="Fit eq. (2)'s identifiable combinations to a recording by least squares, "
+        "with bootstrap intervals, a held-out validation and a plot; write a plant config "
+        "(docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    idf.add_argument("recording", type=Path, help="a HIL log (.csv) or an MCAP recording")
+    idf.add_argument("--out", type=Path, required=True, help="folder for plant.yaml, report, plot")
+    idf.add_argument("--mass", type=positive, help="the weighed mass, kg (default: rig.params)")
+    idf.add_argument(
+        "--intervals", action="store_true",
+        help="montecarlo.uncertainty of plant.yaml draws uniformly within the intervals found",
+    )  # fmt: skip
+    idf.add_argument("--truth", help="a scenario whose plant is known: its terms beside the fit")
     return p
 
 
@@ -646,6 +681,61 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
+    import yaml
+
+    from heli_hil import cli
+    from heli_hil.references import FileReference
+    from heli_hil.tools import excite
+
+    over: dict[str, Any] = {}
+    if args.duration is not None:
+        over["duration_s"] = args.duration
+    if args.seed is not None:
+        over["seed"] = args.seed
+    flying = excite.plan(cfg.updated({"excite": over}) if over else cfg)
+    ref = excite.write_reference(flying.excite, args.out / "excite_reference.csv")
+    log = args.out / "excite.csv"
+    if args.backend == "offline":
+        for flag in ("bus", "board"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(f"--{flag} is for a rig's backend, not offline")
+        res = simulate(flying, excite.SPEC, FileReference(ref), args.scenario)
+        res.save_csv(log)
+        console.print(f"excitation flown offline ({args.scenario} plant, "
+                      f"{flying.run.duration_s:g} s): {log}")  # fmt: skip
+        return 0
+    cfg_path = args.out / "excite_config.yaml"
+    dump = flying.model_dump(mode="json", exclude={"source_dir"})
+    cfg_path.write_text(yaml.safe_dump(dump, sort_keys=False))
+    argv = ["--config", str(cfg_path), "--controller", excite.SPEC, "--reference", str(ref),
+            "--log", str(log)]  # fmt: skip
+    for flag in ("backend", "bus", "board"):
+        if getattr(args, flag) is not None:
+            argv += [f"--{flag}", getattr(args, flag)]
+    argv += ["--lockstep"] * args.lockstep + ["--no-telemetry"] * args.no_telemetry
+    return cli.main(argv)
+
+
+def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
+    from heli_hil.tools import identify as idn
+
+    truth = cfg.scenario(args.truth).params(cfg.rig.params) if args.truth else None
+    ident = idn.identify(cfg, args.recording, args.mass)
+    lines = idn.report_lines(ident, truth)
+    plot = args.out / "identified.png"
+    idn.plot(ident, plot)
+    (args.out / "plant.yaml").write_text(idn.plant_yaml(cfg, ident, args.recording,
+                                                        args.intervals))  # fmt: skip
+    md = [f"# Identified from {args.recording}", "", *lines, "",
+          "![measured against simulated](identified.png)", ""]  # fmt: skip
+    (args.out / "identify.md").write_text("\n".join(md))
+    for line in lines:
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
+    console.print(f"wrote {args.out / 'plant.yaml'}, {args.out / 'identify.md'}, {plot}")
+    return 0
+
+
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = parser().parse_args(argv)
     for name, value in COMMON_DEFAULTS.items():
@@ -673,6 +763,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "faults": cmd_faults,
             "preflight": cmd_preflight,
             "montecarlo": cmd_montecarlo,
+            "excite": cmd_excite,
+            "identify": cmd_identify,
         }
         cmd = cmds[args.command]
         return cmd(args, cfg)
