@@ -20,6 +20,10 @@ class IpdParams(ControllerParams):
     kp: Pair
     kd: Pair
 
+    # heli-experiment tune (docs/identify-and-tune.md): the error dynamics' gains
+    tunables = {"kp.0": (0.5, 40.0), "kp.1": (0.5, 40.0), "kd.0": (0.5, 15.0),
+                "kd.1": (0.5, 15.0)}  # fmt: skip
+
     @model_validator(mode="after")
     def _alpha_nonzero(self) -> IpdParams:
         if 0.0 in self.alpha:

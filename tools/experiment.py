@@ -487,6 +487,26 @@ def parser() -> argparse.ArgumentParser:
         help="montecarlo.uncertainty of plant.yaml draws uniformly within the intervals found",
     )  # fmt: skip
     idf.add_argument("--truth", help="a scenario whose plant is known: its terms beside the fit")
+    tu = sub.add_parser(
+        "tune", help="search a controller's tunables for robustness over Monte Carlo draws",
+        description="Search the controller's declared tunables with Optuna for the objective "
+        "of J_IAE over --draws plants of montecarlo.uncertainty, validate on fresh draws, "
+        "write DIR/tuned.yaml and DIR/tune.md, and fly the tuned controller in lockstep "
+        "through the service (docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    tu.add_argument("--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}")
+    tu.add_argument("--objective", choices=("median", "p95", "cvar95"), default="p95")
+    tu.add_argument("--draws", type=int, default=100, help="plants each trial flies (default 100)")
+    tu.add_argument("--trials", type=int, default=30, help="trials of the search (default 30)")
+    tu.add_argument("--seed", type=int, default=1, help="the tuning draws' campaign seed")
+    tu.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
+    tu.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe")
+    tu.add_argument("--engine", choices=("local", "ray"), default="local",
+                    help="where a trial's draws fly: local processes (--jobs) or a Ray cluster")
+    tu.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
+    tu.add_argument("--resume", action="store_true", help="continue the search in --out")
+    tu.add_argument("--out", type=Path, required=True, help="folder for the study and report")
     return p
 
 
@@ -736,6 +756,88 @@ def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
+    import yaml
+
+    from heli_hil import cli
+    from heli_hil.tools import montecarlo as mc
+    from heli_hil.tools import tune
+
+    if args.reference not in REFERENCE_NAMES:
+        raise ConfigError(f"unknown reference '{args.reference}'")
+    if args.draws < 1 or args.trials < 1:
+        raise ConfigError("--draws and --trials must be at least 1")
+    spec = args.controller
+    bounds = tune.tunables(spec)  # a controller without tunables ends here
+    name = controller_class(spec).name
+    mc.check_engine(args.engine, args.ray_address)
+    job = tune.Job(spec, args.reference, args.draws, args.seed, args.jobs, args.engine,
+                   args.ray_address)  # fmt: skip
+    st = tune.study(args.out, args.resume, args.sampler, args.seed)
+    t0 = time.perf_counter()
+    interrupted = False
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, interrupt)
+    try:
+        tune.search(cfg, job, args.objective, args.trials, st,
+                    lambda k, v: console.print(f"trial {k}: {args.objective} "
+                                               f"{np.degrees(v):.4f} deg", highlight=False))  # fmt: skip
+    except KeyboardInterrupt:
+        interrupted = True
+    complete = [t for t in st.trials if t.value is not None]
+    if not complete:
+        console.print("interrupted before a trial ended: nothing to keep; --resume goes on")
+        return 130
+    best = min(complete, key=lambda t: t.value)
+    shipped = tune.current(cfg, name, list(bounds))
+    tuned_cfg = tune.with_values(cfg, name, best.params)
+    section = tuned_cfg.controllers.section(name)
+    dumped = section.model_dump(mode="json") if hasattr(section, "model_dump") else section
+    (args.out / "tuned.yaml").write_text(
+        f"# heli-experiment tune --controller {spec} --objective {args.objective}: the best "
+        f"of {len(complete)} trials on {args.draws} draws (seed {args.seed})\n"
+        + yaml.safe_dump({"controllers": {name: dumped}}, sort_keys=False)
+    )
+    if interrupted:
+        console.print(f"interrupted: the best of {len(complete)} trials is in "
+                      f"{args.out / 'tuned.yaml'}; --resume goes on")  # fmt: skip
+        return 130
+    v_seed = args.seed + tune.VALIDATION_OFFSET
+    before, after = job.j_iae(cfg, v_seed), job.j_iae(tuned_cfg, v_seed)
+    stats = {o: (tune.statistic(before, o), tune.statistic(after, o)) for o in tune.OBJECTIVES}
+    wins = float(np.mean((after < before) + 0.5 * (after == before)))
+    figures.ecdf_pair(before, after, args.out / "ecdf.png", figures.label(name))
+    rows = [f"| {p} | {shipped[p]:.5g} | {best.params[p]:.5g} | [{lo:g}, {hi:g}] |"
+            for p, (lo, hi) in bounds.items()]  # fmt: skip
+    srows = [f"| {o} | {np.degrees(b):.4f} | {np.degrees(a):.4f} |" for o, (b, a) in stats.items()]
+    base = complete[0].value if complete[0].number == 0 else float("nan")
+    md = [
+        f"# Tuning {spec}: {args.objective} of J_IAE over {args.draws} draws",
+        "",
+        f"{len(complete)} trials ({args.sampler}), {time.perf_counter() - t0:.1f} s; "
+        f"{args.reference}, {cfg.run.duration_s:g} s scored after {cfg.experiment.settle_s:g} s; "
+        f"tuning seed {args.seed}: the shipped values {np.degrees(base):.4f} deg, the best "
+        f"{np.degrees(best.value):.4f} deg.",
+        "",
+        "| tunable | shipped | tuned | bounds |", "|---|---|---|---|", *rows, "",
+        f"## Validation: {args.draws} fresh draws (seed {v_seed}), J_IAE [deg]", "",
+        "| statistic | shipped | tuned |", "|---|---|---|", *srows, "",
+        f"The tuned values win on {wins:.0%} of the validation draws.", "",
+        "![ECDF of J_IAE, shipped and tuned](ecdf.png)", "",
+    ]  # fmt: skip
+    (args.out / "tune.md").write_text("\n".join(md))
+    for line in md[8:-2]:
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
+    flight_cfg = args.out / "tuned_config.yaml"
+    dump = tuned_cfg.model_dump(mode="json", exclude={"source_dir"})
+    flight_cfg.write_text(yaml.safe_dump(dump, sort_keys=False))
+    console.print(f"the tuned controller through the service (sim backend, lockstep, "
+                  f"{cfg.run.duration_s:g} s):")  # fmt: skip
+    return cli.main(["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", spec,
+                     "--config", str(flight_cfg), "--reference", args.reference,
+                     "--log", str(args.out / "hil.csv")])  # fmt: skip
+
+
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = parser().parse_args(argv)
     for name, value in COMMON_DEFAULTS.items():
@@ -765,6 +867,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "montecarlo": cmd_montecarlo,
             "excite": cmd_excite,
             "identify": cmd_identify,
+            "tune": cmd_tune,
         }
         cmd = cmds[args.command]
         return cmd(args, cfg)

@@ -129,3 +129,17 @@ def jiae_bars(table: dict[str, float], title: str, path: Path) -> Path:
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
+
+
+def ecdf_pair(before: Sequence[float], after: Sequence[float], path: Path, name: str) -> Path:
+    """The ECDF of J_IAE (rad in, deg on the axis) before and after a tuning."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for j, what in ((before, "shipped"), (after, "tuned")):
+        x = sorted(rad2deg(v) for v in j)
+        ax.step(x, [(i + 1) / len(x) for i in range(len(x))], where="post",
+                label=f"{name}, {what}")  # fmt: skip
+    ax.set_xlabel("J_IAE [deg]")
+    ax.set_ylabel("share of draws at or below")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
