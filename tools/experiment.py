@@ -757,6 +757,8 @@ def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
+    import json
+
     import yaml
 
     from heli_hil import cli
@@ -826,6 +828,11 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
         "![ECDF of J_IAE, shipped and tuned](ecdf.png)", "",
     ]  # fmt: skip
     (args.out / "tune.md").write_text("\n".join(md))
+    (args.out / "tune.json").write_text(json.dumps({
+        "objective": args.objective, "trials": len(complete), "shipped": shipped,
+        "tuned": best.params, "validation_seed": v_seed, "wins": wins,
+        "validation_rad": {o: {"shipped": b, "tuned": a} for o, (b, a) in stats.items()},
+    }, indent=2) + "\n")  # fmt: skip
     for line in md[8:-2]:
         console.print(line, highlight=False, soft_wrap=True, markup=False)
     flight_cfg = args.out / "tuned_config.yaml"

@@ -1,0 +1,116 @@
+"""Issue 35: excite the simulated rig over a real bus, identify its plant from the
+service's own log, refuse bad recordings, and tune iPD for robustness over draws."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_hil.config import load_config
+from heli_hil.tools import experiment
+from heli_hil.tools.identify import combinations, identify
+from heli_hil.tools.preflight import preflight
+from tests.harness import TOLERANT, DeviceProcess, fresh_bus_spec
+
+SHORT = str(Path(__file__).parent / "data" / "tune_short.yaml")
+
+
+def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
+    """`heli-experiment excite` against heli-devsim (lockstep, the `worn` plant, off
+    Table 1 by known amounts) over udp_multicast; `identify` on the service's log: every
+    combination and every term it does not hold lies inside its 95 % interval, and the
+    plant file it writes is a config whose rig.params are those terms."""
+    bus, out = fresh_bus_spec(), tmp_path / "ex"
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "worn")
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "heli_hil.tools.experiment", "excite", "--bus", bus,
+             "--lockstep", "--no-telemetry", "--config", TOLERANT, "--duration", "40",
+             "--out", str(out)],
+            capture_output=True, text=True, timeout=300, check=False,
+        )  # fmt: skip
+    finally:
+        dev.stop()
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "SAFE" in proc.stdout
+    cfg = load_config()
+    truth = cfg.scenario("worn").params(cfg.rig.params)
+    ident = identify(cfg, out / "excite.csv")
+    want = combinations(truth, ident.theta0)
+    for k, e in ident.combos.items():
+        assert e.low <= want[k] <= e.high, (k, e, want[k])
+    free = [k for k in ident.terms if k not in ident.held]
+    assert {"j_eq_p", "k_pp", "k_py", "b_p"} <= set(free)
+    for k in free:
+        e = ident.terms[k]
+        assert e.low <= getattr(truth, k) <= e.high, (k, e, getattr(truth, k))
+        assert e.rel < 0.15, (k, e)
+    assert ident.val_nrmse[1] < 0.1 and ident.sim_rms_deg[0] < 1.0
+    code = experiment.main(["identify", str(out / "excite.csv"), "--out", str(out),
+                            "--intervals"])  # fmt: skip
+    assert code == 0
+    plant = load_config(out / "plant.yaml")
+    for k in free:
+        assert plant.rig.params.model_dump()[k] == pytest.approx(ident.terms[k].value, rel=1e-5)
+        drawn = plant.montecarlo.uncertainty[f"plant.{k}"].uniform
+        assert drawn == pytest.approx((ident.terms[k].low, ident.terms[k].high), rel=1e-5)
+    assert "gain_error.g11" not in plant.montecarlo.uncertainty
+    assert (out / "identified.png").stat().st_size > 0
+
+
+def _log(path: Path, n: int, **over: np.ndarray | float) -> Path:
+    t = np.arange(n) * 0.005
+    cols = {"t": t, "k": np.arange(n, dtype=float), "theta": -0.2 + 0.1 * np.sin(t),
+            "psi": 0.3 * np.sin(0.7 * t), "theta_ref": 0 * t, "psi_ref": 0 * t,
+            "u_cmd_theta": 14 + np.sin(3 * t), "u_cmd_psi": np.sin(5 * t),
+            "u_theta": 14 + np.sin(3 * t), "u_psi": np.sin(5 * t)}  # fmt: skip
+    for k, v in over.items():
+        cols[k] = np.broadcast_to(v, t.shape).astype(float)
+    np.savetxt(path, np.column_stack(list(cols.values())), delimiter=",",
+               header=",".join(cols), comments="")  # fmt: skip
+    return path
+
+
+@pytest.mark.parametrize(
+    ("make", "says"),
+    [
+        (lambda p: _log(p, 1000), "too short"),
+        (lambda p: _log(p, 12000, u_theta=24.0), "saturated"),
+        (lambda p: _log(p, 12000, theta=-0.2, psi=0.0, u_theta=14.0, u_psi=0.0), "no excitation"),
+        (lambda p: (p.write_text("a,b\n1,2\n3,4\n"), p)[1], "missing t, theta"),
+        (lambda p: _log(p, 12000, theta=np.where(np.arange(12000) == 77, np.nan, -0.2)),
+         "not finite at row 78"),
+    ],
+)  # fmt: skip
+def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, make, says):
+    rec = make(tmp_path / "rec.csv")
+    code = experiment.main(["identify", str(rec), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and says in err, err
+    assert not (tmp_path / "o" / "plant.yaml").exists()
+
+
+def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):
+    """iPD tuned for p95 over 100 draws in 30 trials (CI-size flights): on 100 fresh
+    draws its p95 and median are below the shipped gains', the lockstep flight through
+    the service ends SAFE, and the preflight passes the tuned gains. --resume with as
+    many trials flies none; a second tuning in the same folder is refused."""
+    out = tmp_path / "tune"
+    args = ["tune", "--controller", "ipd", "--objective", "p95", "--draws", "100",
+            "--trials", "30", "--config", SHORT, "--jobs", "1", "--out", str(out)]  # fmt: skip
+    assert experiment.main(args) == 0
+    res = json.loads((out / "tune.json").read_text())
+    v = res["validation_rad"]
+    assert res["trials"] == 30 and res["validation_seed"] != 1
+    assert v["p95"]["tuned"] < v["p95"]["shipped"]
+    assert v["median"]["tuned"] < v["median"]["shipped"]
+    tuned = load_config(Path(SHORT)).updated(
+        load_config(out / "tuned.yaml").model_dump(include={"controllers"}))
+    flights, checks = preflight(tuned, "ipd")
+    assert all(c.passed for c in checks), [(c.name, c.figure) for c in checks if not c.passed]
+    assert experiment.main([*args, "--resume"]) == 0
+    assert experiment.main(args) == 2
