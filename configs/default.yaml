@@ -41,7 +41,7 @@ scenarios:
     disturbance_variance: [0.27, 0.23]   # Delta f_i variance, (rad/s^2)^2
     sensor_noise_variance_deg2: 0.0141   # on theta and psi; see docs/design-choices.md
   worn:                  # a rig off Table 1 by known amounts (identify's test, docs/identify-and-tune.md)
-    plant: {j_eq_p: 0.0422, j_eq_y: 0.0397, k_pp: 0.1795, k_py: 0.0088, k_yp: 0.0164, k_yy: 0.0792, b_p: 0.96, b_y: 0.270}
+    plant: {j_eq_p: 0.0422, j_eq_y: 0.0410, k_pp: 0.1795, k_py: 0.0088, k_yp: 0.0164, k_yy: 0.0763, b_p: 0.96, b_y: 0.286}
 
 derivative_filter:       # eqs. (6)-(7)
   omega_cf: 62.83185307179586   # 20 pi rad/s
@@ -106,10 +106,10 @@ experiment:              # heli-experiment run and paper: how runs start and are
 excite:                  # heli-experiment excite (docs/identify-and-tune.md): the identification flight
   duration_s: 60.0
   hover_deg: [-10.0, 0.0]      # the multisine reference's centre (pitch, yaw)
-  amplitude_deg: [14.0, 40.0]  # its peak per axis
+  amplitude_deg: [14.0, 30.0]  # its peak per axis
   band_hz: [0.05, 0.6]         # its lowest and highest frequency
   components: 8                # sines per axis, log-spaced over the band
-  command_v: [1.5, 4.0]        # a random telegraph signal added to the command, V (pitch, yaw)
+  command_v: [1.5, 2.0]        # a random telegraph signal added to the command, V (pitch, yaw)
   hold_s: 0.2                  # the telegraph may switch sign once each hold
   start_s: 6.0                 # lift-off first; the excitation fades in from here
   controller: ipd              # the closed loop it excites

@@ -5,6 +5,8 @@ This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfd
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from pydantic import model_validator
 
 from heli_hil.config import ControllerParams, FilterConfig
@@ -21,7 +23,7 @@ class IpdParams(ControllerParams):
     kd: Pair
 
     # heli-experiment tune (docs/identify-and-tune.md): the error dynamics' gains
-    tunables = {"kp.0": (0.5, 40.0), "kp.1": (0.5, 40.0), "kd.0": (0.5, 15.0),
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {"kp.0": (0.5, 40.0), "kp.1": (0.5, 40.0), "kd.0": (0.5, 15.0),
                 "kd.1": (0.5, 15.0)}  # fmt: skip
 
     @model_validator(mode="after")

@@ -304,10 +304,10 @@ class ExciteConfig(_Strict):
 
     duration_s: Pos = 60.0
     hover_deg: Pair = (-10.0, 0.0)  # the reference's centre (pitch, yaw)
-    amplitude_deg: tuple[NonNeg, NonNeg] = (14.0, 40.0)  # the multisine's peak, per axis
+    amplitude_deg: tuple[NonNeg, NonNeg] = (14.0, 30.0)  # the multisine's peak, per axis
     band_hz: PosPair = (0.05, 0.6)  # its lowest and highest frequency
     components: Annotated[int, Field(ge=1, le=50)] = 8
-    command_v: tuple[NonNeg, NonNeg] = (1.5, 4.0)  # the telegraph signal's volts
+    command_v: tuple[NonNeg, NonNeg] = (1.5, 2.0)  # the telegraph signal's volts
     hold_s: Pos = 0.2  # the telegraph may switch sign once each hold
     start_s: NonNeg = 6.0  # the excitation fades in from here (lift-off before)
     controller: str = "ipd"  # the closed loop it excites (a --controller spec)

@@ -495,15 +495,21 @@ def parser() -> argparse.ArgumentParser:
         "through the service (docs/identify-and-tune.md).",
         parents=[common],
     )  # fmt: skip
-    tu.add_argument("--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}")
+    tu.add_argument(
+        "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
+    )
     tu.add_argument("--objective", choices=("median", "p95", "cvar95"), default="p95")
     tu.add_argument("--draws", type=int, default=100, help="plants each trial flies (default 100)")
     tu.add_argument("--trials", type=int, default=30, help="trials of the search (default 30)")
     tu.add_argument("--seed", type=int, default=1, help="the tuning draws' campaign seed")
     tu.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
     tu.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe")
-    tu.add_argument("--engine", choices=("local", "ray"), default="local",
-                    help="where a trial's draws fly: local processes (--jobs) or a Ray cluster")
+    tu.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="where a trial's draws fly: local processes (--jobs) or a Ray cluster",
+    )
     tu.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
     tu.add_argument("--resume", action="store_true", help="continue the search in --out")
     tu.add_argument("--out", type=Path, required=True, help="folder for the study and report")
@@ -781,9 +787,11 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, interrupt)
     try:
-        tune.search(cfg, job, args.objective, args.trials, st,
-                    lambda k, v: console.print(f"trial {k}: {args.objective} "
-                                               f"{np.degrees(v):.4f} deg", highlight=False))  # fmt: skip
+
+        def said(k: int, v: float) -> None:
+            console.print(f"trial {k}: {args.objective} {np.degrees(v):.4f} deg", highlight=False)
+
+        tune.search(cfg, job, args.objective, args.trials, st, said)
     except KeyboardInterrupt:
         interrupted = True
     complete = [t for t in st.trials if t.value is not None]

@@ -61,7 +61,9 @@ def tunables(spec: str) -> dict[str, tuple[float, float]]:
 def with_values(cfg: Config, name: str, values: dict[str, float]) -> Config:
     """`cfg` with controllers.<name> set at the paths of `values` (`kp.0`)."""
     raw = cfg.controllers.section(name)
-    section: Any = _lists(copy.deepcopy(raw.model_dump() if hasattr(raw, "model_dump") else raw or {}))
+    section: Any = _lists(
+        copy.deepcopy(raw.model_dump() if hasattr(raw, "model_dump") else raw or {})
+    )
     for path, v in values.items():
         *parents, leaf = path.split(".")
         node = section
