@@ -23,8 +23,9 @@ class IpdParams(ControllerParams):
     kd: Pair
 
     # heli-experiment tune (docs/identify-and-tune.md): the error dynamics' gains
-    tunables: ClassVar[dict[str, tuple[float, float]]] = {"kp.0": (0.5, 40.0), "kp.1": (0.5, 40.0), "kd.0": (0.5, 15.0),
-                "kd.1": (0.5, 15.0)}  # fmt: skip
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {
+        "kp.0": (0.5, 40.0), "kp.1": (0.5, 40.0), "kd.0": (0.5, 15.0), "kd.1": (0.5, 15.0),
+    }  # fmt: skip
 
     @model_validator(mode="after")
     def _alpha_nonzero(self) -> IpdParams:

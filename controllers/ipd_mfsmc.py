@@ -3,7 +3,7 @@ eqs. (11)-(24), parameters (52)-(53)."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, ClassVar
 
 from pydantic import Field
 
@@ -34,6 +34,11 @@ class MfsmcParams(ControllerParams):
     phi: tuple[Annotated[float, Field(gt=0, lt=1)], Annotated[float, Field(gt=0, lt=1)]]
     e_bound: PosPair
     rho_hat: Pair
+
+    # heli-experiment tune (docs/identify-and-tune.md): the surface and the reaching gain
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {
+        "lam.0": (0.3, 10.0), "lam.1": (0.3, 10.0), "eta.0": (0.1, 10.0), "eta.1": (0.1, 10.0),
+    }  # fmt: skip
 
 
 class IPDMFSMC(Controller):

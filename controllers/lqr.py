@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 
@@ -25,6 +26,13 @@ class LqrParams(ControllerParams):
 
     k_ff: float
     gain: tuple[Row6, Row6]
+
+    # heli-experiment tune (docs/identify-and-tune.md): the proportional, derivative and
+    # integral gain of each axis on its own error (the cross terms stay as given)
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {
+        "gain.0.0": (2.0, 80.0), "gain.0.2": (0.5, 40.0), "gain.0.4": (0.5, 40.0),
+        "gain.1.1": (2.0, 80.0), "gain.1.3": (0.5, 40.0), "gain.1.5": (0.5, 40.0),
+    }  # fmt: skip
 
 
 class LQR(Controller):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 from heli_hil.config import ControllerParams, FilterConfig, Row6
 from heli_hil.controllers.base import (
     Controller,
@@ -19,6 +21,13 @@ class OflcParams(ControllerParams):
     Gamma_d - Gamma_e of eq. (48)."""
 
     gain: tuple[Row6, Row6]
+
+    # heli-experiment tune (docs/identify-and-tune.md): the proportional, derivative and
+    # integral gain of each axis on its own error (the cross terms stay as given)
+    tunables: ClassVar[dict[str, tuple[float, float]]] = {
+        "gain.0.0": (2.0, 80.0), "gain.0.2": (0.5, 40.0), "gain.0.4": (0.5, 40.0),
+        "gain.1.1": (2.0, 80.0), "gain.1.3": (0.5, 40.0), "gain.1.5": (0.5, 40.0),
+    }  # fmt: skip
 
 
 class OFLC(Controller):

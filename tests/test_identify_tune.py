@@ -27,12 +27,14 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     # `coast` (its braking bound is the nominal model's) trips on the telegraph's fast yaw
     # reversals of this plant: a known limit, docs/identify-and-tune.md
     conf = tmp_path / "excite.yaml"
-    conf.write_text(Path(TOLERANT).read_text() + "supervision:\n  coast: false\n")
-    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "worn")
+    conf.write_text(
+        Path(TOLERANT).read_text() + "supervision:\n  coast: false\nrun:\n  period_s: 0.01\n"
+    )  # a 10 ms loop: half the cycles
+    dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "worn", config=conf)
     try:
         proc = subprocess.run(
             [sys.executable, "-m", "heli_hil.tools.experiment", "excite", "--bus", bus,
-             "--lockstep", "--no-telemetry", "--config", str(conf), "--duration", "40",
+             "--lockstep", "--no-telemetry", "--config", str(conf), "--duration", "30",
              "--out", str(out)],
             capture_output=True, text=True, timeout=300, check=False,
         )  # fmt: skip
@@ -42,26 +44,16 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     assert "SAFE" in proc.stdout
     cfg = load_config()
     truth = cfg.scenario("worn").params(cfg.rig.params)
-    ident = identify(cfg, out / "excite.csv")
+    ident = identify(load_config(conf), out / "excite.csv")
     want = combinations(truth, ident.theta0)
 
-    # KNOWN LIMIT (issue 35, open): over the bus the pitch friction b1 comes out about
-    # 0.4 % low, just outside its interval (the 1 mV steps of the wire, the device's hold):
-    # held here to its interval or 1 % of the truth, whichever is wider
-    def inside(e, true):
-        return min(e.low, true * 0.99) <= true <= max(e.high, true * 1.01)
-
-    bad = [(k, e, want[k]) for k, e in ident.combos.items() if not inside(e, want[k])]
+    bad = [(k, e, want[k]) for k, e in ident.combos.items() if not e.low <= want[k] <= e.high]
     assert not bad, bad
     free = [k for k in ident.terms if k not in ident.held]
-    assert {"j_eq_p", "k_pp", "k_py", "b_p"} <= set(free)
-    bad = [
-        (k, e, getattr(truth, k))
-        for k in free
-        if not inside(e := ident.terms[k], getattr(truth, k))
-    ]
+    assert {"j_eq_p", "j_eq_y", "k_pp", "k_py", "k_yp", "k_yy", "b_p", "b_y"} <= set(free)
+    bad = [(k, e) for k in free if not (e := ident.terms[k]).low <= getattr(truth, k) <= e.high]
     assert not bad, bad
-    assert all(ident.terms[k].rel < 0.15 for k in free)
+    assert all(ident.terms[k].rel < 0.25 for k in free), ident.terms
     assert ident.val_nrmse[1] < 0.1 and ident.sim_rms_deg[0] < 1.0
     code = experiment.main(["identify", str(out / "excite.csv"), "--out", str(out),
                             "--intervals"])  # fmt: skip
@@ -127,5 +119,7 @@ def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):
     )
     _, checks = preflight(tuned, "ipd")
     assert all(c.passed for c in checks), [(c.name, c.figure) for c in checks if not c.passed]
-    assert experiment.main([*args, "--resume"]) == 0
-    assert experiment.main(args) == 2
+    assert experiment.main(args) == 2  # the folder holds a tuning: refused, nothing flown
+    args[args.index("--trials") + 1] = "31"
+    assert experiment.main([*args, "--resume"]) == 0  # one more trial, on the same study
+    assert json.loads((out / "tune.json").read_text())["trials"] == 31

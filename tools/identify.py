@@ -14,9 +14,10 @@ Eq. (1) divided by each row's inertia is linear in the combinations the data fix
 the yaw terms over the yaw inertia where the arm flew, which the flight fixes well, and
 r0, which only the change of that inertia with pitch reveals). Scaling every term of
 eq. (1) by one factor leaves the motion as it was, so no flight fixes the absolute
-values: they follow from the combinations once the mass is given (it is weighed: rig.params.m_heli or --mass), and l_cm from c1/a1 only where
-the flight excited the centrifugal term well enough (else it is held at rig.params too,
-and said so). An amplifier's gain error multiplies the same columns as its motor's thrust
+values: they follow from the combinations once the mass is given (it is weighed:
+rig.params.m_heli or --mass), and l_cm from c1/a1 only where the flight excited the
+centrifugal term well enough (else it is held at rig.params too, and said so). An
+amplifier's gain error multiplies the same columns as its motor's thrust
 gains, so the k found are the products. The states come from a zero-phase low-pass of
 the encoder angles (scipy's filtfilt), the accelerations from its second differences,
 and the volts are filtered alike: the equation holds for the filtered signals as for

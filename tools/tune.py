@@ -39,7 +39,7 @@ def statistic(j: np.ndarray, objective: str) -> float:
         return float(np.median(j))
     if objective == "p95":
         return float(np.percentile(j, 95))
-    worst = j[int(math.floor(0.95 * len(j))) :]
+    worst = j[math.floor(0.95 * len(j)) :]
     return float(np.mean(worst))
 
 

@@ -1,0 +1,58 @@
+"""How honest identify's intervals are: the excitation flown on a known plant with N
+seeds (the excitation's and the run's), identified each time, and the share of seeds
+whose 95 % interval holds the true value, per combination and term (docs/identify-and-tune.md).
+
+    python -m heli_hil.tools.ident_coverage --scenario worn --seeds 20 --out results/coverage
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from heli_hil.commandline import add_config_argument, config_from
+from heli_hil.references import FileReference
+from heli_hil.tools import excite
+from heli_hil.tools.identify import combinations, identify
+from heli_hil.tools.simulate import simulate
+
+
+def coverage(cfg_path: Path | None, scenario: str, seeds: int, out: Path) -> dict:
+    """Per combination and free term: how many of `seeds` flights' intervals hold the truth."""
+    out.mkdir(parents=True, exist_ok=True)
+    hits: dict[str, list[bool]] = {}
+    for s in range(1, seeds + 1):
+        cfg = config_from(cfg_path, {"excite.seed": s, "run.seed": s})
+        flying = excite.plan(cfg)
+        ref = excite.write_reference(flying.excite, out / f"reference_{s}.csv")
+        log = out / f"excite_{s}.csv"
+        simulate(flying, excite.SPEC, FileReference(ref), scenario).save_csv(log)
+        ident = identify(cfg, log, seed=s)
+        truth = cfg.scenario(scenario).params(cfg.rig.params)
+        want = combinations(truth, ident.theta0)
+        for k, e in ident.combos.items():
+            hits.setdefault(k, []).append(e.low <= want[k] <= e.high)
+        for k, e in ident.terms.items():
+            if k not in ident.held:
+                hits.setdefault(k, []).append(e.low <= getattr(truth, k) <= e.high)
+        log.unlink()
+        print(s, " ".join(f"{k}:{'in' if v[-1] else 'OUT'}" for k, v in hits.items()), flush=True)
+    result = {k: {"inside": sum(v), "of": len(v)} for k, v in hits.items()}
+    (out / "coverage.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_config_argument(p)
+    p.add_argument("--scenario", default="worn")
+    p.add_argument("--seeds", type=int, default=20)
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args()
+    for k, v in coverage(a.config, a.scenario, a.seeds, a.out).items():
+        print(f"{k}: {v['inside']} of {v['of']} inside their 95 % interval")
+
+
+if __name__ == "__main__":
+    main()
