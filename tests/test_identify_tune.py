@@ -2,6 +2,7 @@
 service's own log, refuse bad recordings, and tune iPD for robustness over draws."""
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -123,3 +124,32 @@ def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):
     args[args.index("--trials") + 1] = "31"
     assert experiment.main([*args, "--resume"]) == 0  # one more trial, on the same study
     assert json.loads((out / "tune.json").read_text())["trials"] == 31
+
+
+def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
+    """SIGINT during the search: exit 130, the best of the trials that ended written to
+    tuned.yaml (a config whose section validates), the study kept for --resume."""
+    out = tmp_path / "t"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.tools.experiment", "tune", "--controller", "ipd",
+         "--draws", "12", "--trials", "500", "--config", SHORT, "--jobs", "1", "--out",
+         str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        for line in proc.stdout:  # the first trial's line: one trial has ended
+            if line.startswith("trial 1:"):
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "--resume goes on" in rest
+    import optuna
+
+    best = optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}")
+    ipd = load_config(out / "tuned.yaml").controllers.section("ipd")
+    assert ipd.kp == pytest.approx((best.best_params["kp.0"], best.best_params["kp.1"]))
+    assert ipd.kd == pytest.approx((best.best_params["kd.0"], best.best_params["kd.1"]))
+    assert not (out / "tune.md").exists()  # no validation of an interrupted search
