@@ -13,7 +13,6 @@ import pytest
 from heli_hil.config import load_config
 from heli_hil.tools import experiment
 from heli_hil.tools.identify import combinations, identify
-from heli_hil.tools.preflight import preflight
 from tests.harness import TOLERANT, DeviceProcess, fresh_bus_spec
 
 SHORT = str(Path(__file__).parent / "data" / "tune_short.yaml")
@@ -115,11 +114,14 @@ def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):
     assert res["trials"] == 30 and res["validation_seed"] != 1
     assert v["p95"]["tuned"] < v["p95"]["shipped"]
     assert v["median"]["tuned"] < v["median"]["shipped"]
-    tuned = load_config(Path(SHORT)).updated(
-        load_config(out / "tuned.yaml").model_dump(include={"controllers"})
-    )
-    _, checks = preflight(tuned, "ipd")
-    assert all(c.passed for c in checks), [(c.name, c.figure) for c in checks if not c.passed]
+    both = tmp_path / "tuned_short.yaml"  # the short flights and the tuned section
+    both.write_text(Path(SHORT).read_text() + (out / "tuned.yaml").read_text())
+    pf = subprocess.run(
+        [sys.executable, "-m", "heli_hil.tools.experiment", "preflight", "--controller", "ipd",
+         "--config", str(both)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert pf.returncode == 0 and "preflight PASSED" in pf.stdout, pf.stdout + pf.stderr
     assert experiment.main(args) == 2  # the folder holds a tuning: refused, nothing flown
     args[args.index("--trials") + 1] = "31"
     assert experiment.main([*args, "--resume"]) == 0  # one more trial, on the same study
@@ -148,7 +150,9 @@ def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
     assert "--resume goes on" in rest
     import optuna
 
-    best = optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}")
+    from heli_hil.tools.tune import journal
+
+    best = optuna.load_study(study_name="tune", storage=journal(out / "study.journal"))
     ipd = load_config(out / "tuned.yaml").controllers.section("ipd")
     assert ipd.kp == pytest.approx((best.best_params["kp.0"], best.best_params["kp.1"]))
     assert ipd.kd == pytest.approx((best.best_params["kd.0"], best.best_params["kd.1"]))

@@ -783,17 +783,21 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
                    args.ray_address)  # fmt: skip
     st = tune.study(args.out, args.resume, args.sampler, args.seed)
     t0 = time.perf_counter()
-    interrupted = False
+    stop = tune.Stop()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, interrupt)
+        signal.signal(sig, stop.handler)
+
+    def said(k: int, v: float) -> None:
+        console.print(f"trial {k}: {args.objective} {np.degrees(v):.4f} deg", highlight=False)
+
     try:
-
-        def said(k: int, v: float) -> None:
-            console.print(f"trial {k}: {args.objective} {np.degrees(v):.4f} deg", highlight=False)
-
-        tune.search(cfg, job, args.objective, args.trials, st, said)
+        tune.search(cfg, job, args.objective, args.trials, st, said, stop)
     except KeyboardInterrupt:
-        interrupted = True
+        pass  # a flight ended by Ctrl-C: Optuna has recorded its trial as failed
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, interrupt)
+    interrupted = stop.asked
     complete = [t for t in st.trials if t.value is not None]
     if not complete:
         console.print("interrupted before a trial ended: nothing to keep; --resume goes on")
