@@ -16,7 +16,7 @@ import copy
 import gc
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,7 @@ import numpy as np
 from heli_hil.config import Config, ConfigError
 from heli_hil.controllers.registry import controller_class
 from heli_hil.tools import montecarlo as mc
+from heli_hil.tools.uncertainty import Draw
 
 OBJECTIVES = ("median", "p95", "cvar95")
 SAMPLERS = ("tpe", "cmaes")
@@ -107,6 +108,7 @@ class Job:
     jobs: int = 1
     engine: str = "local"
     ray_address: str | None = None
+    _draws: dict[tuple[int, int], Draw] = field(default_factory=dict, repr=False)
 
     def j_iae(self, cfg: Config, seed: int) -> np.ndarray:
         """J_IAE (rad) of the controller of `cfg` on `draws` plants of campaign `seed`."""
@@ -118,8 +120,26 @@ class Job:
         # new objects to scan, 0.16 s a flight less here. GcHold unfreezes at its end.
         gc.freeze()
         work = mc.tasks([(i, name) for i in range(self.draws)], mc.batch_size(cfg, mc_batch()))
-        mc.fly(mc.Flyer(cfg, c), work, self.jobs, rows.extend, self.engine, self.ray_address)
+        flyer = _SameDraws(cfg, c, self._draws)
+        mc.fly(flyer, work, self.jobs, rows.extend, self.engine, self.ray_address)
         return np.array([r["j_iae_rad"] for r in sorted(rows, key=lambda r: r["draw"])])
+
+
+class _SameDraws(mc.Flyer):
+    """The campaign's flyer, its draws made once for every trial: a trial changes the
+    controller's values, never the plants (montecarlo.uncertainty and the seed)."""
+
+    def __init__(self, cfg: Config, c: mc.Campaign, memo: dict[tuple[int, int], Draw]):
+        super().__init__(cfg, c)
+        self.memo = memo
+
+    def plant(self, index: int | str) -> Draw:
+        if isinstance(index, str):
+            return super().plant(index)
+        key = (self.c.seed, index)
+        if key not in self.memo:
+            self.memo[key] = super().plant(index)
+        return self.memo[key]
 
 
 def mc_batch() -> int:
