@@ -12,7 +12,7 @@ import pytest
 
 from heli_hil.config import load_config
 from heli_hil.tools import experiment
-from heli_hil.tools.identify import combinations, identify
+from heli_hil.tools.identify import combinations, effective, identify
 from tests.harness import TOLERANT, DeviceProcess, fresh_bus_spec
 
 SHORT = str(Path(__file__).parent / "data" / "tune_short.yaml")
@@ -43,7 +43,7 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "SAFE" in proc.stdout
     cfg = load_config()
-    truth = cfg.scenario("worn").params(cfg.rig.params)
+    truth = effective(cfg.scenario("worn"), cfg.rig.params)
     ident = identify(load_config(conf), out / "excite.csv")
     want = combinations(truth, ident.theta0)
 

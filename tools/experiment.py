@@ -746,9 +746,10 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
 def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
     from heli_hil.tools import identify as idn
 
-    truth = cfg.scenario(args.truth).params(cfg.rig.params) if args.truth else None
+    known = cfg.scenario(args.truth) if args.truth else None
+    truth = idn.effective(known, cfg.rig.params) if known else None
     ident = idn.identify(cfg, args.recording, args.mass)
-    lines = idn.report_lines(ident, truth)
+    lines = idn.report_lines(ident, truth, known.disturbance_mean if known else (0.0, 0.0))
     plot = args.out / "identified.png"
     idn.plot(ident, plot)
     (args.out / "plant.yaml").write_text(idn.plant_yaml(cfg, ident, args.recording,

@@ -14,7 +14,7 @@ from pathlib import Path
 from heli_hil.commandline import add_config_argument, config_from
 from heli_hil.references import FileReference
 from heli_hil.tools import excite
-from heli_hil.tools.identify import combinations, identify
+from heli_hil.tools.identify import combinations, effective, identify
 from heli_hil.tools.simulate import simulate
 
 
@@ -29,8 +29,9 @@ def coverage(cfg_path: Path | None, scenario: str, seeds: int, out: Path) -> dic
         log = out / f"excite_{s}.csv"
         simulate(flying, excite.SPEC, FileReference(ref), scenario).save_csv(log)
         ident = identify(cfg, log, seed=s)
-        truth = cfg.scenario(scenario).params(cfg.rig.params)
-        want = combinations(truth, ident.theta0)
+        known = cfg.scenario(scenario)
+        truth = effective(known, cfg.rig.params)
+        want = combinations(truth, ident.theta0, known.disturbance_mean)
         for k, e in ident.combos.items():
             hits.setdefault(k, []).append(e.low <= want[k] <= e.high)
         for k, e in ident.terms.items():

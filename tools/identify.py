@@ -27,14 +27,14 @@ the raw ones. Intervals: a moving-block bootstrap over the fit segment.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from heli_hil.config import UNCERTAIN_PARAMETERS, Config
+from heli_hil.config import UNCERTAIN_PARAMETERS, Config, ParamsConfig, ScenarioConfig
 from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
 
@@ -56,8 +56,9 @@ L_REL = 0.1  # l_cm from c1/a1 only when that ratio is known to +-10 %
 JY_REL = 0.15  # J_y from r only when r is known to +-15 %
 WINDOW_S = 2.0  # the simulated-vs-measured check restarts from the measured state this often
 
-PITCH = ("c1", "b1", "a1", "g11", "g12")
-YAW = ("r0", "q21", "q22", "beta")
+PITCH = ("c1", "b1", "a1", "g11", "g12", "df1")
+YAW = ("r0", "q21", "q22", "beta", "df2")
+NEAR_ZERO = ("c1", "r0", "df1", "df2")  # no poor-excitation warning from their +- alone
 TERMS = ("j_eq_p", "j_eq_y", "l_cm", "k_pp", "k_py", "k_yp", "k_yy", "b_p", "b_y")
 
 
@@ -191,9 +192,10 @@ def signals(cfg: Config, cols: dict[str, np.ndarray], path: Path,
 def regressors(s: Signals, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(X_pitch, y_pitch, X_yaw, y_yaw): the two rows of eq. (1) over the inertias."""
     sn, cs = np.sin(s.th), np.cos(s.th)
-    xp = np.column_stack([-(s.dps**2) * sn * cs, -s.dth, -cs, s.vp, s.vy])
+    one = np.ones_like(s.th)  # the mean of Delta f (eq. 2): a cable's torque, a bias
+    xp = np.column_stack([-(s.dps**2) * sn * cs, -s.dth, -cs, s.vp, s.vy, one])
     dc2 = cs**2 - math.cos(theta0) ** 2
-    xy = np.column_stack([-(dc2 * s.ddps - 2.0 * s.dth * s.dps * sn * cs), s.vp, s.vy, -s.dps])
+    xy = np.column_stack([-(dc2 * s.ddps - 2.0 * s.dth * s.dps * sn * cs), s.vp, s.vy, -s.dps, one])
     return xp, s.ddth, xy, s.ddps
 
 
@@ -219,13 +221,25 @@ def physical(p: dict[str, float], m: float, l_nominal: float, jy_nominal: float,
     }  # fmt: skip
 
 
-def combinations(p: HeliParams, theta0: float) -> dict[str, float]:
-    """The combinations eq. (2) fixes, of a plant given in full (a scenario's truth)."""
+def effective(scenario: ScenarioConfig, nominal: ParamsConfig) -> HeliParams:
+    """A scenario's plant as a recording sees it: Table 1 with its input-gain deltas and
+    its amplifiers' errors folded into the thrust gains (each column's motor)."""
+    p, g, a = scenario.params(nominal), scenario.gain_error, scenario.amplifier_error
+    ap, ay = 1.0 + a.pitch, 1.0 + a.yaw
+    return replace(p, k_pp=p.k_pp * (1 + g.g11) * ap, k_py=p.k_py * (1 + g.g12) * ay,
+                   k_yp=p.k_yp * (1 + g.g21) * ap, k_yy=p.k_yy * (1 + g.g22) * ay)  # fmt: skip
+
+
+def combinations(p: HeliParams, theta0: float,
+                 disturbance: tuple[float, float] = (0.0, 0.0)) -> dict[str, float]:  # fmt: skip
+    """The combinations eq. (2) fixes, of a plant given in full (a scenario's truth:
+    its Table 1 and its mean Delta f)."""
     ml2, lam1, lam2 = p.m_heli * p.l_cm**2, p.lambda1, p.lambda2(theta0)
     return {
         "c1": ml2 / lam1, "b1": p.b_p / lam1, "a1": p.m_heli * p.gravity * p.l_cm / lam1,
         "g11": p.k_pp / lam1, "g12": p.k_py / lam1, "r0": ml2 / lam2,
         "q21": p.k_yp / lam2, "q22": p.k_yy / lam2, "beta": p.b_y / lam2,
+        "df1": disturbance[0], "df2": disturbance[1],
     }  # fmt: skip
 
 
@@ -351,9 +365,9 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
             terms[k] = Estimate(at[k], at[k], at[k])
     warnings = [
         f"poor excitation: {k} is known to +-{e.rel:.0%} only" for k, e in combos.items()
-        if e.rel > POOR_REL and k not in ("c1", "r0")
+        if e.rel > POOR_REL and k not in NEAR_ZERO
     ]  # fmt: skip
-    cond = (float(np.linalg.cond(xp / xp.std(axis=0))), float(np.linalg.cond(xy / xy.std(axis=0))))
+    cond = tuple(float(np.linalg.cond(x / np.sqrt(np.mean(x**2, axis=0)))) for x in (xp, xy))
     for row, c in zip(("pitch", "yaw"), cond, strict=True):
         if c > 1e3:
             warnings.append(f"poor excitation: the {row} regressors are nearly dependent "
@@ -380,6 +394,7 @@ def simulated(cfg: Config, ident: Identified, s: Signals,
     plant = Plant(ident.params(cfg), Uncertainty((1.0,) * 4, (0.0, 0.0), (0.0, 0.0), 0.0),
                   cfg.rig.si("pitch_stops_deg"), cfg.rig.si("rest_pose_deg"))  # fmt: skip
     per = max(2, round(WINDOW_S / s.period))
+    dist = (ident.combos["df1"].value, ident.combos["df2"].value)
     t_out: list[float] = []
     th_m: list[float] = []
     ps_m: list[float] = []
@@ -398,7 +413,7 @@ def simulated(cfg: Config, ident: Identified, s: Signals,
             th_s.append(plant.state[0])
             ps_s.append(plant.state[1])
             plant.advance((raw["u_theta"][r0], raw["u_psi"][r0]), s.period, cfg.run.substeps,
-                          (0.0, 0.0))  # fmt: skip
+                          dist)  # fmt: skip
             q += 1
         j = q + 1 if q == j else q
     series = {k: np.asarray(v) for k, v in (("t", t_out), ("theta", th_m), ("psi", ps_m),
@@ -467,17 +482,24 @@ def plant_yaml(cfg: Config, ident: Identified, source: Path, intervals: bool) ->
         "# montecarlo.uncertainty: " + ("uniform over those intervals" if intervals
                                         else "the config's spread, about the values found"),
     ]  # fmt: skip
-    body = yaml.safe_dump({"rig": {"params": params}, "montecarlo": {"uncertainty": unc}},
-                          sort_keys=False)  # fmt: skip
+    df = [float(f"{ident.combos[k].value:.6g}") for k in ("df1", "df2")]
+    body = yaml.safe_dump({
+        "rig": {"params": params},
+        # heli-devsim's plant: the terms above and the mean Delta f found (eq. 2)
+        "scenarios": {"identified": {"disturbance_mean": df}},
+        "device": {"scenario": "identified"},
+        "montecarlo": {"uncertainty": unc},
+    }, sort_keys=False)  # fmt: skip
     return "\n".join(head) + "\n" + body
 
 
-def report_lines(ident: Identified, truth: HeliParams | None = None) -> list[str]:
+def report_lines(ident: Identified, truth: HeliParams | None = None,
+                 disturbance: tuple[float, float] = (0.0, 0.0)) -> list[str]:  # fmt: skip
     """The identification as markdown lines: the combinations, the terms, what is held,
     the errors and the warnings."""
     lines = ["| combination | value | 95 % interval | +- |" + (" true |" if truth else ""),
              "|---|---|---|---|" + ("---|" if truth else "")]  # fmt: skip
-    true_c = combinations(truth, ident.theta0) if truth else {}
+    true_c = combinations(truth, ident.theta0, disturbance) if truth else {}
     for k, e in ident.combos.items():
         tv = f" {true_c[k]:.5g} |" if truth else ""
         lines.append(f"| {k} | {e.value:.5g} | [{e.low:.5g}, {e.high:.5g}] | {e.rel:.1%} |{tv}")
