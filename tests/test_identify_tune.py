@@ -64,6 +64,8 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
         drawn = plant.montecarlo.uncertainty[f"plant.{k}"].uniform
         assert drawn == pytest.approx((ident.terms[k].low, ident.terms[k].high), rel=1e-5)
     assert "gain_error.g11" not in plant.montecarlo.uncertainty
+    df = plant.scenario(plant.device.scenario).disturbance_mean  # heli-devsim's plant
+    assert df == pytest.approx((ident.combos["df1"].value, ident.combos["df2"].value), rel=1e-5)
     assert (out / "identified.png").stat().st_size > 0
 
 
