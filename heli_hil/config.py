@@ -7,6 +7,7 @@ field (e.g. ``controllers.ipd.alpha: Field required``).
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -609,6 +610,51 @@ class SupervisionConfig(_Strict):
 IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
 
 
+ROS_NAME_TOKEN = r"[A-Za-z][A-Za-z0-9_]*"  # a ROS 2 name's token: no leading digit, no "__"
+ROS_DOMAIN_ID_MAX = 232  # ROS_DOMAIN_ID's range on Linux (0-101 leaves the DDS ports free)
+
+
+class Ros2Config(_Strict):
+    """The telemetry as ROS 2 topics on rmw_zenoh's conventions (docs/ros2.md)."""
+
+    enabled: bool
+    domain_id: Annotated[int, Field(ge=0, le=ROS_DOMAIN_ID_MAX)]
+    namespace: str | None  # None: "/" + service.rig
+
+    @field_validator("namespace")
+    @classmethod
+    def _ros_namespace(cls, ns: str | None) -> str | None:
+        if ns is not None:
+            ros_namespace(ns)
+        return ns
+
+
+def ros_namespace(ns: str) -> str:
+    """`ns` as an absolute ROS 2 namespace ("/heli", "/lab/heli"); ValueError naming
+    what is wrong if it is not one."""
+    full = ns if ns.startswith("/") else "/" + ns
+    tokens = full[1:].split("/") if full != "/" else []
+    for tok in tokens:
+        if not re.fullmatch(ROS_NAME_TOKEN, tok) or "__" in tok:
+            raise ValueError(
+                f"{ns!r} is not a ROS 2 namespace: each part a letter then letters, digits "
+                "or single underscores (e.g. /heli)"
+            )
+    return full
+
+
+def ports_in_range(endpoints: list[str]) -> list[str]:
+    """Zenoh refuses a malformed endpoint itself but retries a connect to port 99999
+    for ever: an IP endpoint's port must be 0-65535."""
+    for ep in endpoints:
+        proto, _, address = ep.partition("/")
+        if proto in IP_PROTOCOLS:
+            port = address.split("?")[0].split("#")[0].rpartition(":")[2]
+            if not port.isdigit() or int(port) > 65535:
+                raise ValueError(f"endpoint {ep!r} needs HOST:PORT with a port 0-65535")
+    return endpoints
+
+
 class TelemetryConfig(_Strict):
     enabled: bool
     mode: Literal["peer", "client"]
@@ -618,19 +664,41 @@ class TelemetryConfig(_Strict):
     status_rate_hz: Pos
     timing_rate_hz: Pos
     wait_for_subscriber_s: NonNeg
+    ros2: Ros2Config
 
     @field_validator("listen", "connect")
     @classmethod
     def _ports_in_range(cls, endpoints: list[str]) -> list[str]:
-        """Zenoh refuses a malformed endpoint itself but retries a connect to port 99999
-        for ever: an IP endpoint's port must be 0-65535."""
-        for ep in endpoints:
-            proto, _, address = ep.partition("/")
-            if proto in IP_PROTOCOLS:
-                port = address.split("?")[0].split("#")[0].rpartition(":")[2]
-                if not port.isdigit() or int(port) > 65535:
-                    raise ValueError(f"endpoint {ep!r} needs HOST:PORT with a port 0-65535")
-        return endpoints
+        return ports_in_range(endpoints)
+
+
+class LabConfig(_Strict):
+    """The lab network (docs/lab.md): off, the service and the tools are Zenoh peers as
+    `telemetry:` says; on, they are TLS clients of the lab router (heli-lab router),
+    known to it by their certificate from the lab CA."""
+
+    enabled: bool
+    router: str  # the router's endpoint: where it listens, and where clients connect
+    dir: Path | None  # the lab directory heli-lab certs wrote
+    name: str | None  # this station's or operator's name, for the telemetry tools
+    ca: Path | None  # explicit files, in place of those the lab directory holds
+    cert: Path | None
+    key: Path | None
+    acl: Path | None  # the router's roles and permissions (default: configs/lab/acl.yaml)
+
+    @field_validator("router")
+    @classmethod
+    def _tls_endpoint(cls, endpoint: str) -> str:
+        if not endpoint.startswith("tls/"):
+            raise ValueError(f"{endpoint!r}: the lab router is a TLS endpoint, tls/HOST:PORT")
+        ports_in_range([endpoint])
+        return endpoint
+
+    @model_validator(mode="after")
+    def _files_known(self) -> LabConfig:
+        if self.enabled and self.dir is None and None in (self.ca, self.cert, self.key):
+            raise ValueError("lab.enabled needs lab.dir (heli-lab certs --out DIR), or ca+cert+key")
+        return self
 
 
 class Config(_Strict):
@@ -650,7 +718,31 @@ class Config(_Strict):
     supervision: SupervisionConfig
     quanser: QuanserConfig
     telemetry: TelemetryConfig
+    lab: LabConfig
     source_dir: Path = CONFIG_DIR
+
+    @model_validator(mode="after")
+    def _ros2_namespace(self) -> Config:
+        """The ROS 2 namespace defaults to the rig's name, which must then be a ROS name."""
+        ros2 = self.telemetry.ros2
+        if ros2.enabled and not self.telemetry.enabled:
+            raise ValueError(
+                "telemetry.ros2.enabled needs telemetry.enabled: the ROS 2 topics go out on "
+                "the telemetry's Zenoh session (--ros2 with --no-telemetry)"
+            )
+        if ros2.enabled and ros2.namespace is None:
+            try:
+                ros_namespace(self.service.rig)
+            except ValueError:
+                raise ValueError(
+                    f"telemetry.ros2.namespace: the rig's name {self.service.rig!r} is not a "
+                    "ROS 2 name; set telemetry.ros2.namespace (e.g. /heli)"
+                ) from None
+        return self
+
+    def ros2_namespace(self) -> str:
+        """The ROS 2 namespace the telemetry's topics are under."""
+        return ros_namespace(self.telemetry.ros2.namespace or self.service.rig)
 
     @model_validator(mode="after")
     def _clamps_within_amplifiers(self) -> Config:

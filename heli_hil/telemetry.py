@@ -17,12 +17,16 @@ import time
 from collections.abc import Iterable
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from heli_hil.config import TelemetryConfig
 from heli_hil.errors import HeliError
+from heli_hil.lab.client import LabClient
+
+if TYPE_CHECKING:
+    from heli_hil.ros2.node import Ros2Node
 
 SCHEMA_VERSION = 2  # 2: every field typed, no null, no $ref (the Foxglove app's reader)
 SCHEMA_PATH = Path(__file__).with_name("telemetry_schema.json")
@@ -35,10 +39,11 @@ class TelemetryError(HeliError, RuntimeError):
     """Zenoh could not be set up, with the reason in one line."""
 
 
-def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
+def zenoh_config(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Config:
     """The session config: a Zenoh file if given, else peer mode, no multicast scouting,
-    and the configured endpoints (127.0.0.1 by default)."""
-    if cfg.config_file is not None:
+    and the configured endpoints (127.0.0.1 by default); in the lab, a TLS client of the
+    lab router instead of the endpoints (heli_hil.lab.client)."""
+    if cfg.config_file is not None and lab is None:
         try:
             return zenoh.Config.from_file(str(cfg.config_file))
         except Exception as exc:  # zenoh raises its own error type
@@ -48,6 +53,8 @@ def zenoh_config(cfg: TelemetryConfig) -> zenoh.Config:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     c.insert_json5("connect/endpoints", json.dumps(cfg.connect))
+    if lab is not None:
+        lab.apply(c)
     # room for 80 ms of state samples if the TX thread is late (the default is 2
     # batches), and never more than 50 us of waiting before a sample is dropped
     for queue in ("real_time", "data"):
@@ -67,18 +74,30 @@ def zenoh_reason(exc: BaseException) -> str:
     return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip().rstrip(".")
 
 
-def open_session(cfg: TelemetryConfig) -> zenoh.Session:
+def open_session(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Session:
     try:
-        return zenoh.open(zenoh_config(cfg))
+        return zenoh.open(zenoh_config(cfg, lab))
     except Exception as exc:
-        where = f"listen {cfg.listen}, connect {cfg.connect}"
+        where = (
+            f"listen {cfg.listen}, connect {cfg.connect}" if lab is None
+            else f"lab router {lab.router} as {lab.name}, certificate {lab.cert}"
+        )  # fmt: skip
         raise TelemetryError(
             f"cannot open a Zenoh session ({where}): {zenoh_reason(exc)}"
         ) from None
 
 
+ALL_RIGS = "*"  # `--rig '*'`: every rig, a key-expression chunk's wildcard
+
+
 def key(rig: str, stream: str) -> str:
+    """The key of a rig's stream; with rig ALL_RIGS, the key expression of every rig's."""
     return f"heli/{rig}/{stream}"
+
+
+def rig_of(topic: str) -> str:
+    """The rig's name in a key heli/<rig>/<stream>."""
+    return topic.split("/")[1] if topic.count("/") >= 2 else ""
 
 
 def schema_name(stream: str) -> str:
@@ -128,8 +147,13 @@ def encoding(stream: str) -> zenoh.Encoding:
 class Telemetry:
     """Publishes the service's streams under heli/<rig>/..."""
 
-    def __init__(self, cfg: TelemetryConfig, rig: str):
-        self._session = open_session(cfg)
+    def __init__(self, cfg: TelemetryConfig, rig: str, lab: LabClient | None = None, *,
+                 ros2_namespace: str | None = None,
+                 pitch_stops: tuple[float, float] | None = None):  # fmt: skip
+        """`lab`: a client of the lab's router (docs/lab.md). `ros2_namespace`
+        (Config.ros2_namespace) and the rig's `pitch_stops` (rad, the model's joint
+        limits) for the ROS 2 topics when cfg.ros2 enables them."""
+        self._session = open_session(cfg, lab)
         self._rig = rig
 
         def publisher(stream: str, **extra: Any) -> zenoh.Publisher:
@@ -151,6 +175,15 @@ class Telemetry:
         state = self._pub["state"]
         self._matching = state.declare_matching_listener(self._on_matching)
         self._state_matched = state.matching_status.matching
+        self._ros2: Ros2Node | None = None
+        if cfg.ros2.enabled:  # the same session: what the telemetry connects to, ROS sees
+            if pitch_stops is None:
+                raise TelemetryError("ROS 2 telemetry needs the rig's pitch stops (its model)")
+            from heli_hil.ros2.node import Ros2Node  # rosbags' typestore only when asked
+
+            self._ros2 = Ros2Node(
+                self._session, cfg.ros2.domain_id, ros2_namespace or "/" + rig, rig, pitch_stops
+            )
 
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self._state_matched = status.matching
@@ -158,12 +191,18 @@ class Telemetry:
     def wants(self, stream: str) -> bool:
         """Whether a sample on `stream` would reach anyone now (status and timing are
         always sent: they are rare, and a late subscriber's first look at the run)."""
-        return self._state_matched if stream == "state" else True
+        if stream != "state":
+            return True
+        return self._state_matched or (self._ros2 is not None and self._ros2.wants_state())
 
     def wait_for_subscriber(self, timeout: float) -> bool:
-        """Wait until the state stream has a subscriber (routes set up), up to `timeout`."""
+        """Wait until the state stream has a subscriber (routes set up), or with ROS 2 on a
+        ROS topic of the state does, up to `timeout`."""
         deadline = time.monotonic() + timeout
+        ros2 = self._ros2
         while not self._pub["state"].matching_status.matching:
+            if ros2 is not None and ros2.wants_state():
+                return True
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
@@ -176,19 +215,25 @@ class Telemetry:
         """Put one sample on `stream`, numbered. `reliable` waits for room in a full
         queue instead of dropping (CongestionControl.BLOCK, bounded by Zenoh's
         wait_before_close): only for samples outside the loop that must arrive, the
-        first status and the last."""
-        self._seq[stream] += 1
-        body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
-                          separators=(",", ":"))  # fmt: skip
-        if reliable:
-            self._session.put(
-                key(self._rig, stream), body, encoding=encoding(stream),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-            )  # fmt: skip
-        else:
-            self._pub[stream].put(body)
+        first status and the last. With ROS 2 on, its topics made from the payload go out
+        too (heli_hil.ros2.node)."""
+        if stream != "state" or self._state_matched or self._ros2 is None:
+            self._seq[stream] += 1
+            body = json.dumps({"v": SCHEMA_VERSION, "seq": self._seq[stream], **payload},
+                              separators=(",", ":"))  # fmt: skip
+            if reliable:
+                self._session.put(
+                    key(self._rig, stream), body, encoding=encoding(stream),
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )  # fmt: skip
+            else:
+                self._pub[stream].put(body)
+        if self._ros2 is not None:  # after the JSON: its subscribers are not kept waiting
+            self._ros2.put(stream, payload, reliable=reliable)
 
     def close(self) -> None:
+        if self._ros2 is not None:
+            self._ros2.close()
         self._matching.undeclare()
         self._token.undeclare()
         for p in self._pub.values():
