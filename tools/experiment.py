@@ -837,7 +837,9 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
         "| tunable | shipped | tuned | bounds |", "|---|---|---|---|", *rows, "",
         f"## Validation: {args.draws} fresh draws (seed {v_seed}), J_IAE [deg]", "",
         "| statistic | shipped | tuned |", "|---|---|---|", *srows, "",
-        f"The tuned values win on {wins:.0%} of the validation draws.", "",
+        f"The tuned values win on {wins:.0%} of the validation draws (a tie counts half)."
+        + (" No trial beat the shipped values: they are the tuned ones." if best.number == 0
+           else ""), "",
         "![ECDF of J_IAE, shipped and tuned](ecdf.png)", "",
     ]  # fmt: skip
     (args.out / "tune.md").write_text("\n".join(md))
