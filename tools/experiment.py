@@ -4,6 +4,9 @@ heli-experiment run --controller ipd --reference circle --scenario uncertain --o
 heli-experiment paper --out DIR
 heli-experiment preflight --controller ./my_ctrl.py:MyPD
 heli-experiment montecarlo --controller all --reference circle --draws 100 --out DIR
+heli-experiment excite --bus udp_multicast --lockstep --out DIR
+heli-experiment identify DIR/excite.csv --out DIR
+heli-experiment tune --controller ipd --objective p95 --draws 100 --trials 30 --out DIR
 """
 
 from __future__ import annotations
@@ -452,6 +455,64 @@ def parser() -> argparse.ArgumentParser:
     pf.add_argument(
         "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
     )
+    ex = sub.add_parser(
+        "excite", help="a safe excitation flight for identify (any backend, or offline)",
+        description="Fly the excitation of the config's excite section (a multisine on the "
+        "reference, a random telegraph added to the command) through the clamps and the "
+        "supervision: on a backend as heli-hil does (--bus, --backend sim|quanser, "
+        "--lockstep), or --backend offline; the log goes to DIR/excite.csv "
+        "(docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    ex.add_argument("--out", type=Path, required=True, help="folder for excite.csv and its config")
+    ex.add_argument("--backend", help="can (with --bus), sim, quanser, or offline (no rig)")
+    ex.add_argument("--bus", help="the can backend's bus, as heli-hil takes it")
+    ex.add_argument("--board", help="the quanser backend's board, TYPE:ID")
+    ex.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
+    ex.add_argument("--scenario", default="nominal", help="the plant of --backend offline")
+    ex.add_argument("--seed", type=int, help="the excitation's seed (default: excite.seed)")
+    ex.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    idf = sub.add_parser(
+        "identify", help="fit eq. (2)'s terms to a flight log or MCAP recording",
+        description="Fit eq. (2)'s identifiable combinations to a recording by least squares, "
+        "with bootstrap intervals, a held-out validation and a plot; write a plant config "
+        "(docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    idf.add_argument("recording", type=Path, help="a HIL log (.csv) or an MCAP recording")
+    idf.add_argument("--out", type=Path, required=True, help="folder for plant.yaml, report, plot")
+    idf.add_argument("--mass", type=positive, help="the weighed mass, kg (default: rig.params)")
+    idf.add_argument(
+        "--intervals", action="store_true",
+        help="montecarlo.uncertainty of plant.yaml draws uniformly within the intervals found",
+    )  # fmt: skip
+    idf.add_argument("--truth", help="a scenario whose plant is known: its terms beside the fit")
+    tu = sub.add_parser(
+        "tune", help="search a controller's tunables for robustness over Monte Carlo draws",
+        description="Search the controller's declared tunables with Optuna for the objective "
+        "of J_IAE over --draws plants of montecarlo.uncertainty, validate on fresh draws, "
+        "write DIR/tuned.yaml and DIR/tune.md, and fly the tuned controller in lockstep "
+        "through the service (docs/identify-and-tune.md).",
+        parents=[common],
+    )  # fmt: skip
+    tu.add_argument(
+        "--controller", required=True, help=f"{', '.join(CONTROLLER_NAMES)}; {SPEC_HELP}"
+    )
+    tu.add_argument("--objective", choices=("median", "p95", "cvar95"), default="p95")
+    tu.add_argument("--draws", type=int, default=100, help="plants each trial flies (default 100)")
+    tu.add_argument("--trials", type=int, default=30, help="trials of the search (default 30)")
+    tu.add_argument("--seed", type=int, default=1, help="the tuning draws' campaign seed")
+    tu.add_argument("--reference", default="circle", help=", ".join(REFERENCE_NAMES))
+    tu.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe")
+    tu.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="where a trial's draws fly: local processes (--jobs) or a Ray cluster",
+    )
+    tu.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
+    tu.add_argument("--resume", action="store_true", help="continue the search in --out")
+    tu.add_argument("--out", type=Path, required=True, help="folder for the study and report")
     return p
 
 
@@ -646,6 +707,159 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
+    import yaml
+
+    from heli_hil import cli
+    from heli_hil.references import FileReference
+    from heli_hil.tools import excite
+
+    over: dict[str, Any] = {}
+    if args.duration is not None:
+        over["duration_s"] = args.duration
+    if args.seed is not None:
+        over["seed"] = args.seed
+    flying = excite.plan(cfg.updated({"excite": over}) if over else cfg)
+    ref = excite.write_reference(flying.excite, args.out / "excite_reference.csv")
+    log = args.out / "excite.csv"
+    if args.backend == "offline":
+        for flag in ("bus", "board"):
+            if getattr(args, flag) is not None:
+                raise ConfigError(f"--{flag} is for a rig's backend, not offline")
+        res = simulate(flying, excite.SPEC, FileReference(ref), args.scenario)
+        res.save_csv(log)
+        console.print(f"excitation flown offline ({args.scenario} plant, "
+                      f"{flying.run.duration_s:g} s): {log}")  # fmt: skip
+        return 0
+    cfg_path = args.out / "excite_config.yaml"
+    dump = flying.model_dump(mode="json", exclude={"source_dir"})
+    cfg_path.write_text(yaml.safe_dump(dump, sort_keys=False))
+    argv = ["--config", str(cfg_path), "--controller", excite.SPEC, "--reference", str(ref),
+            "--log", str(log)]  # fmt: skip
+    for flag in ("backend", "bus", "board"):
+        if getattr(args, flag) is not None:
+            argv += [f"--{flag}", getattr(args, flag)]
+    argv += ["--lockstep"] * args.lockstep + ["--no-telemetry"] * args.no_telemetry
+    return cli.main(argv)
+
+
+def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
+    from heli_hil.tools import identify as idn
+
+    known = cfg.scenario(args.truth) if args.truth else None
+    truth = idn.effective(known, cfg.rig.params) if known else None
+    ident = idn.identify(cfg, args.recording, args.mass)
+    lines = idn.report_lines(ident, truth, known.disturbance_mean if known else (0.0, 0.0))
+    plot = args.out / "identified.png"
+    idn.plot(ident, plot)
+    (args.out / "plant.yaml").write_text(idn.plant_yaml(cfg, ident, args.recording,
+                                                        args.intervals))  # fmt: skip
+    md = [f"# Identified from {args.recording}", "", *lines, "",
+          "![measured against simulated](identified.png)", ""]  # fmt: skip
+    (args.out / "identify.md").write_text("\n".join(md))
+    for line in lines:
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
+    console.print(f"wrote {args.out / 'plant.yaml'}, {args.out / 'identify.md'}, {plot}")
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
+    import json
+
+    import yaml
+
+    from heli_hil import cli
+    from heli_hil.tools import montecarlo as mc
+    from heli_hil.tools import tune
+
+    if args.reference not in REFERENCE_NAMES:
+        raise ConfigError(f"unknown reference '{args.reference}'")
+    if args.draws < 1 or args.trials < 1:
+        raise ConfigError("--draws and --trials must be at least 1")
+    spec = args.controller
+    bounds = tune.tunables(spec)  # a controller without tunables ends here
+    name = controller_class(spec).name
+    mc.check_engine(args.engine, args.ray_address)
+    job = tune.Job(spec, args.reference, args.draws, args.seed, args.jobs, args.engine,
+                   args.ray_address)  # fmt: skip
+    st = tune.study(args.out, args.resume, args.sampler, args.seed)
+    t0 = time.perf_counter()
+    stop = tune.Stop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop.handler)
+
+    def said(k: int, v: float) -> None:
+        console.print(f"trial {k}: {args.objective} {np.degrees(v):.4f} deg", highlight=False)
+
+    try:
+        tune.search(cfg, job, args.objective, args.trials, st, said, stop)
+    except KeyboardInterrupt:
+        pass  # a flight ended by Ctrl-C: Optuna has recorded its trial as failed
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, interrupt)
+    interrupted = stop.asked
+    complete = [t for t in st.trials if t.value is not None]
+    if not complete:
+        console.print("interrupted before a trial ended: nothing to keep; --resume goes on")
+        return 130
+    best = min(complete, key=lambda t: t.value)
+    shipped = tune.current(cfg, name, list(bounds))
+    tuned_cfg = tune.with_values(cfg, name, best.params)
+    section = tuned_cfg.controllers.section(name)
+    dumped = section.model_dump(mode="json") if hasattr(section, "model_dump") else section
+    (args.out / "tuned.yaml").write_text(
+        f"# heli-experiment tune --controller {spec} --objective {args.objective}: the best "
+        f"of {len(complete)} trials on {args.draws} draws (seed {args.seed})\n"
+        + yaml.safe_dump({"controllers": {name: dumped}}, sort_keys=False)
+    )
+    if interrupted:
+        console.print(f"interrupted: the best of {len(complete)} trials is in "
+                      f"{args.out / 'tuned.yaml'}; --resume goes on")  # fmt: skip
+        return 130
+    v_seed = args.seed + tune.VALIDATION_OFFSET
+    before, after = job.j_iae(cfg, v_seed), job.j_iae(tuned_cfg, v_seed)
+    stats = {o: (tune.statistic(before, o), tune.statistic(after, o)) for o in tune.OBJECTIVES}
+    wins = float(np.mean((after < before) + 0.5 * (after == before)))
+    figures.ecdf_pair(before, after, args.out / "ecdf.png", figures.label(name))
+    rows = [f"| {p} | {shipped[p]:.5g} | {best.params[p]:.5g} | [{lo:g}, {hi:g}] |"
+            for p, (lo, hi) in bounds.items()]  # fmt: skip
+    srows = [f"| {o} | {np.degrees(b):.4f} | {np.degrees(a):.4f} |" for o, (b, a) in stats.items()]
+    base = complete[0].value if complete[0].number == 0 else float("nan")
+    md = [
+        f"# Tuning {spec}: {args.objective} of J_IAE over {args.draws} draws",
+        "",
+        f"{len(complete)} trials ({args.sampler}), {time.perf_counter() - t0:.1f} s; "
+        f"{args.reference}, {cfg.run.duration_s:g} s scored after {cfg.experiment.settle_s:g} s; "
+        f"tuning seed {args.seed}: the shipped values {np.degrees(base):.4f} deg, the best "
+        f"{np.degrees(best.value):.4f} deg.",
+        "",
+        "| tunable | shipped | tuned | bounds |", "|---|---|---|---|", *rows, "",
+        f"## Validation: {args.draws} fresh draws (seed {v_seed}), J_IAE [deg]", "",
+        "| statistic | shipped | tuned |", "|---|---|---|", *srows, "",
+        f"The tuned values win on {wins:.0%} of the validation draws (a tie counts half)."
+        + (" No trial beat the shipped values: they are the tuned ones." if best.number == 0
+           else ""), "",
+        "![ECDF of J_IAE, shipped and tuned](ecdf.png)", "",
+    ]  # fmt: skip
+    (args.out / "tune.md").write_text("\n".join(md))
+    (args.out / "tune.json").write_text(json.dumps({
+        "objective": args.objective, "trials": len(complete), "shipped": shipped,
+        "tuned": best.params, "validation_seed": v_seed, "wins": wins,
+        "validation_rad": {o: {"shipped": b, "tuned": a} for o, (b, a) in stats.items()},
+    }, indent=2) + "\n")  # fmt: skip
+    for line in md[8:-2]:
+        console.print(line, highlight=False, soft_wrap=True, markup=False)
+    flight_cfg = args.out / "tuned_config.yaml"
+    dump = tuned_cfg.model_dump(mode="json", exclude={"source_dir"})
+    flight_cfg.write_text(yaml.safe_dump(dump, sort_keys=False))
+    console.print(f"the tuned controller through the service (sim backend, lockstep, "
+                  f"{cfg.run.duration_s:g} s):")  # fmt: skip
+    return cli.main(["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", spec,
+                     "--config", str(flight_cfg), "--reference", args.reference,
+                     "--log", str(args.out / "hil.csv")])  # fmt: skip
+
+
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = parser().parse_args(argv)
     for name, value in COMMON_DEFAULTS.items():
@@ -673,6 +887,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "faults": cmd_faults,
             "preflight": cmd_preflight,
             "montecarlo": cmd_montecarlo,
+            "excite": cmd_excite,
+            "identify": cmd_identify,
+            "tune": cmd_tune,
         }
         cmd = cmds[args.command]
         return cmd(args, cfg)
