@@ -261,3 +261,15 @@ telemetry:               # Zenoh (docs/telemetry.md)
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
   wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber
+
+estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md); needs telemetry
+  enabled: false
+  ca: null               # the lab CA (PEM) the operators' certificates must be issued by
+  operators: []          # operators' certificates (OU=operator, Ed25519): files or folders of *.pem
+  max_age_s: 5.0         # refuse an E-stop older (or further ahead) than this, by the wall clock
+  rate_hz: 100.0         # check at most this many messages a second (a token bucket) ...
+  burst: 20              # ... and this many at once; the rest are refused as a flood, unread
+
+deadman:                 # stop safe when no station's token lab/station/* is seen (docs/estop.md)
+  enabled: false
+  timeout_s: 2.0         # with no station this long (from the start of the run, too)

@@ -28,7 +28,7 @@ from heli_hil.device_sim.hardware import Hardware
 
 U32 = 1 << 32
 ENC_CODEC = P.CODECS[P.ENC]  # the sample frame, a thousand times a second
-COMMAND_LOG = 4096  # (seq, device time) of the latest accepted commands, for latency reports
+COMMAND_LOG = 4096  # (seq, device time, host time) of the latest accepted commands
 
 
 class Device:
@@ -58,7 +58,8 @@ class Device:
         self.last_command_t: float | None = None
         self.trip_latency_s: float | None = None
         self.sample_counter = 0
-        self.command_log: deque[tuple[int, float]] = deque(maxlen=COMMAND_LOG)  # (seq, time)
+        self.command_log: deque[tuple[int, float, float]] = deque(maxlen=COMMAND_LOG)
+        self.expired_at: float | None = None  # device time the outputs latched at 0 V
 
     # -- physics -------------------------------------------------------------------
     @property
@@ -136,7 +137,7 @@ class Device:
         self.motor = self.hw.motor_volts(self.board)
         self.saturated = self.rig.saturated(self.board)
         self.last_command_t = host if self.lockstep else now
-        self.command_log.append((v.seq, now))
+        self.command_log.append((v.seq, now, host))
         return True
 
     def _control(self, v: Any, now: float, host: float) -> None:
@@ -156,7 +157,9 @@ class Device:
             self.expired = False
             self.enabled = False
             self.board = self.motor = (0.0, 0.0)
-            self.trip_latency_s = None
+            self.trip_latency_s = self.expired_at = None
+        elif req == P.Request.TRIP:  # a remote E-stop: the watchdog's latch, at once
+            self._expire(now)
         elif req == P.Request.ENABLE and not self.expired:
             self.enabled = True
             self.last_command_t = host if self.lockstep else now  # the watchdog runs from here
@@ -181,11 +184,16 @@ class Device:
         deadline = self.watchdog_deadline()
         if deadline is None or clock < deadline:
             return False
-        self.advance(now)
-        self.expired = True
-        self.board = self.motor = (0.0, 0.0)  # expiration state: 0 V, latched
+        self._expire(now)
         self.trip_latency_s = clock - (self.last_command_t or clock)
         return True
+
+    def _expire(self, now: float) -> None:
+        """The expiration state: 0 V, latched across sessions until CLEAR."""
+        self.advance(now)
+        self.expired = True
+        self.board = self.motor = (0.0, 0.0)
+        self.expired_at = now
 
     # -- frames out ----------------------------------------------------------------------
     def sample(self, now: float) -> can.Message:
@@ -252,6 +260,7 @@ class Device:
             "enabled": self.enabled,
             "watchdog_expired": self.expired,
             "trip_latency_s": self.trip_latency_s,
+            "expired_at_s": self.expired_at,
             "board_v": list(self.board),
             "motor_v": list(self.applied(now)),
             "saturated": list(self.saturated),

@@ -48,9 +48,11 @@ from heli_hil.controllers.registry import (
     make_probing_controller,
 )
 from heli_hil.csvio import OutputFile
+from heli_hil.lab.deadman import Deadman
+from heli_hil.lab.estop import EstopError, EstopGate, trusted_operators
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.safety import State
-from heli_hil.service import RunResult, Service
+from heli_hil.service import RemoteGate, RunResult, Service
 from heli_hil.telemetry import NoTelemetry, Telemetry, TelemetryError
 from heli_hil.units import rad2deg
 
@@ -279,7 +281,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
         log = open_log(args.log) if args.log is not None else None
-    except ConfigError as exc:
+        operators, trust_notes = (
+            trusted_operators(cfg.estop.operators, cfg.estop.ca)
+            if cfg.estop.enabled and cfg.estop.ca is not None else ({}, [])
+        )  # fmt: skip
+    except (ConfigError, EstopError) as exc:
         return fail(PROG, exc)
     with contextlib.ExitStack() as stack:
         if log is not None:
@@ -299,14 +305,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         except TelemetryError as exc:
             return fail(PROG, exc)
         stack.callback(telemetry.close)
+        remote: list[RemoteGate] = []
+        if isinstance(telemetry, Telemetry):  # the config holds them off without telemetry
+            if cfg.estop.enabled:
+                remote.append(EstopGate.from_config(cfg, telemetry.session, operators))
+            if cfg.deadman.enabled:
+                remote.append(Deadman.from_config(cfg, telemetry.session))
+        for g in remote:
+            stack.callback(g.close)
         service = Service(
             cfg, backend, controller, reference, telemetry,
             duration=duration, lockstep=args.lockstep,
-            clear_watchdog=args.clear_watchdog,
+            clear_watchdog=args.clear_watchdog, remote=remote,
         )  # fmt: skip
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: service.stop.set())
         result = service.run()
+        result.notes += trust_notes
         if result.refused:
             return fail(PROG, RuntimeError(result.fault))
         name = controller.name if args.probe is None else "mfdc_probe"

@@ -603,6 +603,30 @@ class TelemetryConfig(_Strict):
         return endpoints
 
 
+class EstopConfig(_Strict):
+    """The remote E-stop (docs/estop.md): whom the rig takes one from, and how many."""
+
+    enabled: bool
+    ca: Path | None  # the lab CA the operators' certificates must chain to
+    operators: list[Path]  # operators' certificates: files, or folders of *.pem
+    max_age_s: Annotated[float, Field(gt=0, le=3600)]
+    rate_hz: Annotated[float, Field(gt=0, le=10000)]  # messages checked a second, at most
+    burst: Annotated[int, Field(ge=1, le=1000)]
+
+    @model_validator(mode="after")
+    def _trust_given(self) -> EstopConfig:
+        if self.enabled and (self.ca is None or not self.operators):
+            raise ValueError("estop.enabled needs estop.ca and estop.operators")
+        return self
+
+
+class DeadmanConfig(_Strict):
+    """The dead-man (docs/estop.md): stop safe when no station is seen this long."""
+
+    enabled: bool
+    timeout_s: Annotated[float, Field(ge=0.05, le=3600)]
+
+
 class Config(_Strict):
     run: RunConfig
     rig: RigConfig
@@ -619,7 +643,16 @@ class Config(_Strict):
     supervision: SupervisionConfig
     quanser: QuanserConfig
     telemetry: TelemetryConfig
+    estop: EstopConfig
+    deadman: DeadmanConfig
     source_dir: Path = CONFIG_DIR
+
+    @model_validator(mode="after")
+    def _remote_stops_need_telemetry(self) -> Config:
+        for name, on in (("estop", self.estop.enabled), ("deadman", self.deadman.enabled)):
+            if on and not self.telemetry.enabled:
+                raise ValueError(f"{name}.enabled needs telemetry (its Zenoh session)")
+        return self
 
     @model_validator(mode="after")
     def _clamps_within_amplifiers(self) -> Config:
@@ -738,7 +771,10 @@ def _describe(err: ValidationError) -> str:
     return f"{loc or 'config'}: {msg}{suffix}"
 
 
-PATH_KEYS = (("controllers", "ipd_mfdc", "weights"), ("telemetry", "config_file"))
+PATH_KEYS = (
+    ("controllers", "ipd_mfdc", "weights"), ("telemetry", "config_file"), ("estop", "ca"),
+    ("estop", "operators"),
+)  # fmt: skip
 
 
 def _anchor_paths(data: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -748,10 +784,19 @@ def _anchor_paths(data: dict[str, Any], folder: Path) -> dict[str, Any]:
         node = data
         for k in keys[:-1]:
             node = node.get(k) if isinstance(node, dict) else None
-        if isinstance(node, dict) and isinstance(node.get(keys[-1]), str):
-            p = Path(node[keys[-1]])
-            node[keys[-1]] = str(p if p.is_absolute() else folder / p)
+        if not isinstance(node, dict):
+            continue
+        value = node.get(keys[-1])
+        if isinstance(value, str):
+            node[keys[-1]] = _anchored(value, folder)
+        elif isinstance(value, list):
+            node[keys[-1]] = [_anchored(v, folder) if isinstance(v, str) else v for v in value]
     return data
+
+
+def _anchored(path: str, folder: Path) -> str:
+    p = Path(path)
+    return str(p if p.is_absolute() else folder / p)
 
 
 def load_config(path: Path | None = None, overrides: dict[str, Any] | None = None) -> Config:

@@ -1,5 +1,6 @@
 """The control cycle between the read of a sample and the write of its volts
-(docs/service.md, *The loop*): the health checks' gates on the sample, the reference,
+(docs/service.md, *The loop*): the remote stops' gates (docs/estop.md), the health
+checks' gates on the sample, the reference,
 the controller held to its contract and the guard below it; once the command is written
 and logged, the checks that watch over more than a period. The one loop
 (heli_hil.loop) runs it on every flight, over any backend."""
@@ -7,6 +8,7 @@ and logged, the checks that watch over more than a period. The one loop
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from heli_hil.backends.base import BackendStatus
@@ -32,8 +34,10 @@ class Cycle:
     for the service's budget (docs/benchmarks.md)."""
 
     def __init__(self, ref: Reference, ctrl: Stepper, guard: Guard,
-                 health: HealthMonitor | None = None):  # fmt: skip
+                 health: HealthMonitor | None = None,
+                 gates: Sequence[Callable[[float], None]] = ()):  # fmt: skip
         self.ref, self.ctrl, self.guard, self.health = ref, ctrl, guard, health
+        self.gates = tuple(gates)  # stops asked from outside (remote E-stop, dead-man)
         self.stamps = (0.0, 0.0, 0.0, 0.0)  # after the checks, reference, controller, guard
 
     def run(
@@ -50,6 +54,8 @@ class Cycle:
         sent nothing since), with the volts u_prev in force and the rig's self-report
         and index latches for the health checks' gates (a HealthFault ends the run)."""
         mono = time.monotonic
+        for gate in self.gates:  # a stop asked for ends the run before this cycle's write
+            gate(t)
         if self.health is not None:
             self.health.gate(taken, y, u_prev, status, new, index)
         t_checks = mono()

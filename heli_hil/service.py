@@ -10,8 +10,9 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -79,6 +80,20 @@ class RunResult:
         return j_iae(d["t"], d["theta"] - d["theta_ref"], d["psi"] - d["psi_ref"])
 
 
+class RemoteGate(Protocol):
+    """A stop the network may ask for, as a gate of the cycle (heli_hil.cycle): the
+    remote E-stop, the dead-man (heli_hil.lab). Its state is a part of the status."""
+
+    name: str  # its key in the status stream
+
+    def gate(self, t: float) -> None:
+        """Raise a SafetyFault when the run must stop at the cycle of time t (never wait)."""
+
+    def report(self) -> dict[str, Any]: ...
+
+    def close(self) -> None: ...
+
+
 class Service:
     def __init__(
         self,
@@ -91,6 +106,7 @@ class Service:
         duration: float,
         lockstep: bool,
         clear_watchdog: bool = False,
+        remote: Sequence[RemoteGate] = (),
     ):
         self.cfg, self.backend, self.ctrl, self.ref = cfg, backend, controller, reference
         self.checked = CheckedController.of(controller, cfg.service)  # the contract, below it
@@ -99,7 +115,11 @@ class Service:
         self.period = cfg.run.period_s
         self.guard = Guard.from_config(cfg)
         self.health = HealthMonitor.from_config(cfg)
-        self.cycle = Cycle(reference, self.checked, self.guard, self.health)
+        self.remote = tuple(remote)
+        self.cycle = Cycle(
+            reference, self.checked, self.guard, self.health, tuple(g.gate for g in self.remote)
+        )
+        self.latch = False  # the fault asks the rig to latch its stop (a remote E-stop)
         self.detection: HealthFault | None = None
         self.sup = Supervisor()
         self.stop = threading.Event()
@@ -127,6 +147,8 @@ class Service:
                 "rig_still_driven": self.still_driven is not None,
                 "device": device,
             }
+            for g in self.remote:  # present only with the stop configured
+                payload[g.name] = g.report()
             if self.detection is not None:  # absent while no health check has tripped
                 payload["detection"] = {
                     "check": self.detection.check,
@@ -168,6 +190,7 @@ class Service:
         except (SafetyFault, BackendError) as exc:
             if isinstance(exc, HealthFault):
                 self.detection = exc
+            self.latch = getattr(exc, "latch", False)
             tripped_t = loop.cycle_t
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
@@ -212,6 +235,11 @@ class Service:
         if self.sup.state is not State.FAULT:
             self.sup.go(State.STOPPING)
             self._announce(notes)
+        if self.latch:  # 0 V at once, latched for the runs after (docs/estop.md)
+            try:
+                notes += self.backend.latch()
+            except BackendError as exc:
+                notes.append(f"latch unconfirmed: {exc}")
         try:
             self.backend.disarm()
         except RigStillDriven as exc:  # no command of ours helps: the summary's first line,
@@ -223,7 +251,7 @@ class Service:
             self.sup.trip(f"disarm unconfirmed: {exc}")
         finally:
             undo_realtime()
-        if self.loop.rows and self.backend.status().watchdog_expired:
+        if self.loop.rows and self.backend.status().watchdog_expired and not self.latch:
             notes.append(
                 "the rig's watchdog expired in this run (it set 0 V itself) and stays latched: "
                 "the next run needs --clear-watchdog"

@@ -152,6 +152,11 @@ class Telemetry:
         self._matching = state.declare_matching_listener(self._on_matching)
         self._state_matched = state.matching_status.matching
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The session, for what the service takes in (heli_hil.lab: E-stop, dead-man)."""
+        return self._session
+
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self._state_matched = status.matching
 

@@ -80,7 +80,7 @@ def realtime(tmp: Path, seconds: float, config: Path | None) -> tuple[np.ndarray
     t_dev = np.array([d for _, d in arrivals]) * 1e-6
     periods = np.diff(t_arr[len(t_arr) // 10 :]) * 1e6
     latency = []
-    for seq, t_applied in commands:
+    for seq, t_applied, _host in commands:
         if seq not in sent:
             continue
         j = np.searchsorted(t_dev, t_applied)  # first sample taken after the command applied

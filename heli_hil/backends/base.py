@@ -144,6 +144,13 @@ class Backend(ABC):
     def write(self, motor_volts: tuple[float, float]) -> None:
         """Command motor volts (already clamped by the caller)."""
 
+    def latch(self) -> list[str]:
+        """Latch the rig's stop as its watchdog's trip does (0 V at once, and every run
+        after refused until `--clear-watchdog`): a remote E-stop's, before the disarm
+        (docs/estop.md). BackendError when the rig does not confirm it. A rig with no
+        such request says so in the notes returned."""
+        return [f"{type(self).__name__} cannot latch a stop: the next run arms as usual"]
+
     @abstractmethod
     def disarm(self) -> None:
         """0 V on both channels, amplifiers disabled, the rig released; safe to call at

@@ -452,6 +452,16 @@ class CanBackend(Backend):
         self.bus.send(self._command(motor_volts, seq))
         self._commanded[seq % COMMANDS_KEPT] = (seq, motor_volts)
 
+    def latch(self) -> list[str]:
+        """TRIP: the device latches its watchdog's expiration state (docs/protocol.md)."""
+        if self.bus is None or not self._held:
+            return ["the device never served this run: nothing to latch"]
+        self._exchange(
+            P.Request.TRIP, lambda st, seq: self._mine(st, seq) and bool(st["watchdog_expired"]),
+            ARM_TIMEOUT_S, "the device did not confirm TRIP", heed_problems=False,
+        )  # fmt: skip
+        return ["the device latched the stop: the next run needs --clear-watchdog"]
+
     def disarm(self) -> None:
         if self.bus is None or not self._held:
             return  # the device never served this run: nothing of it to make safe

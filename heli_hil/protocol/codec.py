@@ -43,6 +43,7 @@ class Request(IntEnum):
     ZERO_ENCODERS = 4
     OPEN = 5
     CLOSE = 6
+    TRIP = 7  # latch as a watchdog trip does (0 V, refused until CLEAR): a remote E-stop
 
 
 class FrameError(HeliError, ValueError):

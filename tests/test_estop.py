@@ -1,0 +1,99 @@
+"""The remote E-stop's format and intake (heli_hil.lab.estop, docs/estop.md): its bytes,
+the trust in operators' certificates, and every refusal counted by its reason."""
+
+import struct
+
+import pytest
+
+from heli_hil.lab import estop as E
+from tests.labcerts import Lab
+
+NOW = 1.8e9  # a wall-clock instant (2027), Unix s
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lab")
+    lab = Lab(root)
+    lab.alice = lab.issue("operator", "alice")
+    lab.bob_tls = lab.issue("operator", "bob", ecdsa=True)  # a TLS cert of ECDSA ...
+    lab.bob = lab.issue("operator", "bob", suffix=".sign")  # ... and bob's Ed25519 one
+    lab.station = lab.issue("station", "desk1")
+    lab.old = lab.issue("operator", "carol", expired=True)
+    lab.other = Lab(root / "other")
+    lab.mallory = lab.other.issue("operator", "alice")  # "alice" from another CA
+    return lab
+
+
+def message(key_path, rig="rig1", operator="alice", at=NOW, counter=1):
+    key = E.load_signing_key(key_path)
+    return E.sign(E.Estop(rig, operator, E.timestamp_now(at), counter), key)
+
+
+def test_the_bytes_are_as_documented(lab):
+    e = E.Estop("rig1", "alice", 0x0102_0304_0506, 7)
+    m = E.sign(e, E.load_signing_key(lab.alice[1]))
+    assert m[:4] == b"HEST" and m[4] == 1 and m[5] == 4 and m[6] == 5 and m[7] == 0
+    assert m[8:14] == bytes([1, 2, 3, 4, 5, 6]) and struct.unpack(">Q", m[14:22]) == (7,)
+    assert m[22:26] == b"rig1" and m[26:31] == b"alice" and len(m) == 31 + 64
+    assert E.parse(m) == (e, m[:31], m[31:])
+    # the timestamp: 10 us units since 2015-01-01 (MAVLink 2), good for ~89 years
+    assert E.timestamp_now(E.EPOCH_2015 + 1.0) == 100_000
+    with pytest.raises(E.EstopError, match="rig name"):
+        E.Estop("rig 1", "alice", 0, 0).body()
+
+
+def test_operators_are_those_the_lab_ca_issued_with_ou_operator(lab):
+    ops, notes = E.trusted_operators([lab.root / "operators"], lab.ca)
+    assert set(ops) == {"alice", "bob"}  # bob's ECDSA TLS cert skipped, his .sign.pem taken
+    assert any("not Ed25519" in n for n in notes) and any("not valid now" in n for n in notes)
+    for bad, why in (
+        (lab.station[0], "OU=station, not an operator"),
+        (lab.mallory[0], "not issued by the lab CA"),
+        (lab.old[0], "not valid now"),
+        (lab.bob_tls[0], "not Ed25519"),
+        (lab.root / "nope.pem", "cannot read"),
+        (lab.alice[1], "not a PEM certificate"),
+    ):
+        with pytest.raises(E.EstopError, match=why):
+            E.trusted_operators([bad], lab.ca)
+    with pytest.raises(E.EstopError, match="no operator certificate"):
+        E.trusted_operators([lab.root / "stations"], lab.ca)
+
+
+def test_every_bad_estop_is_refused_and_counted_by_reason(lab):
+    ops, _ = E.trusted_operators([lab.alice[0]], lab.ca)
+    intake = E.Intake("rig1", ops, max_age_s=5.0, rate_hz=1000.0, burst=100, started=NOW - 1)
+    good = message(lab.alice[1], at=NOW, counter=3)
+    cases = {
+        "malformed": [b"", b"HEST" + bytes(80), good[:-1], good + b"x", b"x" * 4000,
+                      good[:5] + b"\x09" + good[6:]],  # fmt: skip
+        "wrong_rig": [message(lab.alice[1], rig="rig2")],
+        "unknown_operator": [message(lab.station[1], operator="desk1")],
+        "bad_signature": [message(lab.mallory[1]), good[:-1] + bytes([good[-1] ^ 1]),
+                          good[:14] + struct.pack(">Q", 4) + good[22:]],  # fmt: skip
+        "stale": [message(lab.alice[1], at=NOW - 6), message(lab.alice[1], at=NOW + 6)],
+        "replayed": [message(lab.alice[1], at=NOW - 1.5)],  # signed before the run began
+    }
+    for reason, msgs in cases.items():
+        for m in msgs:
+            assert not intake.offer(m, now=0.0, wall=NOW), reason
+        assert intake.refused[reason] == len(msgs), (reason, intake.refused)
+    assert intake.taken is None
+    assert intake.offer(good, now=1.0, wall=NOW + 0.5)
+    assert intake.taken == E.Taken(E.Estop("rig1", "alice", E.timestamp_now(NOW), 3), 1.0)
+    assert not intake.offer(good, now=1.0, wall=NOW + 0.5)  # the same again
+    older = message(lab.alice[1], at=NOW, counter=2)  # an older counter, same instant
+    assert not intake.offer(older, now=1.0, wall=NOW + 0.5)
+    assert intake.refused["replayed"] == 3 and intake.accepted == 1
+    assert intake.offer(message(lab.alice[1], at=NOW, counter=4), now=1.0, wall=NOW)
+
+
+def test_a_flood_is_dropped_unread_past_the_rate_limit(lab):
+    ops, _ = E.trusted_operators([lab.alice[0]], lab.ca)
+    intake = E.Intake("rig1", ops, max_age_s=5.0, rate_hz=10.0, burst=5, started=NOW - 1)
+    for _ in range(1000):  # in one instant: 5 are looked at, the rest dropped
+        intake.offer(b"junk", now=0.0, wall=NOW)
+    assert intake.refused["malformed"] == 5 and intake.refused["flood"] == 995
+    assert intake.offer(message(lab.alice[1]), now=0.1, wall=NOW)  # the bucket refills
+    assert intake.report()["refused"]["flood"] == 995
