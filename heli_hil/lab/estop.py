@@ -317,7 +317,7 @@ class EstopGate:
     def __init__(self, intake: Intake, session: zenoh.Session):
         self.intake = intake
         self._sub = session.declare_subscriber(
-            key(intake.rig), lambda s: intake.offer(s.payload.to_bytes())
+            key(intake.rig, "estop"), lambda s: intake.offer(s.payload.to_bytes())
         )
 
     @classmethod
@@ -342,5 +342,5 @@ class EstopGate:
 
 def send(session: zenoh.Session, message: bytes, rig: str) -> None:
     """Put one E-stop on the rig's key, reliably (it must arrive)."""
-    session.put(key(rig), message, congestion_control=zenoh.CongestionControl.BLOCK,
+    session.put(key(rig, "estop"), message, congestion_control=zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.REAL_TIME, express=True)  # fmt: skip

@@ -1,0 +1,197 @@
+"""The remote E-stop and the dead-man in flight (docs/estop.md): real heli-devsim and
+heli-hil processes on udp_multicast in the test's namespace, real Zenoh sessions on
+127.0.0.1 (the service's local peer, no router), the operators' certificates made by
+tests/labcerts.py. What the rig did is read from the device's own command log."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import yaml
+import zenoh
+
+from heli_hil.lab import estop as E
+from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
+from tests.labcerts import Lab
+
+PERIOD = 0.005
+REASONS = ("replayed", "wrong_rig", "bad_signature", "unknown_operator", "stale", "malformed")
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lab")
+    lab = Lab(root)
+    lab.alice = lab.issue("operator", "alice")
+    lab.station = lab.issue("station", "desk1")
+    lab.other = Lab(root / "other")
+    lab.mallory = lab.other.issue("operator", "alice")  # "alice", from another CA
+    return lab
+
+
+def service_config(tmp_path, lab, port, **extra):
+    """A heli-hil config: estop on, trusting the lab's operators, Zenoh on `port`."""
+    cfg = {
+        "device": {"watchdog_timeout_s": 0.5},  # tests/data/tolerant.yaml's limits
+        "service": {"stale_limit_s": 0.4, "rig": "rig1"},
+        "telemetry": {"listen": [f"tcp/127.0.0.1:{port}"]},
+        "estop": {"enabled": True, "ca": str(lab.ca), "operators": [str(lab.root / "operators")]},
+        **extra,
+    }
+    path = tmp_path / f"svc{port}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+class Station:
+    """A test's Zenoh peer on the service's port: the status stream, and puts."""
+
+    def __init__(self, port):
+        c = zenoh.Config()
+        c.insert_json5("mode", '"peer"')
+        c.insert_json5("scouting/multicast/enabled", "false")
+        c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        self.session = zenoh.open(c)
+        self.status: list[dict] = []
+        self.lock = threading.Lock()
+        self.session.declare_subscriber("heli/rig1/status", self._on_status)
+        self.pub = self.session.declare_publisher("heli/rig1/estop")
+
+    def _on_status(self, s):
+        with self.lock:
+            self.status.append(json.loads(s.payload.to_bytes()))
+
+    def last(self):
+        with self.lock:
+            return self.status[-1] if self.status else {}
+
+    def put(self, message: bytes) -> float:
+        wait_until(lambda: self.pub.matching_status.matching, "no E-stop intake")
+        t = time.monotonic()
+        self.pub.put(message)
+        return t
+
+    def close(self):
+        self.session.close()
+
+
+def signed(key_path, rig="rig1", operator="alice", at=None):
+    return E.sign(E.Estop(rig, operator, E.timestamp_now(at), 1), E.load_signing_key(key_path))
+
+
+def finish(proc, timeout=60):
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def commands_after(dev, t):
+    """Commands the device took after host time t (its command log: seq, device, host)."""
+    return [c for c in dev.ask("commands")["commands"] if c[2] > t]
+
+
+@pytest.mark.parametrize("realtime", [pytest.param(False), pytest.param(True, marks=pytest.mark.realtime)])  # fmt: skip
+def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(netns, tmp_path, lab, realtime):  # fmt: skip
+    """Bad E-stops (replayed, re-targeted, forged, from a station, stale, malformed) are
+    refused, counted on the status stream, and the run flies on; then the operator's
+    E-stop puts the rig at 0 V within 2 periods of its arrival (the device's log), ends
+    the run FAULT `remote E-stop by alice` with exit 1, and latches the device: the next
+    run is refused until --clear-watchdog, and that one is stopped by `heli-lab estop`."""
+    lock = () if realtime else ("--lockstep",)
+    port = free_port()
+    cfg = service_config(tmp_path, lab, port)
+    dev = DeviceProcess(fresh_bus_spec(), tmp_path, *lock, "--config", str(cfg))
+    station = Station(port)
+    try:
+        captured = signed(lab.alice[1])  # signed before the run began: a replay
+        proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
+                   *lock)  # fmt: skip
+        wait_until(lambda: station.last().get("state") == "RUNNING", "never RUNNING")
+        now = time.time()
+        for m in (
+            captured, signed(lab.alice[1], rig="rig2"), signed(lab.mallory[1]),
+            signed(lab.station[1], operator="desk1"), signed(lab.alice[1], at=now - 60),
+            b"HEST\x01 not an E-stop",
+        ):  # fmt: skip
+            station.put(m)
+        refused = wait_until(
+            lambda: all((r := station.last().get("estop", {}).get("refused", {})).get(x)
+                        for x in REASONS) and r, "refusals never all counted",
+        )  # fmt: skip
+        assert refused == {**dict.fromkeys(E.REASONS, 0), **dict.fromkeys(REASONS, 1)}
+        assert station.last()["state"] == "RUNNING" and proc.poll() is None  # flies on
+        t_put = station.put(signed(lab.alice[1]))
+        code, out, err = finish(proc)
+        assert code == 1 and "FAULT (remote E-stop by alice at t=" in out, out + err
+        assert "the device latched the stop: the next run needs --clear-watchdog" in out
+        st = dev.ask("status")
+        assert st["watchdog_expired"] and not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+        if realtime:  # device time to the host's monotonic clock, shared by the processes
+            zero_v_after = st["clock_origin_monotonic"] + st["expired_at_s"] - t_put
+            assert zero_v_after <= 2 * PERIOD, f"0 V {zero_v_after * 1e3:.1f} ms after"
+        # lockstep and real time: at most 2 periods of commands after it arrived
+        assert len(commands_after(dev, t_put)) <= 2, commands_after(dev, t_put)
+        # the latch holds for the next session, until cleared the documented way
+        code, out, _ = finish(hil(dev.bus, "--controller", "ipd", "--config", str(cfg), *lock))
+        assert code == 1 and "watchdog is latched" in out and "--clear-watchdog" in out
+        if realtime:
+            return
+        proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
+                   "--clear-watchdog", *lock)  # fmt: skip
+        wait_until(lambda: station.last().get("state") == "RUNNING", "never RUNNING again")
+        cli = subprocess.run(
+            [sys.executable, "-m", "heli_hil.lab.cli", "estop", "--rig", "rig1",
+             "--operator-key", str(lab.alice[1]), "--cert", str(lab.alice[0]),
+             "--connect", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert cli.returncode == 0 and "E-stop sent to rig1 by alice" in cli.stdout, cli.stderr
+        code, out, _ = finish(proc)
+        assert code == 1 and "remote E-stop by alice" in out and "cleared" in out
+        assert dev.ask("status")["watchdog_expired"]
+    finally:
+        station.close()
+        dev.stop()
+
+
+STATION = """
+import json, sys, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+token = s.liveliness().declare_token("lab/station/desk1")
+print("ready", flush=True)
+sys.stdin.read()
+"""
+
+
+def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path, lab):
+    port = free_port()
+    cfg = service_config(tmp_path, lab, port, deadman={"enabled": True, "timeout_s": 0.3})
+    dev = DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep", "--config", str(cfg))
+    desk = subprocess.Popen([sys.executable, "-c", STATION, f"tcp/127.0.0.1:{port}"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    station = Station(port)
+    try:
+        proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
+                   "--lockstep")  # fmt: skip
+        assert desk.stdout.readline().strip() == "ready"
+        wait_until(lambda: station.last().get("deadman", {}).get("stations") == ["desk1"]
+                   and station.last()["state"] == "RUNNING", "the station never seen flying")  # fmt: skip
+        os.kill(desk.pid, signal.SIGKILL)
+        code, out, err = finish(proc)
+        assert code == 1 and "FAULT (dead-man: no station (lab/station/*) seen for" in out, err
+        st = dev.ask("status")
+        assert not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+        assert not st["watchdog_expired"]  # a dead-man stops; it does not latch
+    finally:
+        desk.kill()
+        desk.wait()
+        station.close()
+        dev.stop()
