@@ -41,8 +41,8 @@ def service_config(tmp_path, lab, port, **extra):
         "service": {"stale_limit_s": 0.4, "rig": "rig1"},
         "telemetry": {"listen": [f"tcp/127.0.0.1:{port}"]},
         "estop": {"enabled": True, "ca": str(lab.ca), "operators": [str(lab.root / "operators")]},
-        **extra,
     }
+    cfg.update(extra)
     path = tmp_path / f"svc{port}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
@@ -163,7 +163,7 @@ import json, sys, zenoh
 c = zenoh.Config()
 c.insert_json5("mode", '"peer"')
 c.insert_json5("scouting/multicast/enabled", "false")
-c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+c.insert_json5("listen/endpoints", json.dumps([sys.argv[1]]))
 s = zenoh.open(c)
 token = s.liveliness().declare_token("lab/station/desk1")
 print("ready", flush=True)
@@ -172,16 +172,18 @@ sys.stdin.read()
 
 
 def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path, lab):
-    port = free_port()
-    cfg = service_config(tmp_path, lab, port, deadman={"enabled": True, "timeout_s": 0.3})
+    port, desk_port = free_port(), free_port()
+    tel = {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [f"tcp/127.0.0.1:{desk_port}"]}
+    cfg = service_config(tmp_path, lab, port, telemetry=tel,
+                         deadman={"enabled": True, "timeout_s": 0.3})  # fmt: skip
     dev = DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep", "--config", str(cfg))
-    desk = subprocess.Popen([sys.executable, "-c", STATION, f"tcp/127.0.0.1:{port}"],
+    desk = subprocess.Popen([sys.executable, "-c", STATION, f"tcp/127.0.0.1:{desk_port}"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
     station = Station(port)
     try:
+        assert desk.stdout.readline().strip() == "ready"  # the service connects to it
         proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
                    "--lockstep")  # fmt: skip
-        assert desk.stdout.readline().strip() == "ready"
         wait_until(lambda: station.last().get("deadman", {}).get("stations") == ["desk1"]
                    and station.last()["state"] == "RUNNING", "the station never seen flying")  # fmt: skip
         os.kill(desk.pid, signal.SIGKILL)
