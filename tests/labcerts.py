@@ -67,4 +67,3 @@ class Lab:
         pem.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         _write_key(key, kp)
         return pem, kp
-

@@ -66,12 +66,21 @@ def test_every_bad_estop_is_refused_and_counted_by_reason(lab):
     intake = E.Intake("rig1", ops, max_age_s=5.0, rate_hz=1000.0, burst=100, started=NOW - 1)
     good = message(lab.alice[1], at=NOW, counter=3)
     cases = {
-        "malformed": [b"", b"HEST" + bytes(80), good[:-1], good + b"x", b"x" * 4000,
-                      good[:5] + b"\x09" + good[6:]],  # fmt: skip
+        "malformed": [
+            b"",
+            b"HEST" + bytes(80),
+            good[:-1],
+            good + b"x",
+            b"x" * 4000,
+            good[:5] + b"\x09" + good[6:],
+        ],
         "wrong_rig": [message(lab.alice[1], rig="rig2")],
         "unknown_operator": [message(lab.station[1], operator="desk1")],
-        "bad_signature": [message(lab.mallory[1]), good[:-1] + bytes([good[-1] ^ 1]),
-                          good[:14] + struct.pack(">Q", 4) + good[22:]],  # fmt: skip
+        "bad_signature": [
+            message(lab.mallory[1]),
+            good[:-1] + bytes([good[-1] ^ 1]),
+            good[:14] + struct.pack(">Q", 4) + good[22:],
+        ],
         "stale": [message(lab.alice[1], at=NOW - 6), message(lab.alice[1], at=NOW + 6)],
         "replayed": [message(lab.alice[1], at=NOW - 1.5)],  # signed before the run began
     }
@@ -97,3 +106,26 @@ def test_a_flood_is_dropped_unread_past_the_rate_limit(lab):
     assert intake.refused["malformed"] == 5 and intake.refused["flood"] == 995
     assert intake.offer(message(lab.alice[1]), now=0.1, wall=NOW)  # the bucket refills
     assert intake.report()["refused"]["flood"] == 995
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--rig", "rig 1"], "--rig 'rig 1'"),
+        (["--cert", "{root}/nope.pem"], "nope.pem: cannot read"),
+        (["--operator-key", "{root}/ca.pem"], "not an unencrypted PEM private key"),
+        (["--cert", "{root}/stations/desk1.pem"], "not an operator's certificate"),
+        (["--operator-key", "{root}/stations/desk1.key"], "is not the key of --cert"),
+        (["--wait", "-1"], "--wait"),
+    ],
+)
+def test_heli_lab_estop_bad_input_is_one_line(lab, args, message, capsys):
+    from heli_hil.lab import cli
+
+    given = {"--rig": "rig1", "--operator-key": str(lab.alice[1]), "--cert": str(lab.alice[0])}
+    it = iter(a.format(root=lab.root) for a in args)
+    given.update(zip(it, it, strict=True))
+    with pytest.raises(SystemExit) as end:
+        cli.script(["estop", *[x for kv in given.items() for x in kv]])
+    err = capsys.readouterr().err
+    assert end.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err

@@ -20,6 +20,7 @@ from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_un
 from tests.labcerts import Lab
 
 PERIOD = 0.005
+LAB: Lab  # the module's lab (the fixture's)
 REASONS = ("replayed", "wrong_rig", "bad_signature", "unknown_operator", "stale", "malformed")
 
 
@@ -31,6 +32,8 @@ def lab(tmp_path_factory):
     lab.station = lab.issue("station", "desk1")
     lab.other = Lab(root / "other")
     lab.mallory = lab.other.issue("operator", "alice")  # "alice", from another CA
+    global LAB
+    LAB = lab
     return lab
 
 
@@ -94,13 +97,33 @@ def commands_after(dev, t):
     return [c for c in dev.ask("commands")["commands"] if c[2] > t]
 
 
-@pytest.mark.parametrize("realtime", [pytest.param(False), pytest.param(True, marks=pytest.mark.realtime)])  # fmt: skip
-def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(netns, tmp_path, lab, realtime):  # fmt: skip
-    """Bad E-stops (replayed, re-targeted, forged, from a station, stale, malformed) are
-    refused, counted on the status stream, and the run flies on; then the operator's
-    E-stop puts the rig at 0 V within 2 periods of its arrival (the device's log), ends
-    the run FAULT `remote E-stop by alice` with exit 1, and latches the device: the next
-    run is refused until --clear-watchdog, and that one is stopped by `heli-lab estop`."""
+def refusals(station, captured):
+    """Bad E-stops are refused, counted on the status stream, and the run flies on."""
+    now = time.time()
+    for m in (
+        captured, signed(LAB.alice[1], rig="rig2"), signed(LAB.mallory[1]),
+        signed(LAB.station[1], operator="desk1"), signed(LAB.alice[1], at=now - 60),
+        b"HEST\x01 not an E-stop",
+    ):  # fmt: skip
+        station.put(m)
+    refused = wait_until(
+        lambda: all((r := station.last().get("estop", {}).get("refused", {})).get(x)
+                    for x in REASONS) and r, "refusals never all counted",
+    )  # fmt: skip
+    assert refused == {**dict.fromkeys(E.REASONS, 0), **dict.fromkeys(REASONS, 1)}
+    assert station.last()["state"] == "RUNNING"  # flies on
+
+
+@pytest.mark.parametrize("realtime", [False, pytest.param(True, marks=pytest.mark.realtime)])
+def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(
+    netns, tmp_path, lab, realtime
+):
+    """In lockstep, bad E-stops (replayed, re-targeted, forged, from a station, stale,
+    malformed) are refused and counted, and the run flies on. Then, in lockstep and in
+    real time, the operator's E-stop puts the rig at 0 V within 2 periods of its arrival
+    (the device's log), ends the run FAULT `remote E-stop by alice` with exit 1, and
+    latches the device: the next run is refused (real time) until --clear-watchdog, and
+    that one (lockstep) is stopped by `heli-lab estop`."""
     lock = () if realtime else ("--lockstep",)
     port = free_port()
     cfg = service_config(tmp_path, lab, port)
@@ -111,19 +134,9 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(netns, tm
         proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
                    *lock)  # fmt: skip
         wait_until(lambda: station.last().get("state") == "RUNNING", "never RUNNING")
-        now = time.time()
-        for m in (
-            captured, signed(lab.alice[1], rig="rig2"), signed(lab.mallory[1]),
-            signed(lab.station[1], operator="desk1"), signed(lab.alice[1], at=now - 60),
-            b"HEST\x01 not an E-stop",
-        ):  # fmt: skip
-            station.put(m)
-        refused = wait_until(
-            lambda: all((r := station.last().get("estop", {}).get("refused", {})).get(x)
-                        for x in REASONS) and r, "refusals never all counted",
-        )  # fmt: skip
-        assert refused == {**dict.fromkeys(E.REASONS, 0), **dict.fromkeys(REASONS, 1)}
-        assert station.last()["state"] == "RUNNING" and proc.poll() is None  # flies on
+        if not realtime:  # the refusals once, where no clock is at stake
+            refusals(station, captured)
+            assert proc.poll() is None
         t_put = station.put(signed(lab.alice[1]))
         code, out, err = finish(proc)
         assert code == 1 and "FAULT (remote E-stop by alice at t=" in out, out + err
@@ -136,9 +149,9 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(netns, tm
         # lockstep and real time: at most 2 periods of commands after it arrived
         assert len(commands_after(dev, t_put)) <= 2, commands_after(dev, t_put)
         # the latch holds for the next session, until cleared the documented way
-        code, out, _ = finish(hil(dev.bus, "--controller", "ipd", "--config", str(cfg), *lock))
-        assert code == 1 and "watchdog is latched" in out and "--clear-watchdog" in out
         if realtime:
+            code, out, _ = finish(hil(dev.bus, "--controller", "ipd", "--config", str(cfg)))
+            assert code == 1 and "watchdog is latched" in out and "--clear-watchdog" in out
             return
         proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
                    "--clear-watchdog", *lock)  # fmt: skip
@@ -151,7 +164,8 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(netns, tm
         )  # fmt: skip
         assert cli.returncode == 0 and "E-stop sent to rig1 by alice" in cli.stdout, cli.stderr
         code, out, _ = finish(proc)
-        assert code == 1 and "remote E-stop by alice" in out and "cleared" in out
+        assert code == 1 and "remote E-stop by alice" in out
+        assert "cleared the device's latched watchdog" in out  # it was latched at the start
         assert dev.ask("status")["watchdog_expired"]
     finally:
         station.close()
@@ -184,8 +198,11 @@ def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path,
         assert desk.stdout.readline().strip() == "ready"  # the service connects to it
         proc = hil(dev.bus, "--controller", "ipd", "--config", str(cfg), "--duration", "600",
                    "--lockstep")  # fmt: skip
-        wait_until(lambda: station.last().get("deadman", {}).get("stations") == ["desk1"]
-                   and station.last()["state"] == "RUNNING", "the station never seen flying")  # fmt: skip
+        seen = lambda: (  # noqa: E731
+            station.last().get("deadman", {}).get("stations") == ["desk1"]
+            and station.last()["state"] == "RUNNING"
+        )
+        wait_until(seen, "the station never seen flying")
         os.kill(desk.pid, signal.SIGKILL)
         code, out, err = finish(proc)
         assert code == 1 and "FAULT (dead-man: no station (lab/station/*) seen for" in out, err

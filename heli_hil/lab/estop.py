@@ -20,7 +20,8 @@ The intake takes a message only when, in this order: it is within the rate limit
 flood is dropped unread), it parses, it names this rig, its operator is one of the
 trusted ones, its signature verifies with that operator's key, it is not older than
 `estop.max_age_s` (nor that far ahead), it was signed after this run started, and its
-(timestamp, counter) is past the last one taken from that operator. Everything else is refused and counted by reason.
+(timestamp, counter) is past the last one taken from that operator. Everything else is
+refused and counted by reason.
 """
 
 from __future__ import annotations
@@ -150,7 +151,12 @@ def _attr(cert: x509.Certificate, oid: x509.ObjectIdentifier) -> str:
     return str(values[0].value) if values else ""
 
 
-def operator_of(cert: x509.Certificate, ca: x509.Certificate, where: Path) -> tuple[str, Ed25519PublicKey]:  # fmt: skip
+Operators = dict[str, Ed25519PublicKey]  # the trusted operators' signing keys, by name
+
+
+def operator_of(
+    cert: x509.Certificate, ca: x509.Certificate, where: Path
+) -> tuple[str, Ed25519PublicKey]:
     """(name, signing key) of an operator's certificate: issued by the lab CA (its
     signature checks), valid now, OU=operator, with an Ed25519 key; EstopError if not."""
     try:
@@ -181,7 +187,7 @@ def certificate_files(paths: Iterable[Path]) -> list[Path]:
     return files
 
 
-def trusted_operators(paths: Iterable[Path], ca_path: Path) -> tuple[dict[str, Ed25519PublicKey], list[str]]:  # fmt: skip
+def trusted_operators(paths: Iterable[Path], ca_path: Path) -> tuple[Operators, list[str]]:
     """The operators to take an E-stop from, by name, from their certificates (files or
     folders of *.pem) checked against the lab CA; and a note for each file skipped. A
     folder's certificate with a key other than Ed25519 (a TLS certificate of ECDSA) is
