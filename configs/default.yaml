@@ -267,8 +267,8 @@ estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md)
   ca: null               # the lab CA (PEM) the operators' certificates must be issued by
   operators: []          # operators' certificates (OU=operator, Ed25519): files or folders of *.pem
   max_age_s: 5.0         # refuse an E-stop older (or further ahead) than this, by the wall clock
-  rate_hz: 100.0         # check at most this many messages a second (a token bucket) ...
-  burst: 20              # ... and this many at once; the rest are refused as a flood, unread
+  rate_hz: 20.0          # check at most this many messages a second (a token bucket) ...
+  burst: 5               # ... and this many at once; the rest are refused as a flood, unread
 
 deadman:                 # stop safe when no station's token lab/station/* is seen (docs/estop.md)
   enabled: false

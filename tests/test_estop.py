@@ -6,7 +6,7 @@ import struct
 import pytest
 
 from heli_hil.lab import estop as E
-from tests.labcerts import Lab
+from heli_hil.tools.labcerts import Lab
 
 NOW = 1.8e9  # a wall-clock instant (2027), Unix s
 

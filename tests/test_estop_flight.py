@@ -17,7 +17,7 @@ import zenoh
 
 from heli_hil.lab import estop as E
 from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
-from tests.labcerts import Lab
+from heli_hil.tools.labcerts import Lab
 
 PERIOD = 0.005
 LAB: Lab  # the module's lab (the fixture's)

@@ -257,8 +257,10 @@ class Intake:
         self._last: dict[str, tuple[int, int]] = {}  # operator: (timestamp, counter) taken
         self._lock = threading.Lock()  # Zenoh may call from more than one thread
 
-    def offer(self, data: bytes, now: float | None = None, wall: float | None = None) -> bool:
-        """Take or refuse one message; True when it was taken."""
+    def offer(self, data: bytes | zenoh.ZBytes, now: float | None = None,
+              wall: float | None = None) -> bool:  # fmt: skip
+        """Take or refuse one message (a Zenoh payload is copied only once it is within
+        the rate limit and the length); True when it was taken."""
         arrived = time.monotonic() if now is None else now
         with self._lock:
             reason = self._check(data, arrived, time.time() if wall is None else wall)
@@ -268,11 +270,15 @@ class Intake:
                 return False
             return True
 
-    def _check(self, data: bytes, arrived: float, wall: float) -> tuple[str, str] | None:
+    def _check(
+        self, data: bytes | zenoh.ZBytes, arrived: float, wall: float
+    ) -> tuple[str, str] | None:
         if not self.bucket.take(arrived):
             return "flood", "over the rate limit"
+        if len(data) > MAX_LEN:
+            return "malformed", f"{len(data)} bytes is no E-stop's length"
         try:
-            e, body, sig = parse(data)
+            e, body, sig = parse(data if isinstance(data, bytes) else data.to_bytes())
         except EstopError as exc:
             return "malformed", str(exc)
         if e.rig != self.rig:
@@ -323,7 +329,7 @@ class EstopGate:
     def __init__(self, intake: Intake, session: zenoh.Session):
         self.intake = intake
         self._sub = session.declare_subscriber(
-            key(intake.rig, "estop"), lambda s: intake.offer(s.payload.to_bytes())
+            key(intake.rig, "estop"), lambda s: intake.offer(s.payload)
         )
 
     @classmethod

@@ -1,5 +1,5 @@
-"""A lab's certificates made with `cryptography`, in the layout `heli-lab certs --out DIR`
-writes (docs/estop.md): DIR/ca.pem|.key, DIR/<role>s/<name>.pem|.key, Ed25519 keys
+"""A lab's certificates for the tests and the E-stop benchmark, made with `cryptography`
+in the layout that `heli-lab certs --out DIR` writes (docs/estop.md): DIR/ca.pem|.key, DIR/<role>s/<name>.pem|.key, Ed25519 keys
 (PKCS#8 PEM, 0600), subject CN=<name>, OU=<role>, O=heli_hil lab, CA-signed."""
 
 import datetime as dt
