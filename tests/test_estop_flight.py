@@ -16,8 +16,8 @@ import yaml
 import zenoh
 
 from heli_hil.lab import estop as E
-from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
 from heli_hil.tools.labcerts import Lab
+from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
 
 PERIOD = 0.005
 LAB: Lab  # the module's lab (the fixture's)

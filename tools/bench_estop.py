@@ -127,7 +127,7 @@ def fly(tmp: Path, args: Any) -> int:
             with got:
                 n = len(timing)
             if phase == "flood":
-                sent += flood(pub, messages, args.rate, 0.95)
+                sent += flood(pub, messages, args.rate, 1.0)
             with got:
                 if not got.wait_for(lambda n=n: len(timing) > n, timeout=10):
                     break

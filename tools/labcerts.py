@@ -1,6 +1,7 @@
 """A lab's certificates for the tests and the E-stop benchmark, made with `cryptography`
-in the layout that `heli-lab certs --out DIR` writes (docs/estop.md): DIR/ca.pem|.key, DIR/<role>s/<name>.pem|.key, Ed25519 keys
-(PKCS#8 PEM, 0600), subject CN=<name>, OU=<role>, O=heli_hil lab, CA-signed."""
+in the layout that `heli-lab certs --out DIR` writes (docs/estop.md): DIR/ca.pem|.key,
+DIR/<role>s/<name>.pem|.key, Ed25519 keys (PKCS#8 PEM, 0600), subject CN=<name>,
+OU=<role>, O=heli_hil lab, CA-signed. (The lead switches it to `heli-lab certs`.)"""
 
 import datetime as dt
 from pathlib import Path
