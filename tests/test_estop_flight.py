@@ -11,11 +11,13 @@ import sys
 import threading
 import time
 
+import jsonschema
 import pytest
 import yaml
 import zenoh
 
 from heli_hil.lab import estop as E
+from heli_hil.telemetry import stream_schema
 from heli_hil.tools.labcerts import Lab
 from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
 
@@ -43,7 +45,15 @@ def service_config(tmp_path, lab, port, **extra):
         "device": {"watchdog_timeout_s": 0.5},  # tests/data/tolerant.yaml's limits
         "service": {"stale_limit_s": 0.4, "rig": "rig1"},
         "telemetry": {"listen": [f"tcp/127.0.0.1:{port}"]},
-        "estop": {"enabled": True, "ca": str(lab.ca), "operators": [str(lab.root / "operators")]},
+        # the bucket lets the test's 6 bad E-stops at once through to the checks, and a
+        # message signed before the service started (however slowly) is not yet stale
+        "estop": {
+            "enabled": True,
+            "ca": str(lab.ca),
+            "operators": [str(lab.root / "operators")],
+            "burst": 10,
+            "max_age_s": 120.0,
+        },  # fmt: skip
     }
     cfg.update(extra)
     path = tmp_path / f"svc{port}.yaml"
@@ -61,13 +71,17 @@ class Station:
         c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
         self.session = zenoh.open(c)
         self.status: list[dict] = []
+        self.invalid: list[str] = []  # status samples off the schema (none, or the test fails)
+        self.schema = jsonschema.Draft202012Validator(stream_schema("status"))
         self.lock = threading.Lock()
         self.session.declare_subscriber("heli/rig1/status", self._on_status)
         self.pub = self.session.declare_publisher("heli/rig1/estop")
 
     def _on_status(self, s):
+        payload = json.loads(s.payload.to_bytes())
         with self.lock:
-            self.status.append(json.loads(s.payload.to_bytes()))
+            self.status.append(payload)
+            self.invalid += [e.message for e in self.schema.iter_errors(payload)]
 
     def last(self):
         with self.lock:
@@ -81,6 +95,8 @@ class Station:
 
     def close(self):
         self.session.close()
+        assert not self.invalid, self.invalid[:3]
+        assert self.status  # it heard the service
 
 
 def signed(key_path, rig="rig1", operator="alice", at=None):
@@ -102,7 +118,7 @@ def refusals(station, captured):
     now = time.time()
     for m in (
         captured, signed(LAB.alice[1], rig="rig2"), signed(LAB.mallory[1]),
-        signed(LAB.station[1], operator="desk1"), signed(LAB.alice[1], at=now - 60),
+        signed(LAB.station[1], operator="desk1"), signed(LAB.alice[1], at=now - 600),
         b"HEST\x01 not an E-stop",
     ):  # fmt: skip
         station.put(m)
