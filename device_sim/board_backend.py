@@ -132,6 +132,25 @@ class SimBackend(Backend):
         if self.lockstep:  # on to the board's next tick, exactly
             self._t = self.board.next_tick() or self._t + self.period
 
+    def latch(self) -> list[str]:
+        """As the quanser backend: 0 V, then no more reloads, so that the watchdog expires
+        into its 0 V state and latches (in lockstep the board's time runs on to it)."""
+        b = self.board
+        if not self._armed or b.expiration_state is None:
+            return ["the sim board cannot latch a stop without an expiration state"]
+        try:
+            b.write_analog(self.now(), (0.0, 0.0))
+        except BoardError as exc:
+            raise self._board(str(exc)) from None
+        if self.lockstep:
+            self._t = max(self._t, b.wd_deadline)
+        else:
+            sleep_until(self._origin + b.wd_deadline, self.spin_s)
+        b.advance(self.now())
+        if not b.expired:
+            raise self._board("the watchdog did not expire for the latch")
+        return ["the sim board's watchdog latched the stop: the next run needs --clear-watchdog"]
+
     def disarm(self) -> None:
         if not self._armed:
             return

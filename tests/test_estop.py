@@ -25,7 +25,7 @@ def lab(tmp_path_factory):
     return lab
 
 
-def message(key_path, rig="rig1", operator="alice", at=NOW, counter=1):
+def message(key_path, rig="rig1", operator="alice", at: float | None = NOW, counter=1):
     key = E.load_signing_key(key_path)
     return E.sign(E.Estop(rig, operator, E.timestamp_now(at), counter), key)
 
@@ -129,3 +129,59 @@ def test_heli_lab_estop_bad_input_is_one_line(lab, args, message, capsys):
         cli.script(["estop", *[x for kv in given.items() for x in kv]])
     err = capsys.readouterr().err
     assert end.value.code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_gate_stops_the_loop_and_the_sim_board_latches_until_cleared(lab, cfg):
+    """In process, over the sim board in lockstep: the E-stop taken by the intake (from a
+    real Zenoh session's subscriber) ends the run at the next cycle, FAULT, with its
+    operator; the board's watchdog latches the stop, the next run is refused until
+    --clear-watchdog, and that one flies to SAFE."""
+    import zenoh
+
+    from heli_hil.controllers.registry import make_controller
+    from heli_hil.device_sim.board_backend import SimBackend
+    from heli_hil.references import make_reference
+    from heli_hil.safety import State
+    from heli_hil.service import Service
+    from heli_hil.telemetry import NoTelemetry, zenoh_config
+
+    ops, _ = E.trusted_operators([lab.alice[0]], lab.ca)
+    session = zenoh.open(zenoh_config(cfg.telemetry.model_copy(update={"listen": []})))
+    try:
+
+        def run(board, clear=False, estop_after=None):
+            intake = E.Intake("rig1", ops, max_age_s=5.0, rate_hz=10.0, burst=5)
+            gate = E.EstopGate(intake, session)
+            ctrl = make_controller("ipd", cfg)
+            if estop_after is not None:  # the operator presses after n steps
+                step, n = ctrl.step, [0]
+
+                def pressing(*a):
+                    n[0] += 1
+                    if n[0] == estop_after:
+                        intake.offer(message(lab.alice[1], at=None))
+                    return step(*a)
+
+                ctrl.step = pressing
+            backend = SimBackend(cfg, lockstep=True, board=board)
+            svc = Service(cfg, backend, ctrl, make_reference("circle", cfg.references),
+                          NoTelemetry(), duration=2.0, lockstep=True, clear_watchdog=clear,
+                          remote=[gate])  # fmt: skip
+            try:
+                return svc.run(), backend.board
+            finally:
+                gate.close()
+
+        res, board = run(None, estop_after=50)
+        assert res.state is State.FAULT and res.exit_code == 1
+        # taken in step 50 (k=49), stopped at the next cycle, which wrote nothing
+        assert res.fault == "remote E-stop by alice at t=0.250 s"
+        assert len(res.log["t"]) == 50
+        assert board.expired and board.outputs == (0.0, 0.0)
+        assert any("latched the stop" in n for n in res.notes), res.notes
+        res, board = run(board)
+        assert res.state is State.FAULT and "watchdog is latched" in res.fault
+        res, board = run(board, clear=True)
+        assert res.state is State.SAFE, res.fault
+    finally:
+        session.close()

@@ -229,6 +229,23 @@ class QuanserBackend(Backend):
         except self.hw.HILError as exc:
             raise self._err("writing the amplifier volts failed", exc) from None
 
+    def latch(self) -> list[str]:
+        """0 V, then no more reloads: the board's watchdog expires into its 0 V
+        expiration state and stays latched until watchdog_clear (`--clear-watchdog`)."""
+        if self.card is None or not self._touched or not self._expiration_state:
+            return [f"{self.name} cannot latch a stop without a watchdog expiration state"]
+        card = self.card
+        try:
+            self._write_board((0.0, 0.0))
+            deadline = time.monotonic() + 3.0 * self.q.watchdog_s
+            while not card.watchdog_is_expired():
+                if time.monotonic() >= deadline:
+                    raise BackendError(f"{self.name}: the watchdog did not expire for the latch")
+                time.sleep(self.q.watchdog_s / 10.0)
+        except self.hw.HILError as exc:
+            raise self._err("latching the stop failed", exc) from None
+        return ["the board's watchdog latched the stop: the next run needs --clear-watchdog"]
+
     def disarm(self) -> None:
         """0 V, then the task stopped and deleted and the watchdog stopped, each tried
         whatever failed before it; BackendError if 0 V could not be confirmed."""
