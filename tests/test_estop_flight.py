@@ -53,7 +53,7 @@ def service_config(tmp_path, lab, port, **extra):
             "operators": [str(lab.root / "operators")],
             "burst": 10,
             "max_age_s": 120.0,
-        },  # fmt: skip
+        },
     }
     cfg.update(extra)
     path = tmp_path / f"svc{port}.yaml"
