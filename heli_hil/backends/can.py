@@ -350,8 +350,8 @@ class CanBackend(Backend):
             if not clear_watchdog:
                 raise BackendError(
                     "the device's watchdog is latched (it expired in an earlier run: a "
-                    "service that died or stalled); find out why, then run with "
-                    "--clear-watchdog"
+                    "service that died or stalled, or a remote E-stop); find out why, then "
+                    "run with --clear-watchdog"
                 )
             self._exchange(
                 P.Request.CLEAR,

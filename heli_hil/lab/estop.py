@@ -97,10 +97,10 @@ def timestamp_now(now: float | None = None) -> int:
     return round(((time.time() if now is None else now) - EPOCH_2015) / TICK_S)
 
 
-def sign(estop: Estop, key: Ed25519PrivateKey) -> bytes:
+def sign(estop: Estop, signer: Ed25519PrivateKey) -> bytes:
     """The message: the body and its Ed25519 signature."""
     body = estop.body()
-    return body + key.sign(body)
+    return body + signer.sign(body)
 
 
 def parse(data: bytes) -> tuple[Estop, bytes, bytes]:
@@ -136,14 +136,14 @@ def load_certificate(path: Path) -> x509.Certificate:
 def load_signing_key(path: Path) -> Ed25519PrivateKey:
     """An operator's Ed25519 private key (PKCS#8 PEM, unencrypted)."""
     try:
-        key = serialization.load_pem_private_key(path.read_bytes(), password=None)
+        signer = serialization.load_pem_private_key(path.read_bytes(), password=None)
     except OSError as exc:
         raise EstopError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except (ValueError, TypeError):
         raise EstopError(f"{path}: not an unencrypted PEM private key") from None
-    if not isinstance(key, Ed25519PrivateKey):
+    if not isinstance(signer, Ed25519PrivateKey):
         raise EstopError(f"{path}: not an Ed25519 key (an E-stop is signed with Ed25519)")
-    return key
+    return signer
 
 
 def _attr(cert: x509.Certificate, oid: x509.ObjectIdentifier) -> str:
@@ -170,13 +170,13 @@ def operator_of(
     ou = _attr(cert, NameOID.ORGANIZATIONAL_UNIT_NAME)
     if ou != OPERATOR_OU:
         raise EstopError(f"{where}: OU={ou or '(none)'}, not an operator's certificate")
-    key = cert.public_key()
-    if not isinstance(key, Ed25519PublicKey):
+    public = cert.public_key()
+    if not isinstance(public, Ed25519PublicKey):
         raise EstopError(f"{where}: its key is not Ed25519 (give the operator's .sign.pem)")
     name = _attr(cert, NameOID.COMMON_NAME)
     if not NAME.match(name):
         raise EstopError(f"{where}: CN {name!r} is no operator name")
-    return name, key
+    return name, public
 
 
 def certificate_files(paths: Iterable[Path]) -> list[Path]:
@@ -200,13 +200,13 @@ def trusted_operators(paths: Iterable[Path], ca_path: Path) -> tuple[Operators, 
     for f in certificate_files(given):
         named = f in given
         try:
-            name, key = operator_of(load_certificate(f), ca, f)
+            name, public = operator_of(load_certificate(f), ca, f)
         except EstopError as exc:
             if named:
                 raise
             notes.append(str(exc))
             continue
-        operators[name] = key
+        operators[name] = public
     if not operators:
         raise EstopError(f"no operator certificate issued by {ca_path} in "
                          f"{', '.join(map(str, given)) or 'estop.operators (empty)'}")  # fmt: skip
@@ -283,11 +283,11 @@ class Intake:
             return "malformed", str(exc)
         if e.rig != self.rig:
             return "wrong_rig", f"for rig {e.rig!r}"
-        key = self.operators.get(e.operator)
-        if key is None:
+        public = self.operators.get(e.operator)
+        if public is None:
             return "unknown_operator", f"operator {e.operator!r} is not trusted"
         try:
-            key.verify(sig, body)
+            public.verify(sig, body)
         except InvalidSignature:
             return "bad_signature", f"signature of {e.operator!r} does not verify"
         age = wall - e.unix_s
