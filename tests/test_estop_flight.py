@@ -18,8 +18,10 @@ import zenoh
 
 from heli_hil.lab import estop as E
 from heli_hil.telemetry import stream_schema
+from heli_hil.tools.devclient import FakeBoardProcess
 from heli_hil.tools.labcerts import Lab
-from tests.harness import DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
+from tests.harness import DeviceProcess, free_port, fresh_bus_spec, heli_hil, hil, wait_until
+from tests.rigs import fresh_board_spec
 
 PERIOD = 0.005
 LAB: Lab  # the module's lab (the fixture's)
@@ -230,3 +232,27 @@ def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path,
         desk.wait()
         station.close()
         dev.stop()
+
+
+def test_on_a_quanser_board_the_estop_latches_its_watchdog(tmp_path, lab):
+    """The quanser backend (on the FAKE board): an operator's E-stop ends the run, and
+    the board's own watchdog, left to expire at 0 V, latches the stop for the next run."""
+    port = free_port()
+    cfg = service_config(tmp_path, lab, port, quanser={"watchdog_s": 0.5, "buffer_s": 0.5})
+    board = FakeBoardProcess(fresh_board_spec())
+    station = Station(port)
+    run = ("--backend", "quanser", "--board", board.board, "--controller", "ipd")
+    try:
+        proc = heli_hil(*run, "--config", str(cfg), "--duration", "600", env=board.env)
+        wait_until(lambda: station.last().get("state") == "RUNNING", "never RUNNING")
+        station.put(signed(lab.alice[1]))
+        code, out, err = finish(proc)
+        assert code == 1 and "FAULT (remote E-stop by alice at t=" in out, out + err
+        assert "the board's watchdog latched the stop" in out
+        st = board.ask("inspect")
+        assert st["watchdog_expired"] and st["motor_v"] == [0.0, 0.0] and not st["card_open"]
+        code, out, _ = finish(heli_hil(*run, "--config", str(cfg), env=board.env))
+        assert code == 1 and "latched" in out and "--clear-watchdog" in out
+    finally:
+        station.close()
+        board.stop()
