@@ -64,6 +64,9 @@ def flood(pub: zenoh.Publisher, messages: list[bytes], rate: float, seconds: flo
             pub.put(next(it))
             sent += 1
         time.sleep(0.005)
+    for _ in range(int(rate * seconds) - sent):  # the last burst's share, to the count
+        pub.put(next(it))
+        sent += 1
     return sent
 
 
