@@ -272,4 +272,4 @@ estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md)
 
 deadman:                 # stop safe when no station's token lab/station/* is seen (docs/estop.md)
   enabled: false
-  timeout_s: 2.0         # with no station this long (from the start of the run, too)
+  timeout_s: 2.0         # with no station this long (from the run's first cycle, too)

@@ -161,11 +161,15 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(
         assert "the device latched the stop: the next run needs --clear-watchdog" in out
         st = dev.ask("status")
         assert st["watchdog_expired"] and not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+        arrived = wait_until(lambda: station.last().get("estop", {}).get("taken_monotonic_s"),
+                             "the E-stop's arrival never reported")  # fmt: skip
+        assert t_put < arrived
         if realtime:  # device time to the host's monotonic clock, shared by the processes
             zero_v_after = st["clock_origin_monotonic"] + st["expired_at_s"] - t_put
-            assert zero_v_after <= 2 * PERIOD, f"0 V {zero_v_after * 1e3:.1f} ms after"
-        # lockstep and real time: at most 2 periods of commands after it arrived
-        assert len(commands_after(dev, t_put)) <= 2, commands_after(dev, t_put)
+            assert zero_v_after <= 2 * PERIOD, f"0 V {zero_v_after * 1e3:.1f} ms after the put"
+        # lockstep and real time: at most 2 periods of commands after it arrived (the one
+        # of the cycle it arrived in, and none of the next: the gate's)
+        assert len(commands_after(dev, arrived)) <= 2, commands_after(dev, arrived)
         # the latch holds for the next session, until cleared the documented way
         if realtime:
             code, out, _ = finish(hil(dev.bus, "--controller", "ipd", "--config", str(cfg)))
@@ -207,7 +211,7 @@ def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path,
     port, desk_port = free_port(), free_port()
     tel = {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [f"tcp/127.0.0.1:{desk_port}"]}
     cfg = service_config(tmp_path, lab, port, telemetry=tel,
-                         deadman={"enabled": True, "timeout_s": 0.3})  # fmt: skip
+                         deadman={"enabled": True, "timeout_s": 1.0})  # fmt: skip
     dev = DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep", "--config", str(cfg))
     desk = subprocess.Popen([sys.executable, "-c", STATION, f"tcp/127.0.0.1:{desk_port}"],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip

@@ -1,10 +1,11 @@
 """The dead-man (docs/estop.md): the run stops safe when no station's liveliness token
 (`lab/station/*`, declared by a station's tool while it runs) has been seen for
-`deadman.timeout_s`, counted from the start of the run and from the last token gone.
+`deadman.timeout_s`, counted from the run's first cycle and from the last token gone.
 Zenoh's liveliness callback keeps the set of tokens alive; the gate only reads it."""
 
 from __future__ import annotations
 
+import math
 import time
 
 import zenoh
@@ -29,7 +30,8 @@ class Deadman:
         self.timeout_s = timeout_s
         self.alive: set[str] = set()
         self.seen = 0  # tokens that appeared in this run
-        self.last_seen = time.monotonic()  # the run's start counts as a sighting
+        self.last_seen = -math.inf  # when a token was last seen (appeared or went)
+        self._started = False  # the run's first cycle counts as a sighting
         self._sub = session.liveliness().declare_subscriber(STATIONS, self._on_token,
                                                             history=True)  # fmt: skip
 
@@ -47,6 +49,9 @@ class Deadman:
         self.last_seen = time.monotonic()
 
     def gate(self, t: float) -> None:
+        if not self._started:
+            self._started = True
+            self.last_seen = max(self.last_seen, time.monotonic())
         if self.alive:
             return
         gone = time.monotonic() - self.last_seen

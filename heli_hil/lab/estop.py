@@ -306,10 +306,12 @@ class Intake:
 
     def report(self) -> dict[str, object]:
         """The status stream's `estop` (docs/telemetry.md)."""
+        taken = self.taken
         return {
             "accepted": self.accepted,
             "refused": dict(self.refused),
             "last_refusal": self.last_refusal,
+            "taken_monotonic_s": 0.0 if taken is None else taken.arrived,
         }
 
 
