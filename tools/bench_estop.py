@@ -28,6 +28,7 @@ import yaml
 import zenoh
 
 from heli_hil.commandline import Parser, summary
+from heli_hil.console import fail
 from heli_hil.errors import HeliError
 from heli_hil.lab import estop as E
 from heli_hil.tools.devclient import DeviceProcess, die_with_parent, fresh_bus_spec
@@ -80,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error("--windows 2-60, --rate up to 20000")
     with network_namespace() as ns, tempfile.TemporaryDirectory() as tmp_:
         if ns is None:
-            raise HeliError("needs root and iproute2 to make a network namespace")
+            return fail(p.prog, HeliError("needs root and iproute2 for a network namespace"))
         return fly(Path(tmp_), args)
 
 
