@@ -60,6 +60,8 @@ class VoltageClamp:
 class SafetyFault(HeliError, RuntimeError):
     """A condition that stops the loop and latches FAULT, with its reason."""
 
+    latch = False  # the rig is to latch its stop too (a remote E-stop: docs/estop.md)
+
 
 class State(Enum):
     """INIT -> ARMED -> RUNNING -> STOPPING -> SAFE; FAULT is latched until reset."""

@@ -190,7 +190,7 @@ class Service:
         except (SafetyFault, BackendError) as exc:
             if isinstance(exc, HealthFault):
                 self.detection = exc
-            self.latch = getattr(exc, "latch", False)
+            self.latch = isinstance(exc, SafetyFault) and exc.latch
             tripped_t = loop.cycle_t
             self.sup.trip(str(exc))
         except Exception as exc:  # a bug: make safe first, then show it in full
