@@ -39,8 +39,9 @@ def test_the_bytes_are_as_documented(lab):
     assert E.parse(m) == (e, m[:31], m[31:])
     # the timestamp: 10 us units since 2015-01-01 (MAVLink 2), good for ~89 years
     assert E.timestamp_now(E.EPOCH_2015 + 1.0) == 100_000
-    with pytest.raises(E.EstopError, match="rig name"):
-        E.Estop("rig 1", "alice", 0, 0).body()
+    for rig in ("rig 1", "rig1\n", "", "r" * 64):
+        with pytest.raises(E.EstopError, match="rig name"):
+            E.Estop(rig, "alice", 0, 0).body()
 
 
 def test_operators_are_those_the_lab_ca_issued_with_ou_operator(lab):

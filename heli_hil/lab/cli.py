@@ -68,7 +68,7 @@ def parser() -> argparse.ArgumentParser:
 
 def operator_message(rig: str, key_path: Path, cert_path: Path) -> tuple[str, bytes]:
     """(operator, the signed E-stop for `rig`); EstopError naming what does not fit."""
-    if not NAME.match(rig):
+    if not NAME.fullmatch(rig):
         raise EstopError(f"--rig {rig!r}: 1-63 of A-Z a-z 0-9 _ . -")
     cert = load_certificate(cert_path)
     signer = load_signing_key(key_path)

@@ -51,7 +51,7 @@ MAGIC = b"HEST"
 VERSION = 1
 HEADER = struct.Struct(">4sBBBB6sQ")  # magic, version, R, O, flags, timestamp, counter
 SIG_LEN = 64
-NAME = re.compile(r"^[A-Za-z0-9_.-]{1,63}$")
+NAME = re.compile(r"[A-Za-z0-9_.-]{1,63}")  # whole names only: fullmatch
 MAX_LEN = HEADER.size + 63 + 63 + SIG_LEN  # 212: anything longer is malformed unread
 EPOCH_2015 = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink 2's timestamp origin, Unix s
 TICK_S = 1e-5  # the timestamp's unit
@@ -79,7 +79,7 @@ class Estop:
     def body(self) -> bytes:
         """The signed bytes (0 to 22+R+O of the layout)."""
         for what, name in (("rig", self.rig), ("operator", self.operator)):
-            if not NAME.match(name):
+            if not NAME.fullmatch(name):
                 raise EstopError(f"{what} name {name!r}: 1-63 of A-Z a-z 0-9 _ . -")
         if not 0 <= self.timestamp <= TS_MAX or not 0 <= self.counter < 1 << 64:
             raise EstopError("timestamp or counter out of range")
@@ -118,7 +118,7 @@ def parse(data: bytes) -> tuple[Estop, bytes, bytes]:
         operator = data[HEADER.size + r : end].decode("ascii")
     except UnicodeDecodeError:
         raise EstopError("names are not ASCII") from None
-    if not (NAME.match(rig) and NAME.match(operator)):
+    if not (NAME.fullmatch(rig) and NAME.fullmatch(operator)):
         raise EstopError("names hold characters outside A-Z a-z 0-9 _ . -")
     return Estop(rig, operator, int.from_bytes(ts, "big"), counter), data[:end], data[end:]
 
@@ -174,7 +174,7 @@ def operator_of(
     if not isinstance(public, Ed25519PublicKey):
         raise EstopError(f"{where}: its key is not Ed25519 (give the operator's .sign.pem)")
     name = _attr(cert, NameOID.COMMON_NAME)
-    if not NAME.match(name):
+    if not NAME.fullmatch(name):
         raise EstopError(f"{where}: CN {name!r} is no operator name")
     return name, public
 
