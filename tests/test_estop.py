@@ -186,3 +186,25 @@ def test_the_gate_stops_the_loop_and_the_sim_board_latches_until_cleared(lab, cf
         assert res.state is State.SAFE, res.fault
     finally:
         session.close()
+
+
+def test_heli_lab_estop_says_so_when_no_rig_takes_it(lab, capsys):
+    """A Zenoh peer there, but no intake subscribed to heli/rig9/estop: exit 1, one line."""
+    import json
+
+    import zenoh
+
+    from heli_hil.lab import cli
+    from heli_hil.tools.netns import free_port
+
+    port = free_port()
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    with zenoh.open(c):
+        code = cli.main(["estop", "--rig", "rig9", "--operator-key", str(lab.alice[1]),
+                         "--cert", str(lab.alice[0]), "--connect", f"tcp/127.0.0.1:{port}",
+                         "--wait", "0.2"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 1 and out.count("\n") == 1 and "no rig named 'rig9' takes E-stops" in out
