@@ -77,6 +77,8 @@ def test_installed_commands_run_from_another_directory(installed, tmp_path):
     assert "iPD-MFDDC" in exp.stdout
     tel = run(venv, tmp_path, "heli-telemetry", "--help")
     assert tel.returncode == 0 and "foxglove" in tel.stdout
+    lab = run(venv, tmp_path, "heli-lab", "estop", "--help")
+    assert lab.returncode == 0 and "--operator-key" in lab.stdout, lab.stderr
 
 
 def test_installed_device_and_service_fly_in_lockstep(installed, tmp_path, netns):
