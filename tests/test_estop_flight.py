@@ -14,11 +14,10 @@ import time
 import jsonschema
 import pytest
 import yaml
-import zenoh
 
 from heli_hil.lab import estop as E
 from heli_hil.telemetry import stream_schema
-from heli_hil.tools.devclient import FakeBoardProcess
+from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
 from heli_hil.tools.labcerts import Lab
 from tests.harness import DeviceProcess, free_port, fresh_bus_spec, heli_hil, hil, wait_until
 from tests.rigs import fresh_board_spec
@@ -63,40 +62,74 @@ def service_config(tmp_path, lab, port, **extra):
     return path
 
 
+STATION_PEER = """
+import json, sys, time, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"peer"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+s = zenoh.open(c)
+out = lambda line: (sys.stdout.write(line + "\\n"), sys.stdout.flush())
+s.declare_subscriber("heli/rig1/status", lambda smp: out(smp.payload.to_string()))
+pub = s.declare_publisher("heli/rig1/estop")
+out("ready")
+for line in sys.stdin:  # a message to put, in hex: put once the intake is there
+    while not pub.matching_status.matching:
+        time.sleep(0.001)
+    t = time.monotonic()
+    pub.put(bytes.fromhex(line.strip()))
+    out(f"put {t!r}")
+"""
+
+
 class Station:
-    """A test's Zenoh peer on the service's port: the status stream, and puts."""
+    """A station's Zenoh peer on the service's port, as a process of this test's
+    namespace (an in-process session would use Zenoh's threads, which may live in the
+    namespace outside): the status stream as it prints it, and puts on the E-stop key."""
 
     def __init__(self, port):
-        c = zenoh.Config()
-        c.insert_json5("mode", '"peer"')
-        c.insert_json5("scouting/multicast/enabled", "false")
-        c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        self.session = zenoh.open(c)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", STATION_PEER, f"tcp/127.0.0.1:{port}"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            preexec_fn=die_with_parent,
+        )  # fmt: skip
+        assert self.proc.stdout.readline().strip() == "ready"
         self.status: list[dict] = []
+        self.puts: list[float] = []
         self.invalid: list[str] = []  # status samples off the schema (none, or the test fails)
         self.schema = jsonschema.Draft202012Validator(stream_schema("status"))
         self.lock = threading.Lock()
-        self.session.declare_subscriber("heli/rig1/status", self._on_status)
-        self.pub = self.session.declare_publisher("heli/rig1/estop")
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
 
-    def _on_status(self, s):
-        payload = json.loads(s.payload.to_bytes())
-        with self.lock:
-            self.status.append(payload)
-            self.invalid += [e.message for e in self.schema.iter_errors(payload)]
+    def _read(self):
+        for line in self.proc.stdout:
+            with self.lock:
+                if line.startswith("put "):
+                    self.puts.append(float(line[4:]))
+                    continue
+                payload = json.loads(line)
+                self.status.append(payload)
+                self.invalid += [e.message for e in self.schema.iter_errors(payload)]
 
     def last(self):
         with self.lock:
             return self.status[-1] if self.status else {}
 
     def put(self, message: bytes) -> float:
-        wait_until(lambda: self.pub.matching_status.matching, "no E-stop intake")
-        t = time.monotonic()
-        self.pub.put(message)
-        return t
+        """Put `message` once the intake is subscribed; when it was put (monotonic)."""
+        with self.lock:
+            n = len(self.puts)
+        self.proc.stdin.write(message.hex() + "\n")
+        self.proc.stdin.flush()
+        wait_until(lambda: len(self.puts) > n, "no E-stop intake to put to")
+        with self.lock:
+            return self.puts[n]
 
     def close(self):
-        self.session.close()
+        self.proc.kill()
+        self.proc.wait()
+        self.reader.join(timeout=10)
         assert not self.invalid, self.invalid[:3]
         assert self.status  # it heard the service
 
