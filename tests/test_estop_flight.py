@@ -23,6 +23,10 @@ from tests.harness import DeviceProcess, free_port, fresh_bus_spec, heli_hil, hi
 from tests.rigs import fresh_board_spec
 
 PERIOD = 0.005
+# from the put, Zenoh's delivery between two processes and the scheduling of a loaded
+# 2-vCPU VM come on top of the 2 periods from the arrival (seen here under a load
+# average of 12: 11.6 and 16.9 ms from the put)
+PUT_MARGIN_S = 0.015
 LAB: Lab  # the module's lab (the fixture's)
 REASONS = ("replayed", "wrong_rig", "bad_signature", "unknown_operator", "stale", "malformed")
 
@@ -198,8 +202,11 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(
                              "the E-stop's arrival never reported")  # fmt: skip
         assert t_put < arrived
         if realtime:  # device time to the host's monotonic clock, shared by the processes
-            zero_v_after = st["clock_origin_monotonic"] + st["expired_at_s"] - t_put
-            assert zero_v_after <= 2 * PERIOD, f"0 V {zero_v_after * 1e3:.1f} ms after the put"
+            zero_v = st["clock_origin_monotonic"] + st["expired_at_s"]
+            print(f"0 V {(zero_v - arrived) * 1e3:.1f} ms after the arrival, "
+                  f"{(zero_v - t_put) * 1e3:.1f} ms after the put")  # fmt: skip
+            assert zero_v - arrived <= 2 * PERIOD
+            assert zero_v - t_put <= 2 * PERIOD + PUT_MARGIN_S
         # lockstep and real time: at most 2 periods of commands after it arrived (the one
         # of the cycle it arrived in, and none of the next: the gate's)
         assert len(commands_after(dev, arrived)) <= 2, commands_after(dev, arrived)
