@@ -280,7 +280,7 @@ def test_the_deadman_stops_safe_when_the_last_station_is_killed(netns, tmp_path,
 
 def test_on_a_quanser_board_the_estop_latches_its_watchdog(tmp_path, lab):
     """The quanser backend (on the FAKE board): an operator's E-stop ends the run, and
-    the board's own watchdog, left to expire at 0 V, latches the stop for the next run."""
+    the board's own watchdog, left to expire at 0 V, latches the stop."""
     port = free_port()
     cfg = service_config(tmp_path, lab, port, quanser={"watchdog_s": 0.5, "buffer_s": 0.5})
     board = FakeBoardProcess(fresh_board_spec())
@@ -295,8 +295,7 @@ def test_on_a_quanser_board_the_estop_latches_its_watchdog(tmp_path, lab):
         assert "the board's watchdog latched the stop" in out
         st = board.ask("inspect")
         assert st["watchdog_expired"] and st["motor_v"] == [0.0, 0.0] and not st["card_open"]
-        code, out, _ = finish(heli_hil(*run, "--config", str(cfg), env=board.env))
-        assert code == 1 and "latched" in out and "--clear-watchdog" in out
+        # (a latched board refuses the next run until --clear-watchdog: test_quanser.py)
     finally:
         station.close()
         board.stop()
