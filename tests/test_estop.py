@@ -208,3 +208,19 @@ def test_heli_lab_estop_says_so_when_no_rig_takes_it(lab, capsys):
                          "--wait", "0.2"])  # fmt: skip
     out = capsys.readouterr().out
     assert code == 1 and out.count("\n") == 1 and "no rig named 'rig9' takes E-stops" in out
+
+
+def test_the_config_refuses_a_stop_it_cannot_take(lab):
+    from heli_hil.config import ConfigError, load_config
+
+    for over, why in (
+        ({"estop": {"enabled": True}}, "estop.enabled needs estop.ca and estop.operators"),
+        ({"estop": {"enabled": True, "ca": str(lab.ca), "operators": [str(lab.root)]},
+          "telemetry": {"enabled": False}}, "estop.enabled needs telemetry"),
+        ({"deadman": {"enabled": True}, "telemetry": {"enabled": False}},
+         "deadman.enabled needs telemetry"),
+        ({"estop": {"rate_hz": 0}}, "estop.rate_hz"),
+    ):  # fmt: skip
+        with pytest.raises(ConfigError, match=why):
+            load_config(overrides=over)
+    assert not load_config().estop.enabled and not load_config().deadman.enabled  # opt-in
