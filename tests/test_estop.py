@@ -224,3 +224,13 @@ def test_the_config_refuses_a_stop_it_cannot_take(lab):
         with pytest.raises(ConfigError, match=why):
             load_config(overrides=over)
     assert not load_config().estop.enabled and not load_config().deadman.enabled  # opt-in
+
+
+def test_relative_trust_paths_are_from_the_config_files_folder(lab, tmp_path):
+    from heli_hil.config import load_config
+
+    cfg_file = lab.root / "rig.yaml"
+    cfg_file.write_text("estop: {enabled: true, ca: ca.pem, operators: [operators]}\n")
+    e = load_config(cfg_file).estop
+    assert e.ca == lab.ca and e.operators == [lab.root / "operators"]
+    assert set(E.trusted_operators(e.operators, e.ca)[0]) == {"alice", "bob"}
