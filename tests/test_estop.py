@@ -226,7 +226,7 @@ def test_the_config_refuses_a_stop_it_cannot_take(lab):
     assert not load_config().estop.enabled and not load_config().deadman.enabled  # opt-in
 
 
-def test_relative_trust_paths_are_from_the_config_files_folder(lab, tmp_path):
+def test_relative_trust_paths_are_from_the_config_files_folder(lab):
     from heli_hil.config import load_config
 
     cfg_file = lab.root / "rig.yaml"
