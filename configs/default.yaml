@@ -261,6 +261,10 @@ telemetry:               # Zenoh (docs/telemetry.md)
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
   wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber
+  ros2:                  # the telemetry as ROS 2 topics, rmw_zenoh's wire format (docs/ros2.md)
+    enabled: false
+    domain_id: 0         # ROS_DOMAIN_ID, 0-232
+    namespace: null      # null: /<service.rig>
 
 estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md); needs telemetry
   enabled: false
@@ -273,3 +277,13 @@ estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md)
 deadman:                 # stop safe when no station's token lab/station/* is seen (docs/estop.md)
   enabled: false
   timeout_s: 2.0         # with no station this long (from the run's first cycle, too)
+
+lab:                     # the lab network: TLS clients of one router (docs/lab.md); off: telemetry: above
+  enabled: false
+  router: tls/127.0.0.1:7447   # the router's endpoint (heli-lab router listens here)
+  dir: null              # the lab directory of heli-lab certs --out DIR (ca.pem, rigs/, stations/, operators/)
+  name: null             # this station's (or operator's) name, for heli-telemetry; heli-hil is the rig service.rig
+  ca: null               # or explicit files instead of the lab directory's
+  cert: null
+  key: null
+  acl: null              # the router's roles and permissions (default: the shipped configs/lab/acl.yaml)

@@ -48,6 +48,7 @@ from heli_hil.controllers.registry import (
     make_probing_controller,
 )
 from heli_hil.csvio import OutputFile
+from heli_hil.lab.client import RIG_DIRS, lab_client
 from heli_hil.lab.deadman import Deadman
 from heli_hil.lab.estop import EstopError, EstopGate, trusted_operators
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
@@ -95,6 +96,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
     p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
+    p.add_argument(
+        "--ros2", action="store_true",
+        help="also publish the telemetry as ROS 2 topics, rmw_zenoh's format (docs/ros2.md)",
+    )  # fmt: skip
     p.add_argument("--zenoh-listen", action="append", help="Zenoh endpoint to listen on")
     p.add_argument("--zenoh-connect", action="append", help="Zenoh endpoint to connect to")
     p.add_argument(
@@ -125,6 +130,8 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
         "telemetry.listen": args.zenoh_listen,
         "telemetry.connect": args.zenoh_connect,
         "telemetry.wait_for_subscriber_s": args.wait_for_subscriber,
+        # --no-telemetry: no session, so no ROS 2 topics either (both flags: refused)
+        "telemetry.ros2.enabled": True if args.ros2 else (False if args.no_telemetry else None),
     }
 
 
@@ -280,6 +287,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         backend_name, channel = backend_choice(args)
         cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
+        lab = (
+            lab_client(cfg, cfg.service.rig, "service.rig", RIG_DIRS)
+            if cfg.telemetry.enabled
+            else None
+        )
         log = open_log(args.log) if args.log is not None else None
         operators, trust_notes = (
             trusted_operators(cfg.estop.operators, cfg.estop.ca)
@@ -298,7 +310,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             return fail(PROG, exc)
         try:
             telemetry = (
-                Telemetry(cfg.telemetry, cfg.service.rig)
+                Telemetry(
+                    cfg.telemetry,
+                    cfg.service.rig,
+                    lab,
+                    ros2_namespace=cfg.ros2_namespace() if cfg.telemetry.ros2.enabled else None,
+                    pitch_stops=cfg.rig.si("pitch_stops_deg"),
+                )
                 if cfg.telemetry.enabled
                 else NoTelemetry()
             )

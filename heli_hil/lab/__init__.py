@@ -1,1 +1,3 @@
-"""The lab network (docs/estop.md): the remote E-stop, the dead-man, `heli-lab`."""
+"""The lab network (docs/lab.md): certificates from one lab CA, the Zenoh router with
+mutual TLS and access control, and what the service and the tools need to join it; the
+one inbound command, the signed remote E-stop, and the dead-man (docs/estop.md)."""
