@@ -10,15 +10,17 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import jsonschema
 import pytest
 import yaml
 
 from heli_hil.lab import estop as E
+from heli_hil.lab.certs import cert_path, key_path, make_lab
 from heli_hil.telemetry import stream_schema
 from heli_hil.tools.devclient import FakeBoardProcess, die_with_parent
-from heli_hil.tools.labcerts import Lab
 from tests.harness import DeviceProcess, free_port, fresh_bus_spec, heli_hil, hil, wait_until
 from tests.rigs import fresh_board_spec
 
@@ -27,21 +29,35 @@ PERIOD = 0.005
 # 2-vCPU VM come on top of the 2 periods from the arrival (seen here under a load
 # average of 12: 11.6 and 16.9 ms from the put)
 PUT_MARGIN_S = 0.015
-LAB: Lab  # the module's lab (the fixture's)
+LAB: "LabDir"  # the module's lab (the fixture's)
 REASONS = ("replayed", "wrong_rig", "bad_signature", "unknown_operator", "stale", "malformed")
+
+
+@dataclass
+class LabDir:
+    """A lab directory as `heli-lab certs --out ROOT --operator alice --station desk1`
+    writes it, and "alice" of another lab's CA (a forger)."""
+
+    root: Path
+    ca: Path
+    alice: tuple[Path, Path]
+    station: tuple[Path, Path]
+    mallory: tuple[Path, Path]
 
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
-    root = tmp_path_factory.mktemp("lab")
-    lab = Lab(root)
-    lab.alice = lab.issue("operator", "alice")
-    lab.station = lab.issue("station", "desk1")
-    lab.other = Lab(root / "other")
-    lab.mallory = lab.other.issue("operator", "alice")  # "alice", from another CA
+    root, other = tmp_path_factory.mktemp("lab"), tmp_path_factory.mktemp("other")
+    make_lab(root, [("operator", "alice"), ("station", "desk1")])
+    make_lab(other, [("operator", "alice")])
+
+    def pair(base, role, name):
+        return cert_path(base, role, name), key_path(base, role, name)
+
     global LAB
-    LAB = lab
-    return lab
+    LAB = LabDir(root, root / "ca.pem", pair(root, "operator", "alice"),
+                 pair(root, "station", "desk1"), pair(other, "operator", "alice"))  # fmt: skip
+    return LAB
 
 
 def service_config(tmp_path, lab, port, **extra):
