@@ -1,7 +1,8 @@
 """A lab's certificates for the tests and the E-stop benchmark, made with `cryptography`
 in the layout that `heli-lab certs --out DIR` writes (docs/estop.md): DIR/ca.pem|.key,
 DIR/<role>s/<name>.pem|.key, Ed25519 keys (PKCS#8 PEM, 0600), subject CN=<name>,
-OU=<role>, O=heli_hil lab, CA-signed. (The lead switches it to `heli-lab certs`.)"""
+OU=<role>, O=heli_hil lab, CA-signed; and what `heli-lab certs` never makes, for the
+refusals' tests: an ECDSA certificate, an expired one."""
 
 import datetime as dt
 from pathlib import Path
