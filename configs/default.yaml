@@ -280,6 +280,18 @@ telemetry:               # Zenoh (docs/telemetry.md)
     domain_id: 0         # ROS_DOMAIN_ID, 0-232
     namespace: null      # null: /<service.rig>
 
+estop:                   # the remote E-stop on heli/<rig>/estop (docs/estop.md); needs telemetry
+  enabled: false
+  ca: null               # the lab CA (PEM) the operators' certificates must be issued by
+  operators: []          # operators' certificates (OU=operator, Ed25519): files or folders of *.pem
+  max_age_s: 5.0         # refuse an E-stop older (or further ahead) than this, by the wall clock
+  rate_hz: 20.0          # check at most this many messages a second (a token bucket) ...
+  burst: 5               # ... and this many at once; the rest are refused as a flood, unread
+
+deadman:                 # stop safe when no station's token lab/station/* is seen (docs/estop.md)
+  enabled: false
+  timeout_s: 2.0         # with no station this long (from the run's first cycle, too)
+
 lab:                     # the lab network: TLS clients of one router (docs/lab.md); off: telemetry: above
   enabled: false
   router: tls/127.0.0.1:7447   # the router's endpoint (heli-lab router listens here)

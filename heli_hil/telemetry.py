@@ -185,6 +185,11 @@ class Telemetry:
                 self._session, cfg.ros2.domain_id, ros2_namespace or "/" + rig, rig, pitch_stops
             )
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The session, for what the service takes in (heli_hil.lab: E-stop, dead-man)."""
+        return self._session
+
     def _on_matching(self, status: zenoh.MatchingStatus) -> None:
         self._state_matched = status.matching
 

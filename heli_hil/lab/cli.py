@@ -3,6 +3,7 @@
 heli-lab certs  --out DIR [--rig NAME ...] [--station NAME ...] [--operator NAME ...]
 heli-lab router --config lab.yaml   (eclipse-zenoh's router, mutual TLS, access control)
 heli-lab acl    [--config lab.yaml] [--table] (the access control the router applies)
+heli-lab estop  --rig NAME --operator-key KEY --cert CERT  (a signed E-stop, docs/estop.md)
 """
 
 from __future__ import annotations
@@ -11,18 +12,27 @@ import argparse
 import json
 import signal
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from heli_hil.commandline import Parser, add_config_argument, config_from, console_script, summary
+from heli_hil.commandline import (
+    Parser,
+    add_config_argument,
+    config_from,
+    console_script,
+    positive,
+    summary,
+)
 from heli_hil.console import fail
-from heli_hil.errors import HeliError
+from heli_hil.errors import EXIT_FAULT, HeliError
 
 if TYPE_CHECKING:
     from heli_hil.lab.router import RouterPlan
 
 PROG = "heli-lab"
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # the local service's, as heli-telemetry's
 
 
 def cmd_certs(args: argparse.Namespace) -> int:
@@ -79,6 +89,67 @@ def cmd_acl(args: argparse.Namespace) -> int:
     return 0
 
 
+def operator_message(rig: str, key_path: Path, cert_path: Path) -> tuple[str, bytes]:
+    """(operator, the signed E-stop for `rig`); EstopError naming what does not fit."""
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+    from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+    from cryptography.x509.oid import NameOID
+
+    from heli_hil.lab.estop import (
+        NAME,
+        OPERATOR_OU,
+        Estop,
+        EstopError,
+        load_certificate,
+        load_signing_key,
+        sign,
+        timestamp_now,
+    )  # fmt: skip
+
+    if not NAME.fullmatch(rig):
+        raise EstopError(f"--rig {rig!r}: 1-63 of A-Z a-z 0-9 _ . -")
+    cert = load_certificate(cert_path)
+    signer = load_signing_key(key_path)
+    ou = cert.subject.get_attributes_for_oid(NameOID.ORGANIZATIONAL_UNIT_NAME)
+    if not ou or ou[0].value != OPERATOR_OU:
+        raise EstopError(f"--cert {cert_path}: not an operator's certificate (OU=operator)")
+    cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
+    operator = str(cn[0].value) if cn else ""
+    public = cert.public_key()
+    raw = (Encoding.Raw, PublicFormat.Raw)
+    if not isinstance(public, Ed25519PublicKey) or (
+        public.public_bytes(*raw) != signer.public_key().public_bytes(*raw)
+    ):
+        raise EstopError(f"--operator-key {key_path} is not the key of --cert {cert_path}")
+    return operator, sign(Estop(rig, operator, timestamp_now(), 1), signer)
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    from heli_hil.lab.client import lab_client
+    from heli_hil.lab.estop import send
+    from heli_hil.telemetry import key, open_session
+
+    operator, message = operator_message(args.rig, args.operator_key, args.cert)
+    cfg = config_from(args.config, {
+        "telemetry.listen": [], "telemetry.connect": args.connect or [DEFAULT_CONNECT],
+    })  # fmt: skip
+    session = open_session(cfg.telemetry, lab_client(cfg, cfg.lab.name or operator, "lab.name"))
+    try:
+        pub = session.declare_publisher(key(args.rig, "estop"))
+        deadline = time.monotonic() + args.wait
+        while not pub.matching_status.matching:  # the rig's intake must hear it
+            if time.monotonic() >= deadline:
+                print(f"{PROG}: no rig named {args.rig!r} takes E-stops within {args.wait:g} s "
+                      "(is its service running with estop.enabled?)")  # fmt: skip
+                return EXIT_FAULT
+            time.sleep(0.005)
+        send(session, message, args.rig)
+        print(f"{PROG}: E-stop sent to {args.rig} by {operator}", flush=True)
+    finally:
+        session.close()
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = Parser(prog=PROG, description=summary(__doc__))
     sub = p.add_subparsers(dest="command", required=True)
@@ -105,13 +176,26 @@ def parser() -> argparse.ArgumentParser:
     sub.choices["acl"].add_argument(
         "--table", action="store_true", help="the roles' permissions as a markdown table"
     )
+    e = sub.add_parser("estop", help="Send a signed E-stop to a rig.",
+                       description="Send a signed E-stop to a rig (docs/estop.md).")  # fmt: skip
+    e.add_argument("--rig", required=True, help="the rig to stop (its service.rig)")
+    e.add_argument("--operator-key", type=Path, required=True,
+                   help="the operator's Ed25519 private key (PEM)")  # fmt: skip
+    e.add_argument("--cert", type=Path, required=True,
+                   help="the operator's certificate (OU=operator, its Ed25519 key)")  # fmt: skip
+    e.add_argument("--connect", action="append",
+                   help=f"Zenoh endpoint without the lab (default {DEFAULT_CONNECT})")  # fmt: skip
+    e.add_argument("--wait", type=positive, default=5.0,
+                   help="seconds to wait for the rig's intake (default 5)")  # fmt: skip
+    add_config_argument(e)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        return {"certs": cmd_certs, "router": cmd_router, "acl": cmd_acl}[args.command](args)
+        commands = {"certs": cmd_certs, "router": cmd_router, "acl": cmd_acl, "estop": cmd_estop}
+        return commands[args.command](args)
     except HeliError as exc:
         return fail(PROG, exc)
 
