@@ -4,11 +4,14 @@ amplifiers' rails are the rig's (heli_hil.rig, applied by device_sim.hardware)."
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+
+import numpy as np
 
 from heli_hil.config import Config, ScenarioConfig
 from heli_hil.device_sim.scenario import Uncertainty
-from heli_hil.elementwise import functions_for, onto_stops, stacked
+from heli_hil.elementwise import stacked
 from heli_hil.model import HeliParams
 
 State = tuple[float, float, float, float]
@@ -37,8 +40,12 @@ class Plant:
         self._terms = (ml2, 2.0 * ml2, p.m_heli * p.gravity * p.l_cm, p.lambda1,
                        p.b_p, p.b_y, p.j_eq_y)  # fmt: skip
         self._gains = (sg11 * p.k_pp, sg12 * p.k_py, sg21 * p.k_yp, sg22 * p.k_yy)
-        fn = functions_for(p.m_heli)  # numpy for a batch of draws (docs/campaigns.md)
-        self._trig = (fn.sin, fn.cos)
+        self._batch = None  # a batch of draws: `integrate` compiled (docs/campaigns.md)
+        if isinstance(p.m_heli, np.ndarray):
+            from heli_hil.device_sim.kernel import BatchIntegrator  # numba: for batches only
+
+            n = p.m_heli.shape[0]
+            self._batch = BatchIntegrator(self._terms, self._gains, pitch_stops, n)
 
     @classmethod
     def from_config(cls, cfg: Config, scenario: ScenarioConfig) -> Plant:
@@ -67,41 +74,66 @@ class Plant:
     def advance(
         self, u: tuple[float, float], span: float, substeps: int, dist: tuple[float, float]
     ) -> State:
-        """Integrate for `span` s with motor voltages `u` held and drift disturbance `dist`."""
-        vp, vy = u
-        ml2, ml2x2, mgl, l1, bp, by, jy = self._terms
-        g11, g12, g21, g22 = self._gains
-        # eq. (2): constant parts of the pitch row
-        tp = (g11 * vp + g12 * vy) / l1 + dist[0]
-        ty = g21 * vp + g22 * vy
-        df2 = dist[1]
-        sin, cos = self._trig
-
-        # eq. (2) inlined with the uncertainty, not through heli_hil.model.accelerations:
-        # twice as fast (docs/benchmarks.md, the offline control core)
-        def deriv(th: float, dth: float, dps: float) -> tuple[float, float]:
-            s, c = sin(th), cos(th)
-            sc = s * c
-            ddth = tp - (ml2 * dps * dps * sc + bp * dth + mgl * c) / l1
-            ddps = (ty + ml2x2 * dth * dps * sc - by * dps) / (jy + ml2 * c * c) + df2
-            return ddth, ddps
-
-        lo, hi = self.pitch_stops
-        th, ps, dth, dps = self.state
-        h = span / substeps
-        h2, h6 = h / 2.0, h / 6.0
-        for _ in range(substeps):  # RK4: the stages' rates, then their weighted sum
-            a1, b1 = deriv(th, dth, dps)
-            v2, w2 = dth + h2 * a1, dps + h2 * b1
-            a2, b2 = deriv(th + h2 * dth, v2, w2)
-            v3, w3 = dth + h2 * a2, dps + h2 * b2
-            a3, b3 = deriv(th + h2 * v2, v3, w3)
-            v4, w4 = dth + h * a3, dps + h * b3
-            a4, b4 = deriv(th + h * v3, v4, w4)
-            th = th + h6 * (dth + 2.0 * v2 + 2.0 * v3 + v4)
-            ps = ps + h6 * (dps + 2.0 * w2 + 2.0 * w3 + w4)
-            dth = dth + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            dps = dps + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            th, dth = onto_stops(th, dth, lo, hi)  # the pitch arm stops dead on them
-        self.state = (th, ps, dth, dps)
+        """Integrate for `span` s with motor voltages `u` held and drift disturbance `dist`
+        (a batch: each an array over the draws, or a number for all of them)."""
+        if self._batch is not None:
+            self.state = self._batch(self.state, u, span, substeps, dist)
+        else:
+            self.state = integrate(
+                self.state, u, span, substeps, dist, self._gains, self._terms, self.pitch_stops
+            )
         return self.state
+
+
+def integrate(
+    state: State,
+    u: tuple[float, float],
+    span: float,
+    substeps: int,
+    dist: tuple[float, float],
+    gains: tuple[float, float, float, float],
+    terms: tuple[float, float, float, float, float, float, float],
+    stops: tuple[float, float],
+) -> State:
+    """One plant's `state` after `span` s of eq. (2) with the motor volts `u` held and the
+    drift disturbance `dist`, by RK4 in `substeps` equal steps, onto the pitch stops
+    after each. On Python floats for one flight; device_sim.kernel compiles this same
+    function for a batch of draws (docs/campaigns.md, *Batches*)."""
+    vp, vy = u
+    ml2, ml2x2, mgl, l1, bp, by, jy = terms
+    g11, g12, g21, g22 = gains
+    # eq. (2): constant parts of the pitch row
+    tp = (g11 * vp + g12 * vy) / l1 + dist[0]
+    ty = g21 * vp + g22 * vy
+    df2 = dist[1]
+
+    # eq. (2) inlined with the uncertainty, not through heli_hil.model.accelerations:
+    # twice as fast (docs/benchmarks.md, the offline control core)
+    def deriv(th: float, dth: float, dps: float) -> tuple[float, float]:
+        s, c = math.sin(th), math.cos(th)
+        sc = s * c
+        ddth = tp - (ml2 * dps * dps * sc + bp * dth + mgl * c) / l1
+        ddps = (ty + ml2x2 * dth * dps * sc - by * dps) / (jy + ml2 * c * c) + df2
+        return ddth, ddps
+
+    lo, hi = stops
+    th, ps, dth, dps = state
+    h = span / substeps
+    h2, h6 = h / 2.0, h / 6.0
+    for _ in range(substeps):  # RK4: the stages' rates, then their weighted sum
+        a1, b1 = deriv(th, dth, dps)
+        v2, w2 = dth + h2 * a1, dps + h2 * b1
+        a2, b2 = deriv(th + h2 * dth, v2, w2)
+        v3, w3 = dth + h2 * a2, dps + h2 * b2
+        a3, b3 = deriv(th + h2 * v2, v3, w3)
+        v4, w4 = dth + h * a3, dps + h * b3
+        a4, b4 = deriv(th + h * v3, v4, w4)
+        th = th + h6 * (dth + 2.0 * v2 + 2.0 * v3 + v4)
+        ps = ps + h6 * (dps + 2.0 * w2 + 2.0 * w3 + w4)
+        dth = dth + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        dps = dps + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        if th < lo:  # the pitch arm stops dead on them: the speed into a stop is gone
+            th, dth = lo, max(dth, 0.0)
+        elif th > hi:
+            th, dth = hi, min(dth, 0.0)
+    return (th, ps, dth, dps)

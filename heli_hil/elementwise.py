@@ -12,18 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import fields
-from types import ModuleType
 from typing import Any, TypeVar
 
 import numpy as np
 
 X = TypeVar("X", float, np.ndarray)
 D = TypeVar("D")
-
-
-def functions_for(x: Any) -> ModuleType:
-    """numpy for an array, math for a number: the module whose sin, cos, sqrt to use."""
-    return np if isinstance(x, np.ndarray) else math
 
 
 def sin(x: X) -> X:
@@ -51,20 +45,6 @@ def clip(x: X, lo: float, hi: float) -> X:
     if isinstance(x, np.ndarray):
         return np.clip(x, lo, hi)
     return lo if x < lo else hi if x > hi else x
-
-
-def onto_stops(x: X, v: X, lo: float, hi: float) -> tuple[X, X]:
-    """A position x and its speed v after inelastic stops at lo and hi: on a stop, the
-    speed into it is gone."""
-    if isinstance(x, np.ndarray):
-        below, above = x < lo, x > hi
-        v = np.where(below, np.maximum(v, 0.0), np.where(above, np.minimum(v, 0.0), v))
-        return np.clip(x, lo, hi), v
-    if x < lo:
-        return lo, max(v, 0.0)
-    if x > hi:
-        return hi, min(v, 0.0)
-    return x, v
 
 
 def stacked(items: Sequence[D]) -> D:
