@@ -253,21 +253,30 @@ class CheckedBatch:
     def __init__(self, ctrl: Controller, draws: int):
         self.ctrl, self.name, self._n = ctrl, ctrl.name, draws
         self.faulted_at = np.full(draws, np.nan)
+        self._clean = True  # no draw faulted yet
         mark_interrupts()
+
+    def _over(self, v: object) -> np.ndarray:
+        """v as volts over the draws: an array of them as it is, a number broadcast."""
+        if type(v) is np.ndarray and v.shape == (self._n,) and v.dtype == np.float64:
+            return v
+        return np.broadcast_to(np.asarray(v, dtype=float), (self._n,))
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         try:
             a, b = self.ctrl.step(t, y, ref, u_prev)
-            a = np.broadcast_to(np.asarray(a, dtype=float), (self._n,))
-            b = np.broadcast_to(np.asarray(b, dtype=float), (self._n,))
+            a, b = self._over(a), self._over(b)
         except RAISED as exc:
             if signalled(exc):
                 raise
             raise ControllerFault(
                 f"controller '{self.name}' failed on a batch at t = {t:.3f} s: {described(exc)}"
             ) from None
+        if self._clean and np.isfinite(a).all() and np.isfinite(b).all():
+            return (a, b)
         bad = ~(np.isfinite(a) & np.isfinite(b)) | ~np.isnan(self.faulted_at)
-        if bad.any():
+        self._clean = not bad.any()
+        if not self._clean:
             self.faulted_at[bad & np.isnan(self.faulted_at)] = t
             a, b = np.where(bad, 0.0, a), np.where(bad, 0.0, b)
         return (a, b)  # type: ignore[return-value]

@@ -52,9 +52,8 @@ class VoltageClamp:
     def _apply_batch(self, up: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not (np.isfinite(up).all() and np.isfinite(uy).all()):
             raise NonFiniteCommand("controller output is not finite in a batch of draws")
-        return np.clip(up, -self.pitch_max, self.pitch_max), np.clip(
-            uy, -self.yaw_max, self.yaw_max
-        )
+        pm, ym = self.pitch_max, self.yaw_max  # np.clip's bits, without its wrappers' cost
+        return np.minimum(np.maximum(up, -pm), pm), np.minimum(np.maximum(uy, -ym), ym)
 
 
 class SafetyFault(HeliError, RuntimeError):
