@@ -4,6 +4,8 @@ controller may import either, docs/controllers.md)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from heli_hil.config import FilterConfig
 from heli_hil.controller import Controller, ControllerContext, Pair
 from heli_hil.filters import DerivativeFilter
@@ -36,21 +38,46 @@ class TrackingError:
 
     def update(self, y: Pair, ref: RefSample) -> None:
         """Take sample y(k) against reference sample ref(k)."""
+        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+            self._update_batch(y, ref)
+            return
         d1, dd1 = self._filters[0].update(y[0])
         d2, dd2 = self._filters[1].update(y[1])
-        e = (y[0] - ref.pos[0], y[1] - ref.pos[1])
-        if self._first:
-            self._first = False
-        else:
-            h = 0.5 * self._dt
-            self.ie = (self.ie[0] + h * (self.e[0] + e[0]), self.ie[1] + h * (self.e[1] + e[1]))
-        self.e = e
+        h, first, (e1, e2), (i1, i2) = 0.5 * self._dt, self._first, self.e, self.ie
+        e1, de1, i1 = axis_errors(y[0], ref.pos[0], ref.vel[0], d1, e1, i1, h, first)
+        e2, de2, i2 = axis_errors(y[1], ref.pos[1], ref.vel[1], d2, e2, i2, h, first)
+        self._first = False
+        self.e, self.de, self.ie = (e1, e2), (de1, de2), (i1, i2)
         self.dy, self.ddy = (d1, d2), (dd1, dd2)
-        self.de = (d1 - ref.vel[0], d2 - ref.vel[1])
+
+    def _update_batch(self, y: Pair, ref: RefSample) -> None:
+        from heli_hil.controllers.kernel import track  # numba: imported for batches only
+
+        if self._first:
+            self._state = np.zeros((14, np.shape(y[0])[0]))
+        f = self._filters[0]
+        s = self._state = track(
+            y[0], y[1], *ref.pos, *ref.vel, self._state, *f.coefficients(), f.at_rest(1.0),
+            0.5 * self._dt, self._first,
+        )  # fmt: skip
+        self._first = False
+        self.e, self.ie, self.dy, self.ddy, self.de = (s[4], s[5]), (s[6], s[7]), \
+            (s[8], s[9]), (s[10], s[11]), (s[12], s[13])  # fmt: skip
 
     def vector(self) -> tuple[float, float, float, float, float, float]:
         """z = (e_theta, e_psi, e_theta', e_psi', int e_theta, int e_psi)."""
         return (self.e[0], self.e[1], self.de[0], self.de[1], self.ie[0], self.ie[1])
+
+
+def axis_errors(
+    y: float, pos: float, vel: float, dy: float, e: float, ie: float, h: float, first: bool
+) -> tuple[float, float, float]:
+    """One axis's (e, e', int e) at a sample y of filtered derivative dy, against the
+    reference's pos and vel, from the last sample's e and int e (the trapezoid of step
+    h / 2 = dt / 2; none at the first sample). On floats for one flight;
+    controllers/kernel.py compiles it for a batch of draws."""
+    e_now = y - pos
+    return e_now, dy - vel, ie if first else ie + h * (e + e_now)
 
 
 Gain = tuple[tuple[float, ...], tuple[float, ...]]

@@ -57,13 +57,35 @@ class DerivativeFilter:
     def update(self, y: float) -> tuple[float, float]:
         """Feed sample y(k); returns ([y']_est, [y'']_est) at step k."""
         if not self._primed:
-            self._x0, self._x1 = self._x_per_u[0] * y, self._x_per_u[1] * y
+            self._x0, self._x1 = self.at_rest(y)
             self._primed = True
-        x0, x1 = self._x0, self._x1
-        a, b, c, d = self._a, self._b, self._c, self._d
-        dy = c[0] * x0 + c[1] * x1 + d[0] * y
-        ddy = c[2] * x0 + c[3] * x1 + d[1] * y
-        self.value = c[4] * x0 + c[5] * x1 + d[2] * y
-        self._x0 = a[0] * x0 + a[1] * x1 + b[0] * y
-        self._x1 = a[2] * x0 + a[3] * x1 + b[1] * y
+        self._x0, self._x1, dy, ddy, self.value = derivative_step(
+            self._x0, self._x1, y, self._a, self._b, self._c, self._d
+        )
         return dy, ddy
+
+    def coefficients(self) -> tuple[tuple[float, ...], ...]:
+        """(Ad, Bd, Cd, Dd), each flattened by rows."""
+        return self._a, self._b, self._c, self._d
+
+    def at_rest(self, y: float) -> tuple[float, float]:
+        """The state that a constant input y settles to, where the first sample starts."""
+        return self._x_per_u[0] * y, self._x_per_u[1] * y
+
+
+def derivative_step(
+    x0: float,
+    x1: float,
+    y: float,
+    a: tuple[float, ...],
+    b: tuple[float, ...],
+    c: tuple[float, ...],
+    d: tuple[float, ...],
+) -> tuple[float, float, float, float, float]:
+    """One step of the discretised filter from its state (x0, x1) on sample y(k): the
+    next state, [y']_est, [y'']_est and y_f at step k (eqs. 6-7). On floats for one
+    flight; controllers/kernel.py compiles it for a batch of draws."""
+    dy = c[0] * x0 + c[1] * x1 + d[0] * y
+    ddy = c[2] * x0 + c[3] * x1 + d[1] * y
+    value = c[4] * x0 + c[5] * x1 + d[2] * y
+    return a[0] * x0 + a[1] * x1 + b[0] * y, a[2] * x0 + a[3] * x1 + b[1] * y, dy, ddy, value
