@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from heli_hil.config import ScenarioConfig
+from heli_hil.elementwise import stacked
 from heli_hil.units import deg2rad
 
 _BLOCK = 4096
@@ -69,6 +70,7 @@ class RandomStreams:
         streams._sources = [(u, np.random.default_rng(s)) for u, s in zip(uncs, seeds, strict=True)]
         streams._seeds = list(seeds)
         streams._batched = True
+        streams._stacked = stacked(list(uncs))
         return streams
 
     def jitter(self) -> float:
@@ -86,11 +88,13 @@ class RandomStreams:
         return block[self._j - 1]
 
     def _refill(self) -> None:
-        blocks = [_draw_block(u, rng) for u, rng in self._sources]
         if self._batched:  # (_BLOCK, 4, N): a period's four draws, each over the runs
-            self._block = list(np.stack(blocks, axis=-1))
+            normal = [rng.standard_normal((_BLOCK, 4)) for _, rng in self._sources]
+            self._block = list(_scaled(np.stack(normal, axis=-1), self._stacked))
         else:
-            self._block = [tuple(row) for row in blocks[0].tolist()]
+            unc, rng = self._sources[0]
+            block = _scaled(rng.standard_normal((_BLOCK, 4)), unc)
+            self._block = [tuple(row) for row in block.tolist()]
         self._i = 0
 
     def next(self) -> tuple[float, float, float, float]:
@@ -102,9 +106,10 @@ class RandomStreams:
         return row
 
 
-def _draw_block(u: Uncertainty, rng: np.random.Generator) -> np.ndarray:
-    """The next _BLOCK periods' draws of one run, (Delta f_1, Delta f_2, noise, noise)."""
-    z = rng.standard_normal((_BLOCK, 4))
+def _scaled(z: np.ndarray, u: Uncertainty) -> np.ndarray:
+    """The next _BLOCK periods' draws, (Delta f_1, Delta f_2, noise, noise), from standard
+    normal ones `z`: of one run (_BLOCK, 4), or of N runs (_BLOCK, 4, N) with `u`'s terms
+    arrays over them (the same operations on each number)."""
     z[:, 0] = u.dist_mean[0] + u.dist_std[0] * z[:, 0]
     z[:, 1] = u.dist_mean[1] + u.dist_std[1] * z[:, 1]
     z[:, 2:] *= u.noise_std
