@@ -97,10 +97,11 @@ def campaign(specs: Sequence[str], reference: str, seed: int, draws: int,
 
 Task = tuple[str, tuple[Any, ...]]  # (controller name, the draws it flies at once)
 TASK_BYTES = 1 << 30  # a task's time series stay under this (each draw's until it ends)
-# A batch costs about 0.6 ms a period whatever its size up to tens of draws (numpy's fixed
-# cost an operation, three quarters of it in the plant's RK4), a flight alone 35-55 us a
-# period: a task of fewer draws than this flies them one by one (docs/campaigns.md).
-BATCH_FROM = 12
+# A batch of a few draws costs about 0.1 ms a period (the compiled kernels' calls and the
+# controllers' numpy operations), a flight alone 35-55 us a period: a task of fewer draws
+# than this flies them one by one, and a process that flies no batch imports no numba
+# (docs/campaigns.md).
+BATCH_FROM = 3
 
 
 def batch_size(cfg: Config, batch: int) -> int:
