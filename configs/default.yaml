@@ -129,6 +129,15 @@ montecarlo:              # heli-experiment montecarlo (docs/campaigns.md): the p
     transport_delay_s: {uniform: [0.0, 0.001]}          # s from the sample to its command acting (HIL: compute and bus)
     transport_jitter_s: {uniform: [0.0, 0.0005]}        # s, plus a uniform draw in [0, this) each period
 
+paper:                   # heli-experiment paper (docs/paper.md): the claims over the reference's speed
+  sweep:                 # every point flies the same draws of montecarlo.uncertainty, every controller
+    draws: 40            # plants per point (0: no sweep); the share's 95 % CI is about +-15 % at 40
+    seed: 36             # the draws' campaign seed
+    circle_lap_s: [10.0, 20.0, 40.0, 80.0]   # s per lap (references.circle.period_s is the default speed)
+    square_lap_s: [10.0, 20.0, 40.0, 80.0]
+    harmonic_scale: [0.5, 1.0, 2.0]          # eqs. (60)-(61) as y_d(t / scale): 2 is half as fast
+    step: true           # Figs. 6-7's claim over the same draws (a step has no speed)
+
 mfdc:                    # Section IV / V-B: data collection and off-policy IRL training
   collect:
     scenario: uncertain  # the "real" plant the compensator is learned on

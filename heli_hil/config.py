@@ -301,6 +301,23 @@ class ExperimentConfig(_Strict):
     seeds: Annotated[list[int], Field(min_length=1)]
 
 
+class PaperSweepConfig(_Strict):
+    """heli-experiment paper: the paper's claims over the reference's speed and over the
+    plant distribution (docs/paper.md). Each point is flown on the same `draws` plants
+    of montecarlo.uncertainty (campaign seed `seed`); `draws: 0` flies no sweep."""
+
+    draws: NonNegInt
+    seed: int
+    circle_lap_s: list[Pos]  # s per lap of eq. (59)'s circle
+    square_lap_s: list[Pos]  # s per lap of the square
+    harmonic_scale: list[Pos]  # time scale of eqs. (60)-(61): y_d(t / scale), 2 is half as fast
+    step: bool  # the step claim of Figs. 6-7 over the same draws
+
+
+class PaperConfig(_Strict):
+    sweep: PaperSweepConfig
+
+
 @dataclass(frozen=True)
 class UncertainParameter:
     """One axis of the plant's uncertainty (docs/campaigns.md): where it goes in a
@@ -613,6 +630,7 @@ class Config(_Strict):
     references: ReferencesConfig
     experiment: ExperimentConfig
     montecarlo: MonteCarloConfig
+    paper: PaperConfig
     mfdc: MfdcConfig
     device: DeviceConfig
     service: ServiceConfig
