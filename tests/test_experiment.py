@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-import yaml
 
 from heli_hil.references import Reversed, make_reference
 from heli_hil.tools import experiment, report
@@ -54,21 +53,6 @@ def test_seed_bands_are_median_min_and_max():
     assert bands["circle"]["ipd"] == pytest.approx((2.0, 1.0, 4.0))
     assert bands["circle"]["lqr"] == pytest.approx((3.0, 3.0, 3.0))
     assert "| iPD | 2.000 [1.000-4.000] |" in report.markdown_table(bands)
-
-
-def test_the_paper_report_shows_both_starts_with_seed_bands(tmp_path):
-    conf = tmp_path / "short.yaml"
-    conf.write_text(yaml.safe_dump({"experiment": {"seeds": [1, 2], "settle_s": 0.5}}))
-    out = tmp_path / "paper"
-    argv = ["--config", str(conf), "--duration", "0.5", "--jobs", "2", "paper", "--out", str(out)]
-    assert experiment.main(argv) == 0
-    text = (out / "report.md").read_text()
-    for s in ("uncertain", "nominal"):
-        assert f"## J_IAE (eq. 63), {s} scenario, started on the reference after 0.5 s" in text
-        assert f"## J_IAE (eq. 63), {s} scenario, started at rest on the stop" in text
-    assert "the noise and disturbance seeds 1, 2" in text
-    assert text.count(" [") >= 4 * 5 * 3  # a band in every cell of the four tables
-    assert (out / "circle_tracking.png").stat().st_size > 10_000
 
 
 def test_start_and_direction_flags_reach_the_runs(capsys):

@@ -293,17 +293,18 @@ def summary(series: Sequence[Result]) -> str:
     verdicts = [r.share.verdict for r in series]
     held = [r for r in series if r.share.verdict == "holds"]
     speeds = [speed_text(ref, r.speed) for r in series]
+    swept = f"{speeds[0]} to {speeds[-1]}" if len(series) > 1 else speeds[0]
     if not held:
         if all(v == "fails" for v in verdicts):
             worst = max(series, key=lambda r: r.share.value)
-            return (f"fails at every speed swept ({speeds[0]} to {speeds[-1]}), on at most "
-                    f"{worst.share.text()} of plants")  # fmt: skip
+            return (f"fails at every speed swept ({swept}), on at most {worst.share.text()} "
+                    "of plants")  # fmt: skip
         where = "holds at no speed swept"
     else:
         worst = min(held, key=lambda r: r.share.value)
         n = len(held)
         if n == len(series):
-            where = f"holds at every speed swept ({speeds[0]} to {speeds[-1]})"
+            where = f"holds at every speed swept ({swept})"
         elif verdicts[-n:] == ["holds"] * n:
             where = f"holds for {word} >= {speed_text(ref, held[0].speed)}"
         elif verdicts[:n] == ["holds"] * n:
@@ -372,6 +373,8 @@ def figures(results: Sequence[Result], out: Path) -> list[Path]:
     return paths
 
 
+CLAIM_COLORS = {"ipd": "tab:olive", "ipd_mfsmc": "tab:purple", "ipd_mfdc": "tab:green",
+                "oflc": "tab:red"}  # fmt: skip
 CSV_COLUMNS = ("claim", "reference", "speed", "speed_unit", "plants", "holds_on",
                "share_pct", "ci_low_pct", "ci_high_pct", "verdict")  # fmt: skip
 
@@ -390,29 +393,35 @@ def _csv(path: Path, results: Sequence[Result]) -> None:
 
 def _speed_figure(results: Sequence[Result], claims: Sequence[Claim], title: str,
                   path: Path) -> Path:  # fmt: skip
+    """A panel per reference (columns) and per controller beaten (rows: LQR and OFLC for
+    the model-free group), a line per claim with its 95 % CI shaded, 50 % dotted."""
     refs = [ref for ref in SHAPES if any(r.reference == ref for r in results)]
-    fig, axes = plt.subplots(1, len(refs), figsize=(4.2 * len(refs), 3.6), squeeze=False)
-    for ax, ref in zip(axes[0], refs, strict=True):
-        for c in claims:
-            s = over_speed(results, c, ref)
-            if not s:
-                continue
-            x = [r.speed for r in s]
-            y = [100 * r.share.value for r in s]
-            lo, hi = zip(*(r.share.ci for r in s), strict=True)
-            (line,) = ax.plot(x, y, "o-", lw=1.2, ms=4, label=c.text)
-            ax.fill_between(x, [100 * v for v in lo], [100 * v for v in hi],
-                            color=line.get_color(), alpha=0.15, lw=0)  # fmt: skip
-        ax.axhline(50, color="k", ls=":", lw=0.8)
-        ax.set_xscale("log", base=2)
-        xs = sorted({r.speed for r in results if r.reference == ref})
-        ax.set_xticks(xs, [f"{v:g}" for v in xs])
-        ax.set_xlabel("time scale [x]" if ref == "harmonic" else "lap time [s]")
-        ax.set_ylabel("plants on which it holds [%]")
-        ax.set_ylim(-2, 102)
-        ax.set_title(ref)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    worse = list(dict.fromkeys(r.claim.worse for r in results))
+    fig, axes = plt.subplots(len(worse), len(refs), squeeze=False,
+                             figsize=(4.2 * len(refs), 3.3 * len(worse)))  # fmt: skip
+    for row, w in enumerate(worse):
+        for ax, ref in zip(axes[row], refs, strict=True):
+            for c in (c for c in claims if c.worse == w):
+                s = over_speed(results, c, ref)
+                if not s:
+                    continue
+                x = [r.speed for r in s]
+                lo, hi = zip(*(r.share.ci for r in s), strict=True)
+                (line,) = ax.plot(x, [100 * r.share.value for r in s], "o-", lw=1.2, ms=4,
+                                  label=c.text, color=CLAIM_COLORS.get(c.better))  # fmt: skip
+                ax.fill_between(x, [100 * v for v in lo], [100 * v for v in hi],
+                                color=line.get_color(), alpha=0.15, lw=0)  # fmt: skip
+            ax.axhline(50, color="k", ls=":", lw=0.8)
+            ax.set_xscale("log", base=2)
+            xs = sorted({r.speed for r in results if r.reference == ref})
+            ax.set_xticks(xs, [f"{v:g}" for v in xs])
+            ax.minorticks_off()
+            ax.set_xlabel("time scale [x]" if ref == "harmonic" else "lap time [s]")
+            ax.set_ylabel("plants on which it holds [%]")
+            ax.set_ylim(-2, 102)
+            ax.set_title(f"{ref}: vs {label(w)}", fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     _csv(path, results)
     return _save(fig, path)
