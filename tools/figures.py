@@ -129,6 +129,8 @@ def step_figure(runs: Sequence[SimResult], path: Path, signal: str) -> Path:
         ax[row, 0].set_ylabel(f"{label(name)}\npitch {unit}")
         ax[row, 1].set_ylabel(f"yaw {unit}")
         for col in (0, 1):
+            tag = "abcdefghij"[row] if row < 10 else str(row + 1)
+            ax[row, col].set_title(f"({tag}{col + 1}) {label(name)}", fontsize=8)
             ax[row, col].grid(alpha=0.3)
             ax[row, col].legend(fontsize=7)
     ax[-1, 0].set_xlabel("t [s]")
