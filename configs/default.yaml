@@ -131,7 +131,7 @@ montecarlo:              # heli-experiment montecarlo (docs/campaigns.md): the p
 
 paper:                   # heli-experiment paper (docs/paper.md): the claims over the reference's speed
   sweep:                 # every point flies the same draws of montecarlo.uncertainty, every controller
-    draws: 11            # plants per point (0: no sweep); 11 fly one by one (a batch costs ~13 s whatever its size): ./run.sh paper in ~8 min quiet; 40 (CI +-15 %) gave docs/paper.md's findings
+    draws: 11            # plants per point (0: no sweep); 11 fly one by one (a batch costs ~13 s whatever its size): ./run.sh paper in ~9 min quiet (1087 s CPU, 2 jobs); 40 (CI +-15 %) gave docs/paper.md's findings
     seed: 36             # the draws' campaign seed
     circle_lap_s: [10.0, 20.0, 40.0, 80.0]   # s per lap (references.circle.period_s is the default speed)
     square_lap_s: [10.0, 20.0, 40.0, 80.0]
