@@ -5,7 +5,7 @@ of their axes: a CSV of the same name."""
 from __future__ import annotations
 
 import csv
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -204,6 +204,34 @@ def _paper_panels(runs: Sequence[SimResult]) -> tuple[dict[str, SimResult], list
     return (by, mf) if mf else None
 
 
+def _against_baselines(
+    axes: np.ndarray,
+    by: dict[str, SimResult],
+    mf: list[str],
+    series: Callable[[str], tuple[np.ndarray, np.ndarray]],
+    xlabel: str,
+    ylabel: str,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
+    """Panels (a)-(c) of Figs. 8, 10, 12, 13: one per model-free controller (green)
+    against LQR (blue) and OFLC (red), `series(c)` giving controller c's (x, y), over the
+    reference (black, dashed) when given; the panels left unused are blanked."""  # fmt: skip
+    for ax, c, tag in zip(axes.flat, mf, "abc", strict=False):
+        if reference is not None:
+            ax.plot(*reference, "k--", lw=1, label="reference")
+        for b in ("lqr", "oflc"):
+            if b in by:
+                ax.plot(*series(b), color=PAPER_COLORS[b], lw=0.7, label=label(b))
+        ax.plot(*series(c), color="tab:green", lw=0.7, label=label(c))
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(f"({tag}) {label(c)}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in axes.flat[len(mf) : 3]:
+        ax.set_axis_off()
+
+
 def plane_figure(runs: Sequence[SimResult], path: Path) -> Path | None:
     """Figs. 8 and 10: the pitch-yaw plane, one panel per model-free controller (green)
     against LQR (blue) and OFLC (red) and the reference (black), yaw psi [deg] across
@@ -220,21 +248,10 @@ def plane_figure(runs: Sequence[SimResult], path: Path) -> Path | None:
     for c, r in by.items():
         th, ps = (rad2deg(a) for a in r.angles())
         data |= {f"{c}_theta_deg": th, f"{c}_psi_deg": ps}
-    for ax, c, tag in zip(axes.flat, mf, "abc", strict=False):
-        ax.plot(data["psi_ref_deg"], data["theta_ref_deg"], "k--", lw=1, label="reference")
-        for b in ("lqr", "oflc"):
-            if b in by:
-                ax.plot(data[f"{b}_psi_deg"], data[f"{b}_theta_deg"], color=PAPER_COLORS[b],
-                        lw=0.7, label=label(b))  # fmt: skip
-        ax.plot(data[f"{c}_psi_deg"], data[f"{c}_theta_deg"], color="tab:green", lw=0.7,
-                label=label(c))  # fmt: skip
-        ax.set_xlabel("yaw psi [deg]")
-        ax.set_ylabel("pitch theta [deg]")
-        ax.set_title(f"({tag}) {label(c)}")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    for ax in axes.flat[len(mf) : 3]:
-        ax.set_axis_off()
+    _against_baselines(
+        axes, by, mf, lambda c: (data[f"{c}_psi_deg"], data[f"{c}_theta_deg"]),
+        "yaw psi [deg]", "pitch theta [deg]", (data["psi_ref_deg"], data["theta_ref_deg"]),
+    )  # fmt: skip
     _je_panel(axes[1, 1], by, data)
     fig.suptitle(f"{first.reference}, {first.scenario} scenario")
     return _save(fig, path, data)
@@ -255,18 +272,10 @@ def error_figure(runs: Sequence[SimResult], path: Path, axis: str) -> Path | Non
     data = {"t_s": first.t}
     for c, r in by.items():
         data[f"{c}_{col}"] = rad2deg(r.errors()[which])
-    for ax, c, tag in zip(axes.flat, mf, "abc", strict=False):
-        for b in ("lqr", "oflc"):
-            if b in by:
-                ax.plot(first.t, data[f"{b}_{col}"], color=PAPER_COLORS[b], lw=0.6, label=label(b))
-        ax.plot(first.t, data[f"{c}_{col}"], color="tab:green", lw=0.6, label=label(c))
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(f"{axis} error {'e_theta' if which == 0 else 'e_psi'} [deg]")
-        ax.set_title(f"({tag}) {label(c)}")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    for ax in axes.flat[len(mf) : 3]:
-        ax.set_axis_off()
+    _against_baselines(
+        axes, by, mf, lambda c: (first.t, data[f"{c}_{col}"]),
+        "t [s]", f"{axis} error {'e_theta' if which == 0 else 'e_psi'} [deg]",
+    )  # fmt: skip
     _je_panel(axes[1, 1], by, data)
     fig.suptitle(f"{first.reference}, {first.scenario} scenario: {axis} tracking error")
     return _save(fig, path, data)
