@@ -133,7 +133,10 @@ def cmd_estop(args: argparse.Namespace) -> int:
     cfg = config_from(args.config, {
         "telemetry.listen": [], "telemetry.connect": args.connect or [DEFAULT_CONNECT],
     })  # fmt: skip
-    session = open_session(cfg.telemetry, lab_client(cfg, cfg.lab.name or operator, "lab.name"))
+    # in the lab, it joins the router as the operator who signs (operators/<CN of --cert>),
+    # never as lab.name: a station's certificate may not put an E-stop (configs/lab/acl.yaml)
+    client = lab_client(cfg, operator, "--cert's operator", dirs=("operators",))
+    session = open_session(cfg.telemetry, client)
     try:
         pub = session.declare_publisher(key(args.rig, "estop"))
         deadline = time.monotonic() + args.wait
