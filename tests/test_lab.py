@@ -20,6 +20,7 @@ from heli_hil.config import load_config
 from heli_hil.lab import cli as lab_cli
 from heli_hil.lab.acl import AclError, load_acl
 from heli_hil.lab.client import RIG_DIRS, STATION_DIRS, lab_client
+from heli_hil.lab.estop import parse
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
 from heli_hil.tools.recording import RecordingError, read_stream
@@ -69,6 +70,8 @@ def lab(tmp_path_factory, netns):
     cfg = yaml.safe_load(Path(TOLERANT).read_text())
     cfg["lab"] = {"enabled": True, "dir": str(root / "lab"),
                   "router": f"tls/127.0.0.1:{free_port()}"}  # fmt: skip
+    cfg["estop"] = {"enabled": True, "ca": str(root / "lab" / "ca.pem"),
+                    "operators": [str(root / "lab" / "operators")]}  # fmt: skip
     (root / "lab.yaml").write_text(yaml.safe_dump(cfg))
     router = Router(root / "lab.yaml")
     yield root, router
@@ -165,20 +168,23 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     assert "as s1, certificate" in err[0] and "as rig-c, certificate" in err[1]
 
 
-def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_path):
+def test_two_rigs_one_station_recording_both_a_station_cannot_put_an_operator_stops(lab, tmp_path):
     """Two heli-hil services on two devices through one router; one station records
     both (`--rig '*'`) and the recording tells them apart. Meanwhile another station
     puts into heli/** and onto the E-stops all flight long: a subscriber that would see
-    them sees none (an operator's E-stop put is seen: the control), and both runs end
-    SAFE."""
+    them sees none (an operator's E-stop put is seen: the control), and rig-b ends SAFE.
+    Rig-a, flying until stopped, is stopped by operator op1's signed E-stop sent through
+    the router with `heli-lab estop --config lab.yaml` (docs/lab.md, step 6): FAULT
+    `remote E-stop by op1`, exit 1, its device latched; the station's forged E-stops
+    never reached its intake (none refused: the router dropped them)."""
     root, _ = lab
     conf = str(root / "lab.yaml")
     devs = [DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep") for _ in range(2)]
     watcher = session_as(root, "s2")  # a station: telemetry, and the rigs' tokens
-    svcs, rec = [], None
+    svcs, rec, stop = [], None, None
     try:
-        for dev, rig in zip(devs, RIGS, strict=False):
-            args = ["--lockstep", "--controller", "ipd", "--duration", "0.5", "--rig", rig]
+        for dev, rig, duration in zip(devs, RIGS, ("600", "0.5"), strict=False):
+            args = ["--lockstep", "--controller", "ipd", "--duration", duration, "--rig", rig]
             svcs.append(hil(dev.bus, *args, "--config", conf, "--wait-for-subscriber", "60"))
 
         def tokens() -> set[str]:
@@ -194,12 +200,17 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
         rig_a = session_as(root, "rig-a")
         stations = {str(r.ok.key_expr) for r in rig_a.liveliness().get("lab/station/*") if r.ok}
         assert stations == {"lab/station/s1"}, stations
-        seen: dict[str, list] = {"state": [], "estop-a": [], "estop-c": []}
-        watcher.declare_subscriber("heli/*/state", lambda s: seen["state"].append(
-            json.loads(s.payload.to_bytes())))  # fmt: skip
+        seen: dict[str, list] = {"state": [], "estop-a": [], "estop-c": [], "rig-a": []}
+
+        def on_state(s: zenoh.Sample) -> None:
+            seen["state"].append(json.loads(s.payload.to_bytes()))
+            if str(s.key_expr) == "heli/rig-a/state":
+                seen["rig-a"].append(seen["state"][-1])
+
+        watcher.declare_subscriber("heli/*/state", on_state)
         rig_c = session_as(root, "rig-c")
         rig_a.declare_subscriber(
-            "heli/rig-a/estop", lambda s: seen["estop-a"].append(s.payload.to_string())
+            "heli/rig-a/estop", lambda s: seen["estop-a"].append(s.payload.to_bytes())
         )
         rig_c.declare_subscriber(
             "heli/rig-c/estop", lambda s: seen["estop-c"].append(s.payload.to_string())
@@ -220,44 +231,67 @@ def test_two_rigs_one_station_recording_both_and_a_station_cannot_put(lab, tmp_p
         forger = threading.Thread(target=forge)
         forger.start()
         try:
+            # rig-a in flight: the operator stops it through the router, as docs/lab.md says
+            wait_until(lambda: len(seen["rig-a"]) > 20, "rig-a's telemetry")
+            op = root / "lab" / "operators"
+            stop = child("-m", "heli_hil.lab.cli", "estop", "--rig", "rig-a", "--config",
+                         conf, "--operator-key", str(op / "op1.key"),
+                         "--cert", str(op / "op1.pem"))  # fmt: skip
             outs = [s.communicate(timeout=120) for s in svcs]
+            stop_out, stop_err = stop.communicate(timeout=60)
         finally:
             landed.set()
             forger.join()
-        for s, (out, err) in zip(svcs, outs, strict=True):
-            assert s.returncode == 0 and "SAFE" in out, out + err
+        assert stop.returncode == 0, stop_out + stop_err
+        assert "heli-lab: E-stop sent to rig-a by op1" in stop_out
+        (out_a, err_a), (out_b, err_b) = outs
+        assert svcs[0].returncode == 1, out_a + err_a
+        assert "FAULT (remote E-stop by op1 at t=" in out_a, out_a + err_a
+        assert "the device latched the stop: the next run needs --clear-watchdog" in out_a
+        st = devs[0].ask("status")
+        assert st["watchdog_expired"] and not st["enabled"] and st["motor_v"] == [0.0, 0.0]
+        assert svcs[1].returncode == 0 and "SAFE" in out_b, out_b + err_b
         rec_out, rec_err = rec.communicate(timeout=60)
         assert rec.returncode == 0, rec_err
         for sess in (station, operator, rig_a, rig_c):
             sess.close()
     finally:
         watcher.close()
-        for p in [*svcs, *([rec] if rec else [])]:
+        for p in [*svcs, *(p for p in (rec, stop) if p)]:
             if p.poll() is None:
                 p.kill()
         for d in devs:
             d.stop()
     assert "(2 rigs: rig-a, rig-b)" in rec_out, rec_out
     assert seen["state"] and not any("forged" in d for d in seen["state"])
-    assert seen["estop-a"] == [] and set(seen["estop-c"]) == {"operator"}
-    for rig in ("rig-a", "rig-b"):
+    # on rig-a's E-stop key: op1's one signed E-stop, none of the station's forged puts
+    assert [parse(m)[0].operator for m in seen["estop-a"]] == ["op1"], seen["estop-a"]
+    assert set(seen["estop-c"]) == {"operator"}
+    for rig, end in (("rig-a", "FAULT"), ("rig-b", "SAFE")):
         states = read_stream(rec_file, "state", rig)
         statuses = read_stream(rec_file, "status", rig)
         seqs = [d["seq"] for d in states]
         assert len(seqs) > 10 and seqs == sorted(set(seqs)), "one rig's samples, in order"
-        assert not any("forged" in d for d in states) and statuses[-1]["state"] == "SAFE"
+        assert not any("forged" in d for d in states) and statuses[-1]["state"] == end
+        assert not any(statuses[-1]["estop"]["refused"].values()), statuses[-1]["estop"]
+    assert statuses[-1]["fault"] == ""
+    fault = read_stream(rec_file, "status", "rig-a")[-1]["fault"]
+    assert fault.startswith("remote E-stop by op1 at t="), fault
     with pytest.raises(RecordingError, match="holds rigs rig-a, rig-b: name one"):
         read_stream(rec_file, "state")
 
 
-def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab):
-    """kill -9 of the router during a real-time flight (the in-process simulated board):
-    the service flies on (ends SAFE, exit 0, on its own Ctrl-C), and the station's
-    telemetry resumes when the router is back on the same port. The station is
-    docs/lab.md's own client ("Write your own lab client"), as written."""
+def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab, tmp_path):
+    """kill -9 of the router during two real-time flights (the in-process simulated
+    board): the service without the dead-man flies on (ends SAFE, exit 0, on its own
+    Ctrl-C), and the station's telemetry resumes when the router is back on the same
+    port; the one beside it with `deadman.enabled` loses the station's token with the
+    router and stops safe: FAULT by the dead-man, exit 1. The station is docs/lab.md's
+    own client ("Write your own lab client"), as written, with its token."""
     root, router = lab
-    svc = child("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration",
-                "60", "--rig", "rig-c", "--config", str(root / "lab.yaml"))  # fmt: skip
+    deadman = yaml.safe_load((root / "lab.yaml").read_text())
+    deadman["deadman"] = {"enabled": True, "timeout_s": 0.5}
+    (tmp_path / "deadman.yaml").write_text(yaml.safe_dump(deadman))
     doc = (Path(__file__).parents[1] / "docs" / "lab.md").read_text()
     code = doc.split("## Write your own lab client")[1].split("```python\n")[1].split("```")[0]
     scope: dict = {"__name__": "lab_client_of_the_docs"}
@@ -266,25 +300,42 @@ def test_the_router_killed_mid_flight_the_rig_flies_on_and_telemetry_resumes(lab
     station = scope["lab_session"](endpoint, str(lab_dir / "ca.pem"),
                                    str(lab_dir / "stations" / "s2.pem"),
                                    str(lab_dir / "stations" / "s2.key"))  # fmt: skip
+    token = station.liveliness().declare_token("lab/station/s2")  # as its __main__ does
     got: list[int] = []
     station.declare_subscriber(
         "heli/rig-c/state", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
     )
+    held: list[dict] = []  # the dead-man rig's status
+    station.declare_subscriber(
+        "heli/rig-b/status", lambda s: held.append(json.loads(s.payload.to_bytes()))
+    )
+    flight = ("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration", "60")
+    svc = child(*flight, "--rig", "rig-c", "--config", str(root / "lab.yaml"))
+    dm = child(*flight, "--rig", "rig-b", "--config", str(tmp_path / "deadman.yaml"))
     try:
         wait_until(lambda: len(got) > 20, "telemetry before the kill")
+        flying = lambda: (  # noqa: E731
+            held and held[-1]["state"] == "RUNNING" and held[-1]["deadman"]["stations"] == ["s2"]
+        )
+        wait_until(flying, "the dead-man rig never saw the station")
         router.kill()
         before = got[-1]
+        dm_out, dm_err = dm.communicate(timeout=60)  # the router stays down until it stops
         router.start()
         wait_until(lambda: got[-1] > before + 40, "telemetry after the router came back")
         assert svc.poll() is None, "the service stopped with the router"
         svc.send_signal(signal.SIGINT)
         out, err = svc.communicate(timeout=60)
     finally:
+        token.undeclare()
         station.close()
-        if svc.poll() is None:
-            svc.kill()
+        for p in (svc, dm):
+            if p.poll() is None:
+                p.kill()
     assert svc.returncode == 0 and "SAFE" in out, out + err
     assert "FAULT" not in out
+    assert dm.returncode == 1, dm_out + dm_err
+    assert "FAULT (dead-man: no station (lab/station/*) seen for" in dm_out, dm_out + dm_err
 
 
 def test_docs_lab_shows_the_shipped_access_control_as_it_is(capsys):
