@@ -168,20 +168,20 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     assert "as s1, certificate" in err[0] and "as rig-c, certificate" in err[1]
 
 
-def test_two_rigs_one_station_recording_both_a_station_cannot_put_an_operator_stops(lab, tmp_path):
+def test_two_rigs_one_recording_a_station_cannot_put_an_operator_stops(lab, tmp_path, capsys):
     """Two heli-hil services on two devices through one router; one station records
     both (`--rig '*'`) and the recording tells them apart. Meanwhile another station
     puts into heli/** and onto the E-stops all flight long: a subscriber that would see
     them sees none (an operator's E-stop put is seen: the control), and rig-b ends SAFE.
     Rig-a, flying until stopped, is stopped by operator op1's signed E-stop sent through
-    the router with `heli-lab estop --config lab.yaml` (docs/lab.md, step 6): FAULT
+    the router with `heli-lab estop --config lab.yaml` (docs/lab.md, step 7): FAULT
     `remote E-stop by op1`, exit 1, its device latched; the station's forged E-stops
     never reached its intake (none refused: the router dropped them)."""
     root, _ = lab
     conf = str(root / "lab.yaml")
     devs = [DeviceProcess(fresh_bus_spec(), tmp_path, "--lockstep") for _ in range(2)]
     watcher = session_as(root, "s2")  # a station: telemetry, and the rigs' tokens
-    svcs, rec, stop = [], None, None
+    svcs, rec = [], None
     try:
         for dev, rig, duration in zip(devs, RIGS, ("600", "0.5"), strict=False):
             args = ["--lockstep", "--controller", "ipd", "--duration", duration, "--rig", rig]
@@ -234,16 +234,14 @@ def test_two_rigs_one_station_recording_both_a_station_cannot_put_an_operator_st
             # rig-a in flight: the operator stops it through the router, as docs/lab.md says
             wait_until(lambda: len(seen["rig-a"]) > 20, "rig-a's telemetry")
             op = root / "lab" / "operators"
-            stop = child("-m", "heli_hil.lab.cli", "estop", "--rig", "rig-a", "--config",
-                         conf, "--operator-key", str(op / "op1.key"),
-                         "--cert", str(op / "op1.pem"))  # fmt: skip
+            argv = ["estop", "--rig", "rig-a", "--config", conf, "--operator-key",
+                    str(op / "op1.key"), "--cert", str(op / "op1.pem")]  # fmt: skip
+            assert lab_cli.main(argv) == 0
             outs = [s.communicate(timeout=120) for s in svcs]
-            stop_out, stop_err = stop.communicate(timeout=60)
         finally:
             landed.set()
             forger.join()
-        assert stop.returncode == 0, stop_out + stop_err
-        assert "heli-lab: E-stop sent to rig-a by op1" in stop_out
+        assert "heli-lab: E-stop sent to rig-a by op1" in capsys.readouterr().out
         (out_a, err_a), (out_b, err_b) = outs
         assert svcs[0].returncode == 1, out_a + err_a
         assert "FAULT (remote E-stop by op1 at t=" in out_a, out_a + err_a
@@ -257,7 +255,7 @@ def test_two_rigs_one_station_recording_both_a_station_cannot_put_an_operator_st
             sess.close()
     finally:
         watcher.close()
-        for p in [*svcs, *(p for p in (rec, stop) if p)]:
+        for p in [*svcs, *([rec] if rec else [])]:
             if p.poll() is None:
                 p.kill()
         for d in devs:
