@@ -68,7 +68,7 @@ def lab(tmp_path_factory, netns):
     assert lab_cli.main(args) == 0
     assert lab_cli.main(["certs", "--out", str(root / "other"), "--station", "s1"]) == 0
     cfg = yaml.safe_load(Path(TOLERANT).read_text())
-    cfg["lab"] = {"enabled": True, "dir": str(root / "lab"),
+    cfg["lab"] = {"enabled": True, "dir": str(root / "lab"), "name": "s1",  # as docs/lab.md's
                   "router": f"tls/127.0.0.1:{free_port()}"}  # fmt: skip
     cfg["estop"] = {"enabled": True, "ca": str(root / "lab" / "ca.pem"),
                     "operators": [str(root / "lab" / "operators")]}  # fmt: skip
