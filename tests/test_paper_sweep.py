@@ -123,7 +123,7 @@ def test_a_small_sweep_gives_the_table_and_figures_with_their_data(tmp_path, cfg
                             "square_lap_s": [], "harmonic_scale": [], "step": False}},
     }))  # fmt: skip
     out = tmp_path / "paper"
-    argv = ["--config", str(conf), "--duration", "0.5", "--jobs", "2", "paper", "--out", str(out)]
+    argv = ["--config", str(conf), "--duration", "0.5", "--jobs", "1", "paper", "--out", str(out)]
     assert experiment.main(argv) == 0
     text = (out / "report.md").read_text()
     # the scenario runs: both starts, with seed bands in every cell (issue 11)
