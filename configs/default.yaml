@@ -284,6 +284,7 @@ telemetry:               # Zenoh (docs/telemetry.md)
   status_rate_hz: 10.0
   timing_rate_hz: 1.0
   wait_for_subscriber_s: 0.0   # before arming, wait up to this long for a state subscriber
+  lease_s: 1.0           # a silent Zenoh link is closed after this (Zenoh's own default: 10 s): a frozen peer, router or station is seen gone (docs/estop.md)
   ros2:                  # the telemetry as ROS 2 topics, rmw_zenoh's wire format (docs/ros2.md)
     enabled: false
     domain_id: 0         # ROS_DOMAIN_ID, 0-232

@@ -681,6 +681,7 @@ class TelemetryConfig(_Strict):
     status_rate_hz: Pos
     timing_rate_hz: Pos
     wait_for_subscriber_s: NonNeg
+    lease_s: Pos  # Zenoh's link lease: how soon a frozen party is seen gone
     ros2: Ros2Config
 
     @field_validator("listen", "connect")

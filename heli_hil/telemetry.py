@@ -62,7 +62,16 @@ def zenoh_config(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Co
     c.insert_json5(
         "transport/link/tx/queue/congestion_control/drop/wait_before_drop", str(DROP_WAIT_US)
     )
+    lease(c, cfg.lease_s)
     return c
+
+
+def lease(c: zenoh.Config, seconds: float) -> None:
+    """Announce a link lease of `seconds`: the other side closes a link silent this
+    long, so a frozen process (which closes nothing) is seen gone then, and its
+    liveliness tokens with it (the dead-man's stations, docs/estop.md). Keep-alives go
+    out four times a lease."""
+    c.insert_json5("transport/link/tx/lease", str(max(1, round(seconds * 1000))))
 
 
 def zenoh_reason(exc: BaseException) -> str:

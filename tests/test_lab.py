@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -27,6 +28,10 @@ from heli_hil.tools.recording import RecordingError, read_stream
 from tests.harness import TOLERANT, DeviceProcess, free_port, fresh_bus_spec, hil, wait_until
 
 RIGS = ("rig-a", "rig-b", "rig-c")  # rig-c flies nowhere: the control of the drops
+
+# one worker takes this module (./run.sh test: --dist loadgroup): its module
+# fixtures (the lab's certificates and router) are made once, not once a worker
+pytestmark = pytest.mark.xdist_group("lab")
 
 
 def child(*args: str) -> subprocess.Popen:
@@ -384,3 +389,43 @@ def test_every_rig_at_once_in_echo_and_foxglove():
     lines = out.splitlines()
     assert {line.split(":")[0] for line in lines} == {"rig-x", "rig-y"}, lines
     assert all(": status #      1 RUNNING" in line for line in lines)
+
+
+def test_a_frozen_router_or_station_is_seen_within_the_lease(lab, tmp_path):
+    """SIGSTOP, not kill: a frozen process closes no link, so only Zenoh's lease can tell
+    it is gone (telemetry.lease_s, docs/estop.md). The router frozen 100 ms mid-flight:
+    the dead-man rig flies on. The one station (a `heli-telemetry echo`, whose liveliness
+    token the dead-man watches) frozen: the rig stops FAULT by the dead-man within the
+    lease and its timeout; Zenoh's default 10 s lease took 10-11 s here, so the bound of
+    6 s (lease 1 s + timeout 0.5 s, with a margin for this VM's stalls) fails without it."""
+    root, router = lab
+    cfg = yaml.safe_load((root / "lab.yaml").read_text())
+    cfg["deadman"] = {"enabled": True, "timeout_s": 0.5}
+    (tmp_path / "deadman.yaml").write_text(yaml.safe_dump(cfg))
+    station = child("-m", "heli_hil.tools.telemetry_cli", "echo", "--config",
+                    str(root / "lab.yaml"), "--rig", "rig-a", "--stream", "status")  # fmt: skip
+    rig = child("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration", "60",
+                "--rig", "rig-a", "--config", str(tmp_path / "deadman.yaml"))  # fmt: skip
+    try:
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(station.stdout), daemon=True)
+        reader.start()
+        wait_until(lambda: any("RUNNING" in x for x in lines), "the rig's status, flying")
+        router.proc.send_signal(signal.SIGSTOP)
+        threading.Event().wait(0.1)  # the stall itself, not a synchronisation
+        router.proc.send_signal(signal.SIGCONT)
+        n = len(lines)
+        wait_until(lambda: len(lines) > n + 5, "the rig's status after the router's stall")
+        assert rig.poll() is None, "the dead-man rig stopped on a 100 ms router stall"
+        frozen = time.monotonic()
+        station.send_signal(signal.SIGSTOP)
+        out, err = rig.communicate(timeout=60)
+        took = time.monotonic() - frozen
+    finally:
+        for p in (rig, station):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+                p.kill()
+    assert rig.returncode == 1, out + err
+    assert "FAULT (dead-man: no station (lab/station/*) seen for" in out, out + err
+    assert took < 6.0, f"the frozen station was seen gone after {took:.1f} s"

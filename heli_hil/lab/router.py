@@ -16,7 +16,7 @@ import zenoh
 from heli_hil.config import Config, ConfigError
 from heli_hil.lab.acl import access_control, load_acl
 from heli_hil.lab.certs import verified_members
-from heli_hil.telemetry import TelemetryError, zenoh_reason
+from heli_hil.telemetry import TelemetryError, lease, zenoh_reason
 
 
 @dataclass(frozen=True)
@@ -29,6 +29,7 @@ class RouterPlan:
     key: Path
     members: dict[str, list[str]]
     access_control: dict
+    lease_s: float  # telemetry.lease_s: a frozen router is seen gone by its clients then
 
     def zenoh_config(self) -> zenoh.Config:
         c = zenoh.Config()
@@ -44,6 +45,7 @@ class RouterPlan:
         for k, v in tls.items():
             c.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
         c.insert_json5("access_control", json.dumps(self.access_control))
+        lease(c, self.lease_s)
         return c
 
 
@@ -60,6 +62,7 @@ def plan(cfg: Config) -> RouterPlan:
     return RouterPlan(
         endpoint=cfg.lab.router, ca=lab / "ca.pem", cert=lab / "router.pem",
         key=lab / "router.key", members=members, access_control=access_control(acl, members),
+        lease_s=cfg.telemetry.lease_s,
     )  # fmt: skip
 
 
