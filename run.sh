@@ -30,6 +30,13 @@ setup() {
 
 cmd=${1:-demo}
 shift || true
+# the Foxglove apps' code for tests/test_foxglove_apps.py, from the npm registry, while
+# pip installs (two downloads at once: 10-20 s less on a fresh clone)
+node_setup=
+if [ "$cmd" = test ] && command -v npm >/dev/null; then
+    tests/node/setup.sh &
+    node_setup=$!
+fi
 setup
 case "$cmd" in
     demo)  exec "$VENV/bin/heli-demo" "$@" ;;
@@ -39,8 +46,7 @@ case "$cmd" in
            # here, the kernel_can tests run in a qemu guest (tools/kernel_vm.py) beside the
            # parallel phase: never beside the realtime one (an emulator's load stalls it)
            guest=; rc3=0
-           # the Foxglove apps' code for tests/test_foxglove_apps.py, from the npm registry
-           if command -v npm >/dev/null; then tests/node/setup.sh; fi
+           if [ -n "$node_setup" ]; then wait "$node_setup"; fi
            if [ "${HELI_KERNEL_VM:-0}" = 1 ] && [ ! -e /sys/class/net/vcan0 ]; then
                # the guest writes no bytecode into the shared tree: compile it here, once
                "$VENV/bin/python" -m compileall -q heli_hil controllers device_sim tools >/dev/null
@@ -51,7 +57,7 @@ case "$cmd" in
                    >"$vmlog" 2>&1 &
                guest=$!
            fi
-           rc=0; "$VENV/bin/python" -m pytest -n 2 -m "not realtime" "$@" || rc=$?
+           rc=0; "$VENV/bin/python" -m pytest -n 2 --dist loadgroup -m "not realtime" "$@" || rc=$?
            [ "$rc" -ne 5 ] || rc=0
            if [ -n "$guest" ]; then
                wait "$guest" || rc3=$?

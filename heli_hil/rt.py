@@ -109,10 +109,18 @@ def undo_realtime() -> None:
 
 class GcHold:
     """Garbage collection out of the loop: freeze what exists, disable the collector,
-    and collect only at safe points."""
+    and collect only at safe points. The first hold of a process collects every
+    generation first (the service's one flight: as it always did); later ones only the
+    young generations. A full collection scans the whole heap, which every flight of a
+    long-lived process (a campaign, a test worker: 0.1 s and more) paid again after the
+    last one's unfreeze; old garbage frozen meanwhile waits for the collector after the
+    flight."""
+
+    held_before = False  # in this process
 
     def __enter__(self) -> GcHold:
-        gc.collect()
+        gc.collect(1 if GcHold.held_before else 2)
+        GcHold.held_before = True
         gc.freeze()
         gc.disable()
         return self

@@ -23,6 +23,10 @@ from heli_hil.tools.mfdc_data import (
 from heli_hil.tools.mfdc_learn import check_result, error_dynamics
 from heli_hil.tools.simulate import simulate
 
+# one worker takes this module (./run.sh test: --dist loadgroup): its module
+# fixtures (the recording and the training) are made once, not once a worker
+pytestmark = pytest.mark.xdist_group("mfdc")
+
 
 @pytest.fixture(scope="module")
 def recorded(cfg):

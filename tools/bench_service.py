@@ -145,7 +145,8 @@ def io_floor_child(role: str, spec: str, interval: float, seconds: float) -> Non
     """One end of the bus I/O floor, in its own process: every `interval` s, sleep to
     the deadline, take the frames that came and send one ready frame, as heli-devsim
     (`role` device: HELI_ENC, its echo dropped in the kernel, its real-time settings) or
-    heli-hil (`role` service: HELI_CMD) do, and nothing else; prints its CPU share."""
+    heli-hil (`role` service: HELI_CMD) do, and nothing else, from the "go" line on its
+    stdin (both ends ready); prints its CPU share."""
     import gc
 
     from heli_hil import protocol as P
@@ -162,6 +163,7 @@ def io_floor_child(role: str, spec: str, interval: float, seconds: float) -> Non
     gc.collect()
     gc.freeze()
     print("ready", flush=True)
+    sys.stdin.readline()  # "go": the other end is ready too
     t0, c0, k = time.monotonic(), time.thread_time(), 0
     while (k := k + 1) * interval < seconds:
         if (left := t0 + k * interval - time.monotonic()) > 0:
@@ -183,7 +185,8 @@ def io_floor(encoder_rate_hz: float, period: float, seconds: float) -> dict[str,
         code = (f"from heli_hil.tools.bench_service import io_floor_child; "
                 f"io_floor_child({role!r}, {spec!r}, {interval!r}, {secs!r})")  # fmt: skip
         c = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                             stderr=subprocess.PIPE, preexec_fn=die_with_parent)  # fmt: skip
+                             stdin=subprocess.PIPE, stderr=subprocess.PIPE,
+                             preexec_fn=die_with_parent)  # fmt: skip
         assert c.stdout is not None and c.stderr is not None
         if c.stdout.readline().strip() != "ready":
             why = " ".join(c.stderr.read().split()[-12:])
@@ -192,6 +195,10 @@ def io_floor(encoder_rate_hz: float, period: float, seconds: float) -> dict[str,
 
     svc = child("service", period, seconds + 2.0)  # beside the device all its flight
     dev = child("device", 1.0 / encoder_rate_hz, seconds)
+    for c in (svc, dev):  # both joined the bus: the service's frames reach the device
+        assert c.stdin is not None
+        c.stdin.write("go\n")
+        c.stdin.flush()
     share, frames = dev.communicate(timeout=seconds + 60)[0].split()
     svc.communicate(timeout=60)
     return {"device_cpu_per_s": float(share), "frames_in": float(frames),
