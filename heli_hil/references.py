@@ -166,6 +166,7 @@ class FileReference(Reference):
     name = "file"
 
     def __init__(self, path: Path):
+        self.name = path.name  # what the summaries say it flew: the file's name
         try:
             table = np.genfromtxt(path, delimiter=",", names=True)
         except (OSError, ValueError) as exc:

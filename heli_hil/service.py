@@ -207,8 +207,9 @@ class Service:
             safe_after = time.monotonic() - tripped
         if over := self.checked.overruns:
             notes.append(
-                f"the controller overran its budget in {over} step(s) "
-                f"(service.controller_budget_s {cfg.service.controller_budget_s * 1e3:g} ms)"
+                f"the controller overran its budget in {over} of {loop.rows} step(s), the "
+                f"longest {self.checked.longest * 1e3:.2f} ms (service.controller_budget_s "
+                f"{cfg.service.controller_budget_s * 1e3:g} ms)"
             )
         g = self.guard
         return RunResult(

@@ -3,6 +3,7 @@ point the same in every tool; held to the contract by the service over a real bu
 (lockstep heli-devsim), offline and by the preflight; the example plugin installed."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -343,6 +344,15 @@ def test_preflight_passes_a_shipped_controller(capsys):
     assert "preflight PASSED" in out and "FAIL" not in out
 
 
+# the four that fly all 12 flights of 3 runs, as short as their check allows (each step
+# hands over to the contract's thread: on CI's loaded vCPUs 2 s flights took 66-102 s):
+# any two runs of the unseeded noise or the unreset integral differ; full volts from
+# the start ride the clamp the whole flight, past CLAMP_RIDE_S (1 s); every sleeping
+# step is 0.7 ms or more (the preflight times 2 of its 3 runs: 1200 steps at 0.25 s)
+FLIES_EVERY_FLIGHT_S = {"Unseeded": 0.5, "ForgetfulReset": 0.5, "RidesTheClamp": 1.5,
+                        "SlowButWithinBudget": 0.25}  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "cls, check",
     [*((c, "no exception") for c, _ in MISBEHAVIOURS if c != "BlocksForever"),
@@ -358,10 +368,8 @@ def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
     outlasted even a 4 ms budget, and one stalled past the 50 ms watchdog, and then the
     contract, not the p99, failed it; half a second of stall is far beyond what the
     machine shows."""
-    over = {"run": {"duration_s": 2.0}}
-    if cls == "SlowButWithinBudget":  # its steps sleep: 1 s flights, 200 steps each (the
-        # preflight times 2 of its 3 runs of 12 flights: 4800 steps, each 0.7 ms or more)
-        over["run"]["duration_s"] = 1.0
+    over = {"run": {"duration_s": FLIES_EVERY_FLIGHT_S.get(cls, 2.0)}}
+    if cls == "SlowButWithinBudget":
         over["service"] = {"controller_budget_s": 0.01, "controller_overruns": 50}
         over["device"] = {"watchdog_timeout_s": 1.0}
     _, checks = preflight(load_config(overrides=over), f"{BAD}:{cls}")
@@ -373,3 +381,18 @@ def test_preflight_catches_each_misbehaviour_before_any_flight(cls, check):
 def test_preflight_exits_1_on_a_failure(capsys, cls):
     rc = experiment.main(["preflight", "--controller", f"{BAD}:{cls}", "--duration", "2"])
     assert rc == 1 and "preflight FAILED" in capsys.readouterr().out
+
+
+def test_overruns_short_of_a_fault_are_said_with_their_share_and_the_longest(capsys):
+    """A controller over its budget now and then (never 5 steps in a row) flies on, SAFE;
+    the summary says in how many of the steps, and the longest step."""
+    args = ["--backend", "sim", "--lockstep", "--controller", f"{BAD}:SlowSometimes",
+            "--duration", "1", "--no-telemetry"]  # fmt: skip
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    note = next(x for x in out.splitlines() if "overran its budget" in x)
+    said = re.search(r"in (\d+) of (\d+) step\(s\), the longest (\d+\.\d+) ms", note)
+    assert said, note
+    over, steps, longest = int(said[1]), int(said[2]), float(said[3])
+    assert over >= 4 and steps == 201 and longest >= 3.0, note  # a VM stall may add to both
+    assert "(service.controller_budget_s 1 ms)" in note

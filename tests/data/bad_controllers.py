@@ -228,3 +228,15 @@ class EndsItsProcess(_Bad):
 
     def bad(self, t):
         os._exit(3)
+
+
+class SlowSometimes(_Bad):
+    """3 ms every 50th step: over the 1 ms budget, never 5 steps in a row."""
+
+    name = "slow_sometimes"
+
+    def step(self, t, y, ref, u_prev):
+        self.k += 1
+        if self.k % 50 == 0:
+            time.sleep(0.003)
+        return (0.0, 0.0)
