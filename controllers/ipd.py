@@ -5,13 +5,28 @@ This is also the inner loop of the two dual-loop controllers (ipd_mfsmc, ipd_mfd
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
+import numpy as np
 from pydantic import model_validator
 
 from heli_hil.config import ControllerParams, FilterConfig
-from heli_hil.controllers.base import Controller, ControllerContext, Pair, TrackingError
+from heli_hil.controllers.base import Controller, ControllerContext, Pair, TrackingError, over
 from heli_hil.references import RefSample
+
+Axis = tuple[float, float, float]  # an axis's (alpha_i, k_p,i, k_d,i)
+
+
+def ipd_law(ddy: Pair, u_prev: Pair, acc: Pair, e: Pair, de: Pair,
+            axes: tuple[Axis, Axis]) -> tuple[Pair, Pair]:  # fmt: skip
+    """(h_hat, u_mfc) of both axes: h_hat_i = [y_i'']_est - alpha_i u_i(k-1) (eq. 5) and
+    u_mfc,i = -(h_hat_i - y_d,i'' + k_p,i e_i + k_d,i e_i') / alpha_i (eq. 10). On floats
+    for one flight (one call for both axes: this runs every period);
+    controllers/kernel.py compiles it for a batch of draws."""
+    (a1, p1, d1), (a2, p2, d2) = axes
+    h1, h2 = ddy[0] - a1 * u_prev[0], ddy[1] - a2 * u_prev[1]
+    return (h1, h2), (-(h1 - acc[0] + p1 * e[0] + d1 * de[0]) / a1,
+                      -(h2 - acc[1] + p2 * e[1] + d2 * de[1]) / a2)  # fmt: skip
 
 
 class IpdParams(ControllerParams):
@@ -44,7 +59,7 @@ class IPD(Controller):
     batchable = True
 
     def __init__(self, cfg: IpdParams, filt: FilterConfig, dt: float):
-        self._alpha, self._kp, self._kd = cfg.alpha, cfg.kp, cfg.kd
+        self.axes: tuple[Axis, Axis] = tuple(zip(cfg.alpha, cfg.kp, cfg.kd, strict=True))
         self.track = TrackingError(filt, dt)
         self.h_hat: Pair = (0.0, 0.0)
 
@@ -60,16 +75,24 @@ class IPD(Controller):
         """Update the ultra-local model and return u_mfc of eq. (10)."""
         tr = self.track
         tr.update(y, ref)
-        a, kp, kd = self._alpha, self._kp, self._kd
-        h = (tr.ddy[0] - a[0] * u_prev[0], tr.ddy[1] - a[1] * u_prev[1])
-        self.h_hat = h
-        return (
-            -(h[0] - ref.acc[0] + kp[0] * tr.e[0] + kd[0] * tr.de[0]) / a[0],
-            -(h[1] - ref.acc[1] + kp[1] * tr.e[1] + kd[1] * tr.de[1]) / a[1],
-        )
+        self.h_hat, u = ipd_law(tr.ddy, u_prev, ref.acc, tr.e, tr.de, self.axes)
+        return u
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+            return self.batched("ipd", y, ref, u_prev, 0)[0]
         return self.mfc(y, ref, u_prev)
+
+    def batched(self, kernel: str, y: Pair, ref: RefSample,
+                u_prev: Pair, rows: int, *law: Any) -> tuple[Pair, np.ndarray]:  # fmt: skip
+        """This step over a batch of draws, compiled in one call with the law after it
+        (the kernel of that name in controllers/kernel.py: an outer loop's, with its
+        constants `law` and its `rows` of internals): the volts, and those rows."""
+        n = y[0].shape[0]
+        u, r = self.track.batched(kernel, y, ref, 2 + rows, over(u_prev[0], n),
+                                  over(u_prev[1], n), self.axes, *law)  # fmt: skip
+        self.h_hat = (r[0], r[1])
+        return u, r[2:]
 
     def internals(self) -> dict[str, float]:
         tr = self.track

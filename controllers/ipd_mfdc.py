@@ -6,6 +6,8 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from heli_hil.config import ConfigError, ControllerParams, FilterConfig
 from heli_hil.controllers.base import Controller, ControllerContext, Pair, gain_times
 from heli_hil.controllers.ipd import IPD, IpdParams
@@ -23,6 +25,17 @@ def probe_eq54(scale: float) -> Callable[[float], Pair]:
         )
 
     return probe
+
+
+def compensated(u_mfc: Pair, w_u: Weights, z: tuple[float, ...], probed: bool,
+                p: Pair) -> tuple[float, float, float, float]:  # fmt: skip
+    """(u_ddc, u) of eq. (43): the compensator u_ddc = (w_u*)^T phi_u, plus the probing
+    signal p if `probed`, and u = u_mfc + u_ddc. On floats for one flight;
+    controllers/kernel.py compiles it for a batch of draws."""
+    c1, c2 = gain_times(w_u, z)
+    if probed:
+        c1, c2 = c1 + p[0], c2 + p[1]
+    return c1, c2, u_mfc[0] + c1, u_mfc[1] + c2
 
 
 class IpdMfdcParams(ControllerParams):
@@ -73,13 +86,18 @@ class IPDMFDC(Controller):
         self.u_ddc = (0.0, 0.0)
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        probe = self._probe
+        p = (0.0, 0.0) if probe is None else probe(t)
+        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+            u, r = self.inner.batched("ipd_mfdc", y, ref, u_prev, 4, self._w, probe is not None, p)
+            self.u_mfc, self.u_ddc = (r[0], r[1]), (r[2], r[3])
+            return u
         u_mfc = self.inner.mfc(y, ref, u_prev)
-        c = gain_times(self._w, self.inner.track.vector())
-        if self._probe is not None:
-            p = self._probe(t)
-            c = (c[0] + p[0], c[1] + p[1])
-        self.u_mfc, self.u_ddc = u_mfc, c
-        return (u_mfc[0] + c[0], u_mfc[1] + c[1])
+        c1, c2, u1, u2 = compensated(
+            u_mfc, self._w, self.inner.track.vector(), probe is not None, p
+        )
+        self.u_mfc, self.u_ddc = u_mfc, (c1, c2)
+        return (u1, u2)
 
     def internals(self) -> dict[str, float]:
         return {

@@ -11,12 +11,20 @@ from heli_hil.config import ControllerParams, FilterConfig, Row6
 from heli_hil.controllers.base import (
     Controller,
     ControllerContext,
+    Gain,
     Pair,
     TrackingError,
     gain_times,
 )
 from heli_hil.model import HeliParams, linearised_lqi
 from heli_hil.references import RefSample
+
+
+def pid_ff(u_ff: float, gain: Gain, z: tuple[float, ...]) -> Pair:
+    """u = [u_ff, 0] + K_pid (x_d - x) (eq. 46), with z = x - x_d the tracking error.
+    On floats for one flight; controllers/kernel.py compiles it for a batch of draws."""
+    fb1, fb2 = gain_times(gain, z)
+    return (u_ff - fb1, -fb2)
 
 
 class LqrParams(ControllerParams):
@@ -58,11 +66,12 @@ class LQR(Controller):
         self._track.reset()
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
-        tr = self._track
-        tr.update(y, ref)
-        fb = gain_times(self._gain, tr.vector())  # K_pid (x - x_d)
         self._u_ff = self._ff * math.cos(ref.pos[0])
-        return (self._u_ff - fb[0], -fb[1])
+        tr = self._track
+        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+            return tr.batched("lqr", y, ref, 0, self._u_ff, self._gain)[0]
+        tr.update(y, ref)
+        return pid_ff(self._u_ff, self._gain, tr.vector())
 
     def internals(self) -> dict[str, float]:
         return {"u_ff": self._u_ff}

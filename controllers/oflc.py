@@ -2,18 +2,37 @@
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
+
+import numpy as np
 
 from heli_hil.config import ControllerParams, FilterConfig, Row6
 from heli_hil.controllers.base import (
     Controller,
     ControllerContext,
+    Gain,
     Pair,
     TrackingError,
     gain_times,
 )
-from heli_hil.model import HeliParams, drift, input_gains
+from heli_hil.model import HeliParams, Terms, drift_at, gains_at
 from heli_hil.references import RefSample
+
+
+def oflc_law(k: Terms, gain: Gain, theta: float, dtheta: float, dpsi: float,
+             z: tuple[float, ...]) -> Pair:  # fmt: skip
+    """u = G^-1(y) [ -F(y, y'_e) + K_oflc (Gamma_d - Gamma_e) ] (eq. 48) on the nominal
+    model's terms `k` (heli_hil.model), at the pitch theta and the filtered rates, with
+    z = Gamma_e - Gamma_d the tracking error. On floats for one flight;
+    controllers/kernel.py compiles it for a batch of draws."""
+    s, c = math.sin(theta), math.cos(theta)
+    f1, f2 = drift_at(k, s, c, dtheta, dpsi)
+    k1, k2 = gain_times(gain, z)  # K (Gamma_e - Gamma_d)
+    v1, v2 = -f1 - k1, -f2 - k2
+    g11, g12, g21, g22 = gains_at(k, c)
+    det = g11 * g22 - g12 * g21
+    return ((g22 * v1 - g12 * v2) / det, (g11 * v2 - g21 * v1) / det)
 
 
 class OflcParams(ControllerParams):
@@ -40,7 +59,7 @@ class OFLC(Controller):
 
     def __init__(self, cfg: OflcParams, params: HeliParams, filt: FilterConfig, dt: float):
         self._gain = cfg.gain
-        self._p = params
+        self._terms = params.terms
         self._track = TrackingError(filt, dt)
 
     @classmethod
@@ -52,10 +71,7 @@ class OFLC(Controller):
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         tr = self._track
+        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+            return tr.batched("oflc", y, ref, 0, self._terms, self._gain)[0]
         tr.update(y, ref)
-        f1, f2 = drift(self._p, y[0], tr.dy[0], tr.dy[1])
-        k1, k2 = gain_times(self._gain, tr.vector())  # K (Gamma_e - Gamma_d)
-        v1, v2 = -f1 - k1, -f2 - k2
-        g11, g12, g21, g22 = input_gains(self._p, y[0])
-        det = g11 * g22 - g12 * g21
-        return ((g22 * v1 - g12 * v2) / det, (g11 * v2 - g21 * v1) / det)
+        return oflc_law(self._terms, self._gain, y[0], tr.dy[0], tr.dy[1], tr.vector())

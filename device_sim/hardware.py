@@ -11,11 +11,13 @@ import math
 from collections import deque
 from typing import Any
 
+import numpy as np
+
 from heli_hil.config import Config
 from heli_hil.device_sim.faults import FaultSet
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
-from heli_hil.rig import IndexLatch, RigIO
+from heli_hil.rig import EncoderSpec, IndexLatch, RigIO
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
 
@@ -30,6 +32,33 @@ def read_encoders(
     th, ps = plant.state[0] + noise[0], plant.state[1] + noise[1]
     raw = rig.counts(th, ps)
     return raw, raw if offset is None else rig.counts(th + offset[0], ps + offset[1])
+
+
+class BatchEncoders:
+    """`read_encoders` and `RigIO.angles` for a batch, both encoders at once: the rig's
+    two EncoderSpecs as one whose counts per revolution and sign are a column each, so
+    each number gets the operations it gets alone, on (2, N) rows (theta, psi) over
+    the draws (the offline backend: a few numpy calls a period, not two per axis)."""
+
+    def __init__(self, rig: RigIO):
+        def col(*v: float) -> np.ndarray:
+            return np.array(v, dtype=float)[:, None]
+
+        p, y = rig.pitch_encoder, rig.yaw_encoder
+        self.spec = EncoderSpec(col(p.counts_per_rev, y.counts_per_rev), col(p.sign, y.sign))  # type: ignore[arg-type]
+        self.rest = col(*rig.rest_pose)
+
+    def read(self, pose: np.ndarray, noise: np.ndarray,
+             offset: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """(raw, read) counts as `read_encoders` gives them, from the true `pose`, the
+        sensor `noise` and the encoder `offset` ((2, N) rows; None: no offset)."""
+        seen = pose + noise
+        raw = self.spec.counts(seen - self.rest)
+        return raw, raw if offset is None else self.spec.counts(seen + offset - self.rest)
+
+    def angles(self, counts: np.ndarray) -> np.ndarray:
+        """`RigIO.angles` of (2, N) rows of counts."""
+        return self.rest + self.spec.angle(counts)  # type: ignore[arg-type]
 
 
 class Hardware:

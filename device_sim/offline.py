@@ -22,7 +22,7 @@ import numpy as np
 from heli_hil.backends.base import Backend, BackendStatus, Sample
 from heli_hil.config import Config, ConfigError, ScenarioConfig
 from heli_hil.controller import Pair
-from heli_hil.device_sim.hardware import EncoderIndex, read_encoders
+from heli_hil.device_sim.hardware import BatchEncoders, EncoderIndex, read_encoders
 from heli_hil.device_sim.plant import Plant
 from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.flightlog import TRUE_COLUMNS
@@ -60,6 +60,9 @@ class OfflineBackend(Backend):
         self.offset = (
             off if np.any(np.asarray(off[0]) != 0.0) or np.any(np.asarray(off[1]) != 0.0) else None
         )
+        self._encoders = None if self.draws is None else BatchEncoders(self.rig)
+        if self.draws is not None and self.offset is not None:
+            self.offset = np.stack(np.broadcast_arrays(*self.offset))
         self.delayed = bool(
             np.any(np.asarray(unc.delay_s) > 0) or np.any(np.asarray(unc.jitter_s) > 0)
         )
@@ -102,18 +105,24 @@ class OfflineBackend(Backend):
 
     def read_sample(self) -> Sample:
         plant, streams = self.plant, self.streams
-        df1, df2, n1, n2 = streams.next()
+        row = streams.next()
         while self.k in self.skipped:  # a missed cycle: the volts held over it
-            plant.advance(self.u, self.dt, self.substeps, (df1, df2))
+            plant.advance(self.u, self.dt, self.substeps, (row[0], row[1]))
             self.k += 1
-            df1, df2, n1, n2 = streams.next()
-        self._df = (df1, df2)
+            row = streams.next()
+        self._df = (row[0], row[1])
         self._truth = (plant.state[0], plant.state[1])
-        raw, counts = read_encoders(self.rig, plant, (n1, n2), self.offset)
+        if self._encoders is None:
+            raw, counts = read_encoders(self.rig, plant, (row[2], row[3]), self.offset)
+            angles = self.rig.angles(*counts)
+        else:  # a batch: both encoders at once, rows (theta, psi) over the draws
+            raw, counts = self._encoders.read(plant.pose(), row[2:], self.offset)
+            both = self._encoders.angles(counts)
+            angles = (both[0], both[1])
         index: tuple = (None, None)
         if self.supervised:
             index = self._supervise(raw, counts)
-        return Sample(self.rig.angles(*counts), self.k, 0.0, index)
+        return Sample(angles, self.k, 0.0, index)
 
     def _supervise(self, raw: tuple, counts: tuple) -> tuple:
         """The healthy rig's report and index latches for this cycle's checks."""
@@ -145,8 +154,7 @@ class OfflineBackend(Backend):
         if self.delayed:  # the last command acts until this one arrives: one RK4 step over it
             unc = plant.unc
             d = unc.delay_s + unc.jitter_s * self.streams.jitter()
-            plant.advance(before, d, 1, (df1, df2))
-            plant.advance(motor_volts, self.dt - d, self.substeps, (df1, df2))
+            plant.advance(motor_volts, self.dt, self.substeps, (df1, df2), (before, d))
         else:
             plant.advance(motor_volts, self.dt, self.substeps, (df1, df2))
         self.k += 1

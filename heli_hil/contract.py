@@ -117,6 +117,7 @@ class CheckedController:
         self._timeout = timeout_s
         self._durations = durations
         self.overruns = 0  # steps over budget, all told
+        self.longest = 0.0  # s: the longest of them
         self._in_a_row = 0
         self._names: tuple[str, ...] | None = None
         self._since: float | None = None  # when the step in progress began
@@ -218,6 +219,7 @@ class CheckedController:
             self._in_a_row = 0
             return
         self.overruns += 1
+        self.longest = max(self.longest, took)
         self._in_a_row += 1
         if self._in_a_row >= self._max_in_a_row:
             raise self.fault(
@@ -254,13 +256,17 @@ class CheckedBatch:
         self.ctrl, self.name, self._n = ctrl, ctrl.name, draws
         self.faulted_at = np.full(draws, np.nan)
         self._clean = True  # no draw faulted yet
+        from heli_hil.kernel import finite  # numba: imported for batches only
+
+        self._finite = finite  # compiled: one call a period for every draw's check
         mark_interrupts()
 
     def _over(self, v: object) -> np.ndarray:
-        """v as volts over the draws: an array of them as it is, a number broadcast."""
+        """v as volts over the draws: an array of them as it is, a number broadcast (into
+        an array of its own, as the compiled checks take them)."""
         if type(v) is np.ndarray and v.shape == (self._n,) and v.dtype == np.float64:
             return v
-        return np.broadcast_to(np.asarray(v, dtype=float), (self._n,))
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float), (self._n,)))
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         try:
@@ -272,7 +278,7 @@ class CheckedBatch:
             raise ControllerFault(
                 f"controller '{self.name}' failed on a batch at t = {t:.3f} s: {described(exc)}"
             ) from None
-        if self._clean and np.isfinite(a).all() and np.isfinite(b).all():
+        if self._clean and self._finite(a, b):
             return (a, b)
         bad = ~(np.isfinite(a) & np.isfinite(b)) | ~np.isnan(self.faulted_at)
         self._clean = not bad.any()

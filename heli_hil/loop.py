@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ class Clock(ABC):
     time, returning the cycles skipped."""
 
     answers: bool = False  # every sample answers the last command (no held samples)
+    timed: bool = True  # the loop keeps each cycle's stage times (heli_hil.rt.TimingStats)
 
     def start(self, backend: Backend, period: float) -> None:
         self.backend, self.period = backend, period
@@ -69,9 +70,11 @@ class LockstepClock(Clock):
 
 class VirtualClock(Clock):
     """A backend in virtual time (`Backend.virtual_time`): its sample counter is the
-    cycle's index, cycles it skips are missed ones, and no wall clock is read."""
+    cycle's index, cycles it skips are missed ones, and no wall clock is read; nor are
+    the stages timed (the offline flights', which nothing reads: 2 us a period)."""
 
     answers = True
+    timed = False
 
     def wait(self, k: int) -> tuple[Sample, int, float, float]:
         sample = self.backend.read_sample()
@@ -169,29 +172,32 @@ def clock_for(backend: Backend, lockstep: bool, *, policy_fault: bool = False,
 
 class FlightLog:
     """A flight's rows as they are flown: one array of floats (a flight) or a column
-    each (a batch: those that differ by draw with an axis over the draws)."""
+    each (a batch: those that differ by draw with an axis over the draws; only the
+    `keep` ones, if given: a campaign's rows need a few, and each is rows x draws)."""
 
     SHARED = ("t", "k", "theta_ref", "psi_ref")  # the same for every draw of a batch
 
-    def __init__(self, rows: int, columns: tuple[str, ...], draws: int | None = None):
+    def __init__(self, rows: int, columns: tuple[str, ...], draws: int | None = None,
+                 keep: Sequence[str] | None = None):  # fmt: skip
         self.columns, self.draws = columns, draws
         if draws is None:
             self.rows = np.zeros((rows, len(columns)))
         else:
-            self.cols = [np.zeros((rows,) if c in self.SHARED else (rows, draws)) for c in columns]
+            self.kept = [(i, c, np.zeros((rows,) if c in self.SHARED else (rows, draws)))
+                         for i, c in enumerate(columns) if keep is None or c in keep]  # fmt: skip
 
     def put(self, row: int, values: tuple[Any, ...]) -> None:
         if self.draws is None:
             self.rows[row] = values
         else:
-            for col, v in zip(self.cols, values, strict=True):
-                col[row] = v
+            for i, _, col in self.kept:
+                col[row] = values[i]
 
     def data(self, n: int) -> dict[str, np.ndarray]:
         """The first n rows, by column."""
         if self.draws is None:
             return {c: self.rows[:n, i] for i, c in enumerate(self.columns)}
-        return {c: col[:n] for c, col in zip(self.columns, self.cols, strict=True)}
+        return {c: col[:n] for _, c, col in self.kept}
 
 
 class Loop:
@@ -215,6 +221,7 @@ class Loop:
         status_rate_hz: float = 10.0,
         timing_rate_hz: float = 1.0,
         draws: int | None = None,
+        keep: Sequence[str] | None = None,
     ):
         self.backend, self.clock, self.cycle = backend, clock, cycle
         ctrl = self.ctrl = cycle.ctrl  # held to its contract: a flight's, or a batch's
@@ -225,7 +232,7 @@ class Loop:
         self.timing_every = max(1, round(1.0 / (timing_rate_hz * period)))
         self.internal_names = ctrl.internals() if isinstance(ctrl, CheckedController) else {}
         self.columns = (*LOG_COLUMNS, *backend.log_columns, *self.internal_names)
-        self.log = FlightLog(n_max, self.columns, draws)
+        self.log = FlightLog(n_max, self.columns, draws, keep)
         self.stats = TimingStats(n_max)
         self.rows = 0  # rows logged so far
         self.cycle_t: float | None = None  # the time t of the cycle running (None: none yet)
@@ -244,7 +251,7 @@ class Loop:
         status_every, timing_every, status = self.status_every, self.timing_every, self.status
         internals = ctrl.internals if isinstance(ctrl, CheckedController) else None
         extra = backend.log_columns and backend.log_values
-        answers = clock.answers
+        answers, timed = clock.answers, clock.timed
         mono = time.monotonic
         u = (0.0, 0.0)
         k = first
@@ -269,7 +276,8 @@ class Loop:
                 t_checks, t_ref, t_ctrl, t_guard = cycle.stamps
                 backend.write(u)
                 done = mono()
-                stats.wrote(done, t)
+                if timed:
+                    stats.wrote(done, t)
                 values: dict[str, float] = {}
                 if k >= 0:  # one row per cycle run; skipped cycles have none
                     row = log_row(t, k, y, r, u_cmd, u)
@@ -297,16 +305,18 @@ class Loop:
                     )  # fmt: skip
                 if status is not None and k % status_every == 0:
                     status()
-                t_tel = mono()
-                stats.add(
-                    wake - deadline, done - wake,
-                    (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
-                     t_guard - t_ctrl, done - t_guard, t_log - done, t_watch - t_log,
-                     t_tel - t_watch),
-                    sample.age_s,
-                )  # fmt: skip
+                if timed:
+                    t_tel = mono()
+                    stats.add(
+                        wake - deadline, done - wake,
+                        (t_read - wake, t_checks - t_read, t_ref - t_checks, t_ctrl - t_ref,
+                         t_guard - t_ctrl, done - t_guard, t_log - done, t_watch - t_log,
+                         t_tel - t_watch),
+                        sample.age_s,
+                    )  # fmt: skip
                 if k % timing_every == timing_every - 1:  # 1 Hz slack work, after the stages
-                    tel.publish("timing", stats.summary(last=timing_every).as_dict())
+                    if timed and tel.wants("timing"):
+                        tel.publish("timing", stats.summary(last=timing_every).as_dict())
                     gc_hold.safe_point()
                 k += 1
                 k += clock.after(stats, deadline, k)

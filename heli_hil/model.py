@@ -12,6 +12,8 @@ import numpy as np
 
 from heli_hil.elementwise import cos, sin
 
+Terms = tuple[float, float, float, float, float, float, float, float, float, float]
+
 
 @dataclass(frozen=True, slots=True)
 class HeliParams:
@@ -36,36 +38,60 @@ class HeliParams:
 
     def lambda2(self, theta: float) -> float:
         """Lambda_2 = J_y + m l^2 cos^2(theta), eq. (2)."""
-        return self.j_eq_y + self.m_heli * self.l_cm**2 * cos(theta) ** 2
+        return yaw_inertia(self.j_eq_y, self.m_heli * self.l_cm**2, cos(theta))
 
     def gravity_voltage(self, theta: float) -> float:
         """Pitch voltage that balances gravity at theta, m g l cos(theta) / K_pp, eq. (44)."""
         return self.m_heli * self.gravity * self.l_cm * cos(theta) / self.k_pp
 
+    @property
+    def terms(self) -> Terms:
+        """Eq. (2)'s constants, for `drift_at` and `gains_at`: (m l^2, b_p, m g l,
+        Lambda_1, b_y, J_y, K_pp, K_py, K_yp, K_yy)."""
+        ml2 = self.m_heli * self.l_cm**2
+        return (ml2, self.b_p, self.m_heli * self.gravity * self.l_cm, self.lambda1,
+                self.b_y, self.j_eq_y, self.k_pp, self.k_py, self.k_yp, self.k_yy)  # fmt: skip
+
+
+def yaw_inertia(j_y: float, ml2: float, c: float) -> float:
+    """Lambda_2 = J_y + m l^2 cos^2(theta) of eq. (2) at c = cos(theta)."""
+    return j_y + ml2 * (c * c)
+
+
+def drift_at(k: Terms, s: float, c: float, dtheta: float, dpsi: float) -> tuple[float, float]:
+    """Nominal drift accelerations (f_1, f_2) of eq. (2) without Delta f, at s = sin(theta)
+    and c = cos(theta), from the model's `terms`. Elementwise; controllers/kernel.py
+    compiles it for a batch of draws (the OFLC's model, eq. 48)."""
+    ml2, bp, mgl, l1, by, jy = k[0], k[1], k[2], k[3], k[4], k[5]
+    f1 = -(ml2 * dpsi * dpsi * s * c + bp * dtheta + mgl * c) / l1
+    f2 = (2.0 * ml2 * dtheta * dpsi * s * c - by * dpsi) / yaw_inertia(jy, ml2, c)
+    return f1, f2
+
+
+def gains_at(k: Terms, c: float) -> tuple[float, float, float, float]:
+    """Nominal input matrix entries (g_11, g_12, g_21, g_22) of eq. (2) at c = cos(theta),
+    from the model's `terms` (as `drift_at`)."""
+    l1, l2 = k[3], yaw_inertia(k[5], k[0], c)
+    return k[6] / l1, k[7] / l1, k[8] / l2, k[9] / l2
+
 
 def drift(p: HeliParams, theta: float, dtheta: float, dpsi: float) -> tuple[float, float]:
     """Nominal drift accelerations (f_1, f_2) of eq. (2) without Delta f."""
-    s, c = sin(theta), cos(theta)
-    ml2 = p.m_heli * p.l_cm**2
-    f1 = -(ml2 * dpsi * dpsi * s * c + p.b_p * dtheta + p.m_heli * p.gravity * p.l_cm * c) / (
-        p.lambda1
-    )
-    f2 = (2.0 * ml2 * dtheta * dpsi * s * c - p.b_y * dpsi) / p.lambda2(theta)
-    return f1, f2
+    return drift_at(p.terms, sin(theta), cos(theta), dtheta, dpsi)
 
 
 def input_gains(p: HeliParams, theta: float) -> tuple[float, float, float, float]:
     """Nominal input matrix entries (g_11, g_12, g_21, g_22) of eq. (2)."""
-    l1, l2 = p.lambda1, p.lambda2(theta)
-    return p.k_pp / l1, p.k_py / l1, p.k_yp / l2, p.k_yy / l2
+    return gains_at(p.terms, cos(theta))
 
 
 def accelerations(
     p: HeliParams, theta: float, dtheta: float, dpsi: float, u: tuple[float, float]
 ) -> tuple[float, float]:
     """(theta'', psi'') of eq. (2) with the nominal model (Delta f = 0) for volts u."""
-    f1, f2 = drift(p, theta, dtheta, dpsi)
-    g11, g12, g21, g22 = input_gains(p, theta)
+    k, c = p.terms, cos(theta)
+    f1, f2 = drift_at(k, sin(theta), c, dtheta, dpsi)
+    g11, g12, g21, g22 = gains_at(k, c)
     return f1 + g11 * u[0] + g12 * u[1], f2 + g21 * u[0] + g22 * u[1]
 
 

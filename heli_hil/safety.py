@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from functools import cache
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,17 +45,28 @@ class VoltageClamp:
             return self._apply_batch(up, uy)
         if not (math.isfinite(up) and math.isfinite(uy)):
             raise NonFiniteCommand(f"controller output is not finite: ({up}, {uy}) V")
-        pm, ym = self.pitch_max, self.yaw_max
-        return (
-            pm if up > pm else -pm if up < -pm else up,
-            ym if uy > ym else -ym if uy < -ym else uy,
-        )
+        return clamped(up, uy, self.pitch_max, self.yaw_max)
 
     def _apply_batch(self, up: np.ndarray, uy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if not (np.isfinite(up).all() and np.isfinite(uy).all()):
+        """`clamped` on every draw, compiled (heli_hil/kernel.py): one call a period."""
+        ok, u = _kernel().clamp(up, uy, self.pitch_max, self.yaw_max)
+        if not ok:
             raise NonFiniteCommand("controller output is not finite in a batch of draws")
-        pm, ym = self.pitch_max, self.yaw_max  # np.clip's bits, without its wrappers' cost
-        return np.minimum(np.maximum(up, -pm), pm), np.minimum(np.maximum(uy, -ym), ym)
+        return u[0], u[1]
+
+
+def clamped(up: float, uy: float, pm: float, ym: float) -> tuple[float, float]:
+    """(up, uy) limited to [-pm, pm] and [-ym, ym] (finite: checked before). On floats
+    for one flight; heli_hil/kernel.py compiles it for a batch of draws."""
+    return (pm if up > pm else -pm if up < -pm else up, ym if uy > ym else -ym if uy < -ym else uy)
+
+
+@cache
+def _kernel() -> ModuleType:
+    """heli_hil/kernel.py, imported at a batch's first clamp (numba: for batches only)."""
+    from heli_hil import kernel
+
+    return kernel
 
 
 class SafetyFault(HeliError, RuntimeError):

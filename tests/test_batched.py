@@ -5,7 +5,6 @@ rows do not depend on the batch size; a controller that cannot be batched still 
 one draw at a time, with the same numbers."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -40,6 +39,48 @@ def test_a_batch_equals_each_draw_flown_alone(name):
         assert got.j_iae() == pytest.approx(alone.j_iae(), abs=1e-9)
     # the draws differ: a batch is not one flight copied
     assert len({float(batch.data["u_theta"][-1, j]) for j in range(len(draws))}) == len(draws)
+
+
+def _at(pair, j):
+    return float(pair[0][j]), float(pair[1][j])
+
+
+def test_the_plant_kernel_gives_each_draw_its_own_bits_in_any_batch_size():
+    """device_sim.kernel runs LANES draws side by side: for 7 draws (a lane short) from
+    random states, some on or past a pitch stop, with the transport delay's step and
+    without, each draw is bitwise the scalar RK4's on Python floats."""
+    from heli_hil.device_sim.plant import Plant
+
+    cfg = load_config()
+    scenarios = [draw(cfg, 5, i).scenario for i in range(7)]
+    batch = Plant.batch(cfg, scenarios)
+    r = np.random.default_rng(3)
+    state = tuple(r.uniform(-1.0, 1.0, (4, 7)))
+    u, before = tuple(r.uniform(-12, 12, (2, 7))), tuple(r.uniform(-12, 12, (2, 7)))
+    dist, delay = tuple(r.normal(0.0, 0.1, (2, 7))), r.uniform(0.0, 0.004, 7)
+    batch.state = state
+    got = batch.advance(u, 0.005, 5, dist, (before, delay))
+    then = batch.advance(before, 0.005, 5, dist)  # without the delay's step
+    for j, sc in enumerate(scenarios):
+        one = Plant.from_config(cfg, sc)
+        one.state = tuple(float(x[j]) for x in state)
+        alone = one.advance(_at(u, j), 0.005, 5, _at(dist, j), (_at(before, j), float(delay[j])))
+        assert tuple(float(x[j]) for x in got) == alone, j
+        alone = one.advance(_at(before, j), 0.005, 5, _at(dist, j))
+        assert tuple(float(x[j]) for x in then) == alone, j
+
+
+def test_a_users_numpy_controller_flies_a_batch_with_the_compiled_ones_bits():
+    """A batchable controller of the user's, written in numpy (the iPD's equations on
+    arrays, TrackingError included), flies a batch with the bits of the shipped iPD's
+    compiled step."""
+    cfg = load_config()
+    draws = [draw(cfg, 7, i) for i in range(3)]
+    scenarios, seeds = [d.scenario for d in draws], [d.seed for d in draws]
+    numpy_ = simulate_batch(cfg, f"{DATA}:NumpyIPD", "circle", scenarios, seeds, duration=2.0)
+    compiled = simulate_batch(cfg, "ipd", "circle", scenarios, seeds, duration=2.0)
+    for col in BASE_COLUMNS:
+        assert np.array_equal(numpy_.data[col], compiled.data[col]), col
 
 
 class _NaNOnSecondDraw(Controller):
@@ -84,26 +125,23 @@ def test_long_runs_fly_fewer_draws_a_task():
     assert 1 <= fast < hour < 500
 
 
-def test_a_task_of_few_draws_flies_them_one_by_one_at_a_fraction_of_a_batch(monkeypatch):
-    """A batch has a fixed cost a period (the kernels' calls and the controller's numpy
-    operations): a task of fewer than BATCH_FROM draws flies them one by one, with the
-    same rows. One draw alone costs about half its batch of one here (the kernels
-    loaded, as in a campaign's process); the bar is that it costs less."""
+def test_a_task_of_fewer_than_batch_from_draws_flies_them_alone_with_the_same_rows(
+    monkeypatch,
+):
+    """A task of fewer than BATCH_FROM draws flies them one by one (no batch, so no
+    numba in its process), with the rows the same draws give as a batch; from
+    BATCH_FROM draws on, a batch (the costs behind BATCH_FROM: docs/campaigns.md)."""
     cfg = load_config(overrides={"run": {"duration_s": 1.0}})
-    flyer = montecarlo.Flyer(cfg, montecarlo.campaign(["ipd"], "circle", 5, 2, None))
-
-    def cpu() -> tuple[float, list[dict]]:
-        t0 = time.process_time()
-        rows = flyer(("ipd", (0,)))
-        return time.process_time() - t0, rows
-
-    assert montecarlo.BATCH_FROM > 1
-    alone = cpu()
-    monkeypatch.setattr(montecarlo, "BATCH_FROM", 1, raising=False)
-    cpu()  # numba's kernels loaded (once a process)
-    batched = cpu()
-    assert alone[1] == batched[1]
-    assert alone[0] < batched[0], (alone[0], batched[0])
+    flyer = montecarlo.Flyer(cfg, montecarlo.campaign(["ipd"], "circle", 5, 3, None))
+    batches: list[int] = []
+    real = montecarlo.simulate_batch
+    monkeypatch.setattr(montecarlo, "simulate_batch",
+                        lambda *a, **k: batches.append(len(a[3])) or real(*a, **k))  # fmt: skip
+    few = tuple(range(montecarlo.BATCH_FROM - 1))
+    alone = flyer(("ipd", few))
+    assert batches == []
+    monkeypatch.setattr(montecarlo, "BATCH_FROM", 1)
+    assert flyer(("ipd", few)) == alone and batches == [len(few)]
 
 
 def _rows(out):

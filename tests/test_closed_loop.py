@@ -45,6 +45,12 @@ def test_clamp_refuses_non_finite():
         clamp.apply((float("nan"), 0.0))
     with pytest.raises(NonFiniteCommand):
         clamp.apply((0.0, float("inf")))
+    # a batch of draws (compiled): each draw as alone, and one that is not finite refused
+    up, uy = clamp.apply((np.array([30.0, 1.5, -30.0]), np.array([-20.0, -2.5, 15.0])))
+    assert up.tolist() == [24.0, 1.5, -24.0] and uy.tolist() == [-15.0, -2.5, 15.0]
+    for bad in ((np.array([0.0, np.nan]), np.zeros(2)), (np.zeros(2), np.array([np.inf, 0.0]))):
+        with pytest.raises(NonFiniteCommand):
+            clamp.apply(bad)
 
 
 def test_same_seed_same_run_other_seed_other_noise(cfg):

@@ -8,12 +8,19 @@ draw, controller) alone: the same whatever the batch size, the jobs or the engin
 from __future__ import annotations
 
 import csv
+import importlib.util
 import io
 import json
 import math
 import os
+import secrets
+import shutil
 import signal
+import socket
+import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -101,7 +108,7 @@ TASK_BYTES = 1 << 30  # a task's time series stay under this (each draw's until 
 # controllers' numpy operations), a flight alone 35-55 us a period: a task of fewer draws
 # than this flies them one by one, and a process that flies no batch imports no numba
 # (docs/campaigns.md).
-BATCH_FROM = 3
+BATCH_FROM = 2
 
 
 def batch_size(cfg: Config, batch: int) -> int:
@@ -146,7 +153,8 @@ class Flyer:
             try:
                 res = simulate_batch(cfg, spec, reference_of(cfg, self.c.reference),
                                      [d.scenario for d in ds], [d.seed for d in ds],
-                                     settle_s=self._settle(), supervise=self.c.healthy)  # fmt: skip
+                                     settle_s=self._settle(), supervise=self.c.healthy,
+                                     columns=ROW_COLUMNS)  # fmt: skip
             except ControllerFault:
                 pass  # it raised on some draw: each flies alone, and the one that raised ends
             else:
@@ -157,7 +165,8 @@ class Flyer:
         trip = res.tripped[j]
         if trip is not None:
             return self._row(name, d, None, f"tripped {trip.check}")
-        return self._row(name, d, res.run(j) if math.isnan(res.faulted_at[j]) else None)
+        run = res.run(j, columns=ROW_COLUMNS) if math.isnan(res.faulted_at[j]) else None
+        return self._row(name, d, run)
 
     def _settle(self) -> float:
         on_ref = self.cfg.experiment.start == "reference" and self.c.reference in TRACKING
@@ -198,6 +207,10 @@ class Flyer:
             "peak_u_psi_v": float(np.max(np.abs(data["u_psi"]))),
             "end": "stop" if stop else "tracked",
         }
+
+
+# what a row is made of (Flyer._row): a batch copies these of each draw, not every column
+ROW_COLUMNS = ("t", "theta_true", "psi_true", "theta_ref", "psi_ref", "u_theta", "u_psi")
 
 
 def complete(data: bytes) -> bytes:
@@ -268,22 +281,94 @@ def prepare(out: Path, cfg: Config, c: Campaign, resume: bool) -> list[dict[str,
 ENGINES = ("local", "ray")
 
 
-def check_engine(engine: str, address: str | None) -> None:
-    """A ConfigError before anything is flown or written when `engine` cannot run."""
+def check_engine(engine: str, address: str | None, local: bool = False) -> None:
+    """A ConfigError before anything is flown or written when `engine` cannot run. With
+    `local`, --engine ray without --ray-address is a Ray of this machine's alone
+    (ray_cluster); without it, the address is needed. Ray is not imported here: a Ray
+    of this machine's must be set up before it is (ray_cluster)."""
     if engine != "ray":
         if address is not None:
             raise ConfigError("--ray-address is for --engine ray")
         return
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        raise ConfigError(
-            "--engine ray needs Ray: pip install 'heli-hil[ray]' (docs/campaigns.md)"
-        ) from None
-    if address is None:
+    if importlib.util.find_spec("ray") is None:
+        raise ConfigError("--engine ray needs Ray: pip install 'heli-hil[ray]' (docs/campaigns.md)")
+    if address is None and not local:
         raise ConfigError("--engine ray needs --ray-address HOST:PORT (ray start --head prints it)")
 
 
+# A Ray of this machine's alone: no usage stats sent; every process on 127.0.0.1 (Ray's
+# switch for a single-node Ray on the loopback, read as Ray is imported; without it Ray
+# takes the default route's address, even for 127.0.0.1, and listens on every interface)
+LOCAL_RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
+@contextmanager
+def ray_cluster(address: str | None, cpus: int = 1,
+                env: dict[str, str] | None = None) -> Iterator[None]:  # fmt: skip
+    """Ray for the block: joined to the cluster at `address`, or (None) a Ray of this
+    machine's started here and stopped at the end, of `cpus` CPUs, on 127.0.0.1, with
+    no dashboard, its own auth token and session files in a temporary folder removed
+    at the end. `env` is set for the block, in this process and the Ray it starts (and
+    its workers, as their runtime_env). A cluster that cannot be joined is a
+    ConfigError naming the address."""
+    extra = {"RAY_USAGE_STATS_ENABLED": "0", **(env or {})}
+    temp = None
+    if address is not None:
+        _answers(address)
+    else:
+        temp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths
+        token = temp / "auth_token"
+        token.write_text(secrets.token_hex(32))
+        token.chmod(0o600)
+        extra |= LOCAL_RAY_ENV | {"RAY_AUTH_TOKEN_PATH": str(token)}
+    saved = {k: os.environ.get(k) for k in extra}
+    os.environ.update(extra)
+    try:
+        import ray
+
+        kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": "ERROR"}
+        if env:
+            kwargs["runtime_env"] = {"env_vars": env}
+        if address is None:
+            kwargs |= {"address": "local", "num_cpus": max(1, cpus), "include_dashboard": False,
+                       "_node_ip_address": "127.0.0.1", "_temp_dir": str(temp)}  # fmt: skip
+        else:
+            kwargs["address"] = address
+        try:
+            ray.init(**kwargs)
+        except Exception as exc:  # Ray raises ConnectionError, AuthenticationError, ...
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            where = f"--ray-address {address}: cannot join the Ray cluster" if address else (
+                "cannot start a Ray on this machine")  # fmt: skip
+            raise ConfigError(f"{where}: {first}") from None
+        try:
+            yield
+        finally:
+            ray.shutdown()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if temp is not None:
+            shutil.rmtree(temp, ignore_errors=True)
+
+
+def _answers(address: str) -> None:
+    """A ConfigError naming HOST:PORT where nothing takes a connection there (Ray's own
+    join retries without end)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--ray-address {address}: not HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=JOIN_TIMEOUT_S).close()
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ConfigError(f"--ray-address {address}: cannot join the Ray cluster: {why}") from None
+
+
+JOIN_TIMEOUT_S = 5.0  # a head that takes no connection in this long is not there
 Job = tuple[Any, ...]
 Rows = list[dict[str, Any]]
 
@@ -325,25 +410,19 @@ def _worker_signals() -> None:
 def _on_ray(flyer: Callable[[Job], Rows], todo: Sequence[Job],
             address: str | None) -> Iterator[Rows]:  # fmt: skip
     """The rows of the tasks `todo` flown on a Ray cluster (the optional extra
-    heli_hil[ray]; docs/campaigns.md), in task order."""
-    check_engine("ray", address)
-    import ray
-
-    try:
-        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
-    except Exception as exc:  # Ray raises ConnectionError, AuthenticationError, ...
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(
-            f"--ray-address {address}: cannot join the Ray cluster: {first}"
-        ) from None
-    try:
-        task = ray.remote(_fly_task)
-        ref = ray.put(flyer)
-        pending = [task.remote(ref, job) for job in todo]
-        for p in pending:
-            yield ray.get(p)
-    finally:
-        ray.shutdown()
+    heli_hil[ray]; docs/campaigns.md), in task order: on the Ray this process has
+    joined already (heli-experiment tune's), or on the one at `address` for these."""
+    ray = sys.modules.get("ray")  # a Ray joined already is imported
+    if ray is None or not ray.is_initialized():
+        check_engine("ray", address)
+        with ray_cluster(address):
+            yield from _on_ray(flyer, todo, address)
+        return
+    task = ray.remote(_fly_task)
+    ref = ray.put(flyer)
+    pending = [task.remote(ref, job) for job in todo]
+    for p in pending:
+        yield ray.get(p)
 
 
 def _fly_task(flyer: Callable[[Job], Rows], job: Job) -> Rows:

@@ -115,10 +115,12 @@ class BatchResult:
     faulted_at: np.ndarray
     tripped: list[HealthFault | None]
 
-    def run(self, j: int, scenario: str = "draw") -> SimResult:
-        """Draw j's run, as `simulate` gives it for that draw alone."""
+    def run(self, j: int, scenario: str = "draw",
+            columns: Sequence[str] | None = None) -> SimResult:  # fmt: skip
+        """Draw j's run, as `simulate` gives it for that draw alone (only `columns`, if
+        given: each is a copy of the draw's)."""
         data = {k: v if v.ndim == 1 else np.ascontiguousarray(v[:, j])
-                for k, v in self.data.items()}  # fmt: skip
+                for k, v in self.data.items() if columns is None or k in columns}  # fmt: skip
         return SimResult(self.controller, self.reference, scenario, self.seeds[j], data)
 
 
@@ -132,13 +134,15 @@ def simulate_batch(
     duration: float | None = None,
     settle_s: float = 0.0,
     supervise: bool = False,
+    columns: Sequence[str] | None = None,
 ) -> BatchResult:
     """Fly the draws (a scenario and a seed each) at once: the same closed loop as
     `simulate`, with every state an array over the draws (heli_hil.elementwise) for a
     controller whose class is `batchable`. Draw j's columns equal `simulate` of that
     draw alone (tests/test_batched.py). With `supervise`, each draw has its own health
     checks (they are scalar: the cost of a flight alone); a draw whose check trips, or
-    whose controller faults, is no longer checked, and its flight is over."""
+    whose controller faults, is no longer checked, and its flight is over. With
+    `columns`, only those are logged (a campaign's rows need a few)."""
     made = make_controller(controller, cfg)
     if not made.batchable:
         raise ConfigError(f"controller '{made.name}' does not fly batches of draws")
@@ -147,7 +151,7 @@ def simulate_batch(
     first = -round(settle_s / cfg.run.period_s)
     backend = OfflineBackend.batch(cfg, scenarios, seeds, first=first, supervised=supervise)
     health = BatchMonitor(cfg, ctrl.faulted_at) if supervise else None
-    data = _fly(cfg, backend, ctrl, ref, duration, first, health)
+    data = _fly(cfg, backend, ctrl, ref, duration, first, health, columns)
     tripped = health.tripped if health is not None else [None] * len(scenarios)
     return BatchResult(ctrl.name, ref.name, seeds, data, ctrl.faulted_at, tripped)
 
@@ -160,6 +164,7 @@ def _fly(
     duration: float | None,
     first: int,
     health: HealthMonitor | BatchMonitor | None,
+    keep: Sequence[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """The one loop (heli_hil.loop) over the offline backend in virtual time, from cycle
     `first` (negative: settling on the reference's start, unrecorded) to the duration's
@@ -167,6 +172,7 @@ def _fly(
     dt = cfg.run.period_s
     n = round((cfg.run.duration_s if duration is None else duration) / dt)
     cycle = Cycle(Settled(ref), ctrl, Guard.from_config(cfg), health)  # type: ignore[arg-type]
-    loop = Loop(backend, VirtualClock(), cycle, period=dt, n_max=n + 1, draws=backend.draws)
+    loop = Loop(backend, VirtualClock(), cycle, period=dt, n_max=n + 1, draws=backend.draws,
+                keep=keep)  # fmt: skip
     loop.run(first)
     return loop.data()

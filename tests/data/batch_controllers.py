@@ -1,6 +1,7 @@
 """Controllers for tests/test_batched.py: the iPD's equations flown one draw at a time
-(not batchable), and a controller that claims to be batchable but branches on its
-input, so it fails on arrays (the campaign then flies its draws one by one)."""
+(not batchable), the same written as a user's numpy controller, and a controller that
+claims to be batchable but branches on its input, so it fails on arrays (the campaign
+then flies its draws one by one)."""
 
 from heli_hil.controllers.base import ControllerContext, Pair
 from heli_hil.controllers.ipd import IPD, IpdParams
@@ -14,6 +15,17 @@ class PlainIPD(IPD):
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPD:
         return cls(ctx.params(IpdParams, "ipd"), ctx.derivative_filter, ctx.period_s)
+
+
+class NumpyIPD(PlainIPD):
+    """The iPD's step as a user's batchable controller is written: elementwise on the
+    arrays (TrackingError on arrays, then numpy), not through the compiled kernel."""
+
+    name = "numpy_ipd"
+    batchable = True
+
+    def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        return self.mfc(y, ref, u_prev)
 
 
 class ClaimsBatchable(PlainIPD):
