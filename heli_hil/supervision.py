@@ -12,7 +12,10 @@ that need a hold of more than a period watch (`watch`: after the command is out)
   reading that stood still has no speed to jump with).
 - `frozen`: a channel that reads exactly constant, with the pitch more than
   `rest_margin_deg` off its rest stop (a resting or lifting arm is rightly constant),
-  either for `frozen_s` while its own volts swing by `frozen_volts` (per axis), or for
+  either for `frozen_s` while its own volts swing by `frozen_volts` (per axis; a volt
+  counts once it has been in force as long as the nominal model, eq. 2, takes to move
+  the arm a count on that swing: a step in the last samples, as an excitation's
+  telegraph gives, has not had time to move it), or for
   longer than its own noise allows: where the last NOISE_SAMPLES readings repeated with
   chance p, a run of n repeats has chance p^n, a fault below `frozen_chance`. That
   holds for a channel whose changes are noise, not motion: only where at least
@@ -25,8 +28,12 @@ that need a hold of more than a period watch (`watch`: after the command is out)
   reads constant for longer than the arm could take to stop short of its next count:
   under the braking eq. (2)'s nominal model gives for the volts applied since, plus
   `coast_margin` (rad/s^2, per axis) for what the model does not know (gain errors,
-  disturbance, friction), at COAST_SPEED of the speed the changes show. Off the stops
-  only (a stop is a brake the model does not have).
+  disturbance, friction), from the least speed its changes allow at the latest one
+  (each reading within half a count of the angle, so the changes' span less a count,
+  less what the model's braking at that change took off over their time: an arm
+  braking toward a turn, as under an excitation's telegraph, is slower at its latest
+  change than its changes' mean). Off the stops only (a stop is a brake the model
+  does not have).
 - `actuator`: the volts the rig reports applying against what was commanded by the
   command that report reflects, on every report.
 - `index`: where the rig latches its encoders' index pulses (the CAN device does), the
@@ -77,7 +84,7 @@ import numpy as np
 from heli_hil.backends.base import BackendStatus
 from heli_hil.config import Config, SupervisionConfig
 from heli_hil.filters import DerivativeFilter
-from heli_hil.model import HeliParams, accelerations
+from heli_hil.model import HeliParams, accelerations, input_gains
 from heli_hil.rig import IndexLatch
 from heli_hil.safety import AT_CLAMP, SafetyFault
 from heli_hil.units import rad2deg
@@ -103,7 +110,6 @@ NOISE_MAX_REPEAT = 0.4
 COAST_CHANGES = 4  # changes one way that make a channel's speed (one count each, noiseless)
 COAST_WINDOW = 20  # ... among its latest this many changes, of which at most COAST_REVERSALS
 COAST_REVERSALS = 2  # reversed the one before (noise: two in three; a moving arm: at turns)
-COAST_SPEED = 0.7  # the speed the changes show, times this: a lower bound (5 ms sampling)
 
 
 class _Window:
@@ -133,6 +139,7 @@ class _Axis:
     last_t: float = 0.0  # time of the latest new sample
     same_since: float = 0.0  # time the reading became constant
     volts: tuple[float, float] = (math.inf, -math.inf)  # range of own volts since then
+    answering: deque[tuple[float, float]] = field(default_factory=deque)  # (t, volts) not yet
     repeats: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))  # per sample
     reversals: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))  # per change
     rising: bool = True  # the direction of the latest change
@@ -146,6 +153,7 @@ class _Axis:
     flickers: _Window = field(default_factory=lambda: _Window(NOISE_SAMPLES))
     one_way: int = 0  # changes in a row the same way as the latest
     speed: float | None = None  # rad/s, from its latest changes: `_speed`
+    floor: float = 0.0  # rad/s, the least speed at its latest change: `_coasting`
     brake: float = 0.0  # the most braking the model gave since the latest change, rad/s^2
     sat_since: float | None = None
     sat_sign: float = 0.0  # the direction pushed
@@ -154,7 +162,7 @@ class _Axis:
 
 
 def _speed(ax: _Axis) -> float | None:
-    """The speed (rad/s) of a channel moving one way, from its latest changes; None for
+    """The speed (rad/s) its latest changes show, for a channel moving one way; None for
     one that is not: too few changes, a turn among them, or a channel whose changes
     reverse (noise)."""
     turns = ax.turns
@@ -162,12 +170,8 @@ def _speed(ax: _Axis) -> float | None:
         return None
     if ax.flickers.yes:  # it flickered within its last NOISE_SAMPLES: noise, if under a
         return None  # count (docs/campaigns.md); its readings lag the arm by up to one
-    (t0, y0), (tm, ym), (t1, y1) = ax.changes[0], ax.changes[-3], ax.changes[-1]
-    # over its latest changes, or its last two where slower: an arm braking toward a
-    # turn is slower than its older changes show (Monte Carlo false alarms at the
-    # turns of iPD-MFSMC's yaw, docs/campaigns.md)
-    v, recent = (y1 - y0) / (t1 - t0), (y1 - ym) / (t1 - tm)
-    return v if abs(v) <= abs(recent) else recent
+    (t0, y0), (t1, y1) = ax.changes[0], ax.changes[-1]
+    return (y1 - y0) / (t1 - t0)
 
 
 def _log_repeat_chance(ax: _Axis) -> float:
@@ -275,6 +279,17 @@ class _Coast:
         self.slack = 2.0 * cfg.run.period_s  # a change is seen up to a sample late, either end
 
 
+def _answer_s(cfg: Config) -> tuple[float, float]:
+    """Per axis, the time a swing of `frozen_volts` takes to move the arm a count from
+    rest under eq. (2)'s nominal input gain (level pitch): sqrt(2 q / (g V))."""
+    g11, _, _, g22 = input_gains(cfg.rig.params.to_params(), 0.0)
+    rig, volts = cfg.rig.io(), cfg.supervision.frozen_volts
+    counts = (rig.pitch_encoder.rad_per_count, rig.yaw_encoder.rad_per_count)
+    pitch, yaw = (math.sqrt(2.0 * q / (abs(g) * v))
+                  for q, g, v in zip(counts, (g11, g22), volts, strict=True))  # fmt: skip
+    return pitch, yaw
+
+
 class HealthMonitor:
     """The checks of docs/faults.md, each on or off and with its thresholds from
     `supervision` in the config."""
@@ -288,8 +303,10 @@ class HealthMonitor:
         residual: _Residual | None = None,
         coast: _Coast | None = None,
         balance: _Balance | None = None,
+        answer_s: tuple[float, float] = (0.0, 0.0),
     ):
         self.cfg, self.clamps, self._residual, self._coast = cfg, clamps, residual, coast
+        self._answer = answer_s  # the time a volts swing takes to move the arm a count
         self._balance = balance
         m = cfg.si("pitch_margin_deg")
         self._range = (pitch_stops[0] - m, pitch_stops[1] + m)
@@ -320,7 +337,7 @@ class HealthMonitor:
             cfg.rig.si("rest_pose_deg")[0],
             _Residual(cfg) if cfg.supervision.residual else None,
             _Coast(cfg) if cfg.supervision.coast else None,
-            _Balance(cfg) if cfg.supervision.balance else None,
+            _Balance(cfg) if cfg.supervision.balance else None, _answer_s(cfg),
         )  # fmt: skip
 
     def check(
@@ -528,6 +545,7 @@ class HealthMonitor:
             ax.changes.append((t, y))
             ax.speed = _speed(ax) if self._coast is not None else None
             ax.volts = (math.inf, -math.inf)
+            ax.answering.clear()
             ax.log_p, ax.run = _log_repeat_chance(ax), 0
         else:
             ax.run += 1
@@ -537,8 +555,11 @@ class HealthMonitor:
             ax.run = 0  # on the rest stop a constant reading is right: no run counts
         elif c.frozen:
             ax.repeats.push(not changed)
-            lo, hi = min(ax.volts[0], u), max(ax.volts[1], u)
-            ax.volts = (lo, hi)
+            ax.answering.append((t, u))
+            while t - ax.answering[0][0] >= self._answer[i]:  # in force long enough
+                old = ax.answering.popleft()[1]
+                ax.volts = (min(ax.volts[0], old), max(ax.volts[1], old))
+            lo, hi = ax.volts
             span = t - ax.same_since
             if span >= c.frozen_s[i] and hi - lo >= c.frozen_volts[i]:
                 raise HealthFault(
@@ -559,17 +580,28 @@ class HealthMonitor:
         """The `coast` check, after `_sensor` has taken this sample on both axes."""
         lo, hi = self._off_stops
         speeds = [ax.speed for ax in self._axes]
-        if not lo <= pitch <= hi or speeds == [None, None]:
+        if not lo <= pitch <= hi:  # at a stop: nothing to judge until a change off it
+            for ax in self._axes:
+                ax.floor = 0.0
+            return
+        if speeds == [None, None]:
             return
         accel = accelerations(m.params, pitch, speeds[0] or 0.0, speeds[1] or 0.0, u)
         for i, ax in enumerate(self._axes):
             v = speeds[i]
-            if v is None or ax.changes[-1][0] == t:  # not coasting, or it just changed
+            if v is None:  # not coasting
                 ax.brake = 0.0
                 continue
-            ax.brake = max(ax.brake, -accel[i] * math.copysign(1.0, v))  # against v
-            b, s, q = max(ax.brake, 0.0) + m.margin[i], COAST_SPEED * abs(v), m.count[i]
-            if s * s <= 2.0 * b * q:  # it could stop within a count: nothing to say
+            against, q = -accel[i] * math.copysign(1.0, v), m.count[i]
+            if ax.changes[-1][0] == t:  # it just changed: the least speed it has now
+                (t0, y0), (t1, y1) = ax.changes[0], ax.changes[-1]
+                span = t1 - t0
+                ax.floor = (abs(y1 - y0) - q) / span - max(against, 0.0) * span / 2.0
+                ax.brake = 0.0
+                continue
+            ax.brake = max(ax.brake, against)
+            b, s = max(ax.brake, 0.0) + m.margin[i], ax.floor
+            if s <= 0.0 or s * s <= 2.0 * b * q:  # it could stop within a count
                 continue
             must = (s - math.sqrt(s * s - 2.0 * b * q)) / b  # the next count by then
             span = t - ax.changes[-1][0]

@@ -269,6 +269,24 @@ def test_a_moving_noiseless_channel_that_stops_dead_is_caught_by_coast():
     fly(monitor(coast=False, frozen=False), ys, us)  # the check off: nothing trips
 
 
+@pytest.mark.parametrize("period, seed", [(0.005, 1), (0.01, 6)])
+def test_an_excitation_of_the_worn_plant_raises_no_false_alarm(tmp_path, period, seed):
+    """The excitation (heli-experiment excite: its telegraph on the command) of the worn
+    plant, every check on. At 5 ms (seed 1) its yaw brakes hard into a turn, a count a
+    sample until it stands: the speed its changes showed was twice the arm's, and
+    `coast` called it stopped dead at 23 s. At 10 ms (seed 6) the pitch stood within a
+    count at a slow turn for 0.2 s, and the telegraph's 3 V step at its last sample made
+    `frozen`'s volts swing, before the arm could answer it."""
+    from heli_hil.references import FileReference
+    from heli_hil.tools import excite
+
+    over = {"excite": {"duration_s": 30.0, "seed": seed}, "run": {"period_s": period}}
+    cfg = excite.plan(load_config(overrides=over))
+    ref = excite.write_reference(cfg.excite, tmp_path / "excite.csv")
+    run = simulate(cfg, excite.SPEC, FileReference(ref), "worn", supervise=True)
+    assert run.t[-1] >= 30.0 - period
+
+
 def index_pass(m, index, y=(0.0, 0.0)):
     m.check(0.0, y, (0.0, 0.0), BackendStatus(enabled=True), index=index)
 
