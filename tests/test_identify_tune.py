@@ -24,12 +24,8 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     combination and every term it does not hold lies inside its 95 % interval, and the
     plant file it writes is a config whose rig.params are those terms."""
     bus, out = fresh_bus_spec(), tmp_path / "ex"
-    # `coast` (its braking bound is the nominal model's) trips on the telegraph's fast yaw
-    # reversals of this plant: a known limit, docs/identify-and-tune.md
-    conf = tmp_path / "excite.yaml"
-    conf.write_text(
-        Path(TOLERANT).read_text() + "supervision:\n  coast: false\nrun:\n  period_s: 0.01\n"
-    )  # a 10 ms loop: half the cycles
+    conf = tmp_path / "excite.yaml"  # every check on, `coast` too (the telegraph's turns)
+    conf.write_text(Path(TOLERANT).read_text() + "run:\n  period_s: 0.01\n")  # half the cycles
     dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "worn", config=conf)
     try:
         proc = subprocess.run(
@@ -159,3 +155,65 @@ def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
     assert ipd.kp == pytest.approx((best.best_params["kp.0"], best.best_params["kp.1"]))
     assert ipd.kd == pytest.approx((best.best_params["kd.0"], best.best_params["kd.1"]))
     assert not (out / "tune.md").exists()  # no validation of an interrupted search
+
+
+def test_tune_on_ray_tune_writes_what_the_local_engine_writes(netns, tmp_path):
+    """--engine ray: Ray Tune's OptunaSearch on a Ray this command starts on 127.0.0.1
+    (2 CPUs: two trials at once), 3 trials of 3 draws; each trial's result is in Tune's
+    experiment folder and the same value is the study's trial; the report, the tuned
+    section, the validation and the lockstep flight are written as the local engine's,
+    and the local engine resumes the study."""
+    import optuna
+
+    from heli_hil.tools.tune import EXPERIMENT, journal
+
+    out = tmp_path / "ray"
+    args = ["tune", "--controller", "ipd", "--draws", "3", "--trials", "3", "--config", SHORT,
+            "--jobs", "2", "--engine", "ray", "--out", str(out)]  # fmt: skip
+    proc = subprocess.run([sys.executable, "-m", "heli_hil.tools.experiment", *args],
+                          capture_output=True, text=True, timeout=600, check=False)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "SAFE" in proc.stdout
+    results = [json.loads(line) for f in (out / EXPERIMENT).glob("*/result.json")
+               for line in f.read_text().splitlines()]  # fmt: skip
+    st = optuna.load_study(study_name="tune", storage=journal(out / "study.journal"))
+    values = sorted(t.value for t in st.trials if t.value is not None)
+    assert sorted(r["objective"] for r in results) == pytest.approx(values) and len(values) == 3
+    res = json.loads((out / "tune.json").read_text())
+    assert res["engine"] == "ray" and res["trials"] == 3 and res["validation_seed"] != 1
+    ipd = load_config(out / "tuned.yaml").controllers.section("ipd")
+    assert ipd.kp == pytest.approx((st.best_params["kp.0"], st.best_params["kp.1"]))
+    assert "on Ray Tune" in (out / "tune.md").read_text()
+    assert (out / "ecdf.png").stat().st_size > 0 and (out / "hil.csv").stat().st_size > 0
+    assert experiment.main(args) == 2  # the folder holds a tuning: refused before Ray starts
+    local = ["tune", "--controller", "ipd", "--draws", "3", "--trials", "4", "--config", SHORT,
+             "--jobs", "1", "--resume", "--out", str(out)]  # fmt: skip
+    assert experiment.main(local) == 0  # the local engine goes on with the same study
+    assert json.loads((out / "tune.json").read_text())["trials"] == 4
+
+
+def test_tune_on_ray_refuses_bad_input_in_one_line(tmp_path, capsys, monkeypatch):
+    """No Ray installed, or a --ray-address where nothing answers: one line, nothing
+    written (Ray's own join would retry without end)."""
+    out = tmp_path / "t"
+    base = ["tune", "--controller", "ipd", "--engine", "ray", "--out", str(out)]
+    assert experiment.main([*base, "--ray-address", "127.0.0.1:1"]) == 2
+    assert "--ray-address 127.0.0.1:1: cannot join the Ray cluster" in capsys.readouterr().err
+    assert experiment.main([*base, "--ray-address", "nohost"]) == 2
+    assert "not HOST:PORT" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # as without it
+    assert experiment.main(base) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'heli-hil[ray]'" in err, err
+    assert not (out / "study.journal").exists()
+
+
+def test_a_best_value_at_its_bound_is_said():
+    """A tunable within 2 % of its range from a bound is named, with the bound; one
+    inside is not (the user's ipd kp.0 39.3 of [1, 40], lqr gains at 80)."""
+    from heli_hil.tools.tune import at_bounds
+
+    bounds = {"kp.0": (1.0, 40.0), "kp.1": (1.0, 40.0), "kd.0": (0.5, 20.0)}
+    said = at_bounds({"kp.0": 39.3, "kp.1": 12.0, "kd.0": 0.6}, bounds)
+    assert said == ["kp.0 = 39.3 is at its upper bound 40", "kd.0 = 0.6 is at its lower bound 0.5"]
+    assert at_bounds({"kp.0": 38.0, "kp.1": 2.0, "kd.0": 1.0}, bounds) == []

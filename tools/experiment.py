@@ -12,6 +12,7 @@ heli-experiment tune --controller ipd --objective p95 --draws 100 --trials 30 --
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import time
 from collections.abc import Sequence
@@ -357,13 +358,18 @@ def parser() -> argparse.ArgumentParser:
     ex.add_argument("--bus", help="the can backend's bus, as heli-hil takes it")
     ex.add_argument("--board", help="the quanser backend's board, TYPE:ID")
     ex.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
-    ex.add_argument("--scenario", default="nominal", help="the plant of --backend offline")
+    ex.add_argument(
+        "--scenario",
+        help="the plant of --backend offline only (default nominal; a rig's backend flies "
+        "the device's plant: heli-devsim --scenario)",
+    )  # fmt: skip
     ex.add_argument("--seed", type=int, help="the excitation's seed (default: excite.seed)")
     ex.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     idf = sub.add_parser(
         "identify", help="fit eq. (2)'s terms to a flight log or MCAP recording",
-        description="Fit eq. (2)'s identifiable combinations to a recording by least squares, "
-        "with bootstrap intervals, a held-out validation and a plot; write a plant config "
+        description="Fit eq. (2)'s identifiable combinations to a recording by two-stage "
+        "least squares (instruments: the excitation's reference and telegraph), with "
+        "bootstrap intervals, a held-out validation and a plot; write a plant config "
         "(docs/identify-and-tune.md).",
         parents=[common],
     )  # fmt: skip
@@ -396,9 +402,11 @@ def parser() -> argparse.ArgumentParser:
         "--engine",
         choices=("local", "ray"),
         default="local",
-        help="where a trial's draws fly: local processes (--jobs) or a Ray cluster",
+        help="local: Optuna in this process, a trial's draws on --jobs processes; ray: "
+        "Ray Tune's Optuna search, --jobs trials at once on a Ray of this machine's, or on "
+        "the cluster at --ray-address",
     )
-    tu.add_argument("--ray-address", help="the Ray cluster's HOST:PORT (with --engine ray)")
+    tu.add_argument("--ray-address", help="a Ray cluster's HOST:PORT (with --engine ray)")
     tu.add_argument("--resume", action="store_true", help="continue the search in --out")
     tu.add_argument("--out", type=Path, required=True, help="folder for the study and report")
     return p
@@ -447,6 +455,10 @@ def cmd_montecarlo(args: argparse.Namespace, cfg: Config) -> int:
             task = bar.add_task(f"{len(todo)} flights ({len(done)} done before)", total=len(todo))
 
             def on_rows(flown: list[dict]) -> None:
+                # the report's imports (scipy.stats: about 1 s) while the workers fly,
+                # not after them: this process waits for rows anyway
+                from heli_hil.tools import campaign_report  # noqa: F401
+
                 for row in flown:
                     writer.add(row)
                 rows.extend(flown)
@@ -602,6 +614,11 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
     from heli_hil.references import FileReference
     from heli_hil.tools import excite
 
+    if args.scenario is not None and args.backend != "offline":
+        raise ConfigError(
+            "--scenario is the plant of --backend offline: on a rig's backend the "
+            "device's plant flies (heli-devsim --scenario NAME --config FILE)"
+        )
     over: dict[str, Any] = {}
     if args.duration is not None:
         over["duration_s"] = args.duration
@@ -614,9 +631,10 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
         for flag in ("bus", "board"):
             if getattr(args, flag) is not None:
                 raise ConfigError(f"--{flag} is for a rig's backend, not offline")
-        res = simulate(flying, excite.SPEC, FileReference(ref), args.scenario)
+        scenario = args.scenario or "nominal"
+        res = simulate(flying, excite.SPEC, FileReference(ref), scenario)
         res.save_csv(log)
-        console.print(f"excitation flown offline ({args.scenario} plant, "
+        console.print(f"excitation flown offline ({scenario} plant, "
                       f"{flying.run.duration_s:g} s): {log}")  # fmt: skip
         return 0
     cfg_path = args.out / "excite_config.yaml"
@@ -652,10 +670,6 @@ def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
-    import json
-
-    import yaml
-
     from heli_hil import cli
     from heli_hil.tools import montecarlo as mc
     from heli_hil.tools import tune
@@ -665,11 +679,37 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     if args.draws < 1 or args.trials < 1:
         raise ConfigError("--draws and --trials must be at least 1")
     spec = args.controller
-    bounds = tune.tunables(spec)  # a controller without tunables ends here
-    name = controller_class(spec).name
-    mc.check_engine(args.engine, args.ray_address)
+    tune.tunables(spec)  # a controller without tunables ends here
+    mc.check_engine(args.engine, args.ray_address, local=True)
+    tune.check_out(args.out, args.resume)  # before a Ray starts
     job = tune.Job(spec, args.reference, args.draws, args.seed, args.jobs, args.engine,
                    args.ray_address)  # fmt: skip
+    with contextlib.ExitStack() as on_ray:
+        if args.engine == "ray":  # the search, and the validation's draws
+            on_ray.enter_context(mc.ray_cluster(args.ray_address, args.jobs, tune.RAY_ENV))
+            tune.need_ray_tune()
+        code = _tune_and_validate(args, cfg, job)
+    if code is not None:
+        return code
+    console.print(f"the tuned controller through the service (sim backend, lockstep, "
+                  f"{cfg.run.duration_s:g} s):")  # fmt: skip
+    return cli.main(["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", spec,
+                     "--config", str(args.out / "tuned_config.yaml"), "--reference",
+                     args.reference, "--log", str(args.out / "hil.csv")])  # fmt: skip
+
+
+def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int | None:
+    """cmd_tune's search, its validation and its report, with the engine's Ray joined
+    (for --engine ray); the exit code of a search that ended early, or None: the flight
+    is next."""
+    import json
+
+    import yaml
+
+    from heli_hil.tools import tune
+
+    spec, bounds = args.controller, tune.tunables(args.controller)
+    name = controller_class(spec).name
     st = tune.study(args.out, args.resume, args.sampler, args.seed)
     t0 = time.perf_counter()
     stop = tune.Stop()
@@ -680,7 +720,10 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
         console.print(f"trial {k}: {args.objective} {np.degrees(v):.4f} deg", highlight=False)
 
     try:
-        tune.search(cfg, job, args.objective, args.trials, st, said, stop)
+        if args.engine == "ray":
+            tune.search_on_ray(cfg, job, args.objective, args.trials, st, args.out, said, stop)
+        else:
+            tune.search(cfg, job, args.objective, args.trials, st, said, stop)
     except KeyboardInterrupt:
         pass  # a flight ended by Ctrl-C: Optuna has recorded its trial as failed
     finally:
@@ -714,16 +757,27 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
             for p, (lo, hi) in bounds.items()]  # fmt: skip
     srows = [f"| {o} | {np.degrees(b):.4f} | {np.degrees(a):.4f} |" for o, (b, a) in stats.items()]
     base = complete[0].value if complete[0].number == 0 else float("nan")
+    edges = tune.at_bounds(best.params, bounds)
+    validation = f"## Validation: {args.draws} fresh draws (seed {v_seed}), J_IAE [deg]"
+    for line in edges:
+        console.print(
+            f"WARNING: {line}: the best may lie beyond it (widen the bounds in "
+            f"the controller's Params.tunables, docs/controllers.md)",
+            highlight=False,
+        )
     md = [
         f"# Tuning {spec}: {args.objective} of J_IAE over {args.draws} draws",
         "",
-        f"{len(complete)} trials ({args.sampler}), {time.perf_counter() - t0:.1f} s; "
+        f"{len(complete)} trials ({args.sampler}{', on Ray Tune' * (args.engine == 'ray')}), "
+        f"{time.perf_counter() - t0:.1f} s; "
         f"{args.reference}, {cfg.run.duration_s:g} s scored after {cfg.experiment.settle_s:g} s; "
         f"tuning seed {args.seed}: the shipped values {np.degrees(base):.4f} deg, the best "
         f"{np.degrees(best.value):.4f} deg.",
         "",
         "| tunable | shipped | tuned | bounds |", "|---|---|---|---|", *rows, "",
-        f"## Validation: {args.draws} fresh draws (seed {v_seed}), J_IAE [deg]", "",
+        *[f"**At a bound:** {line}: the best may lie beyond it." for line in edges],
+        *([""] if edges else []),
+        validation, "",
         "| statistic | shipped | tuned |", "|---|---|---|", *srows, "",
         f"The tuned values win on {wins:.0%} of the validation draws (a tie counts half)."
         + (" No trial beat the shipped values: they are the tuned ones." if best.number == 0
@@ -732,20 +786,16 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     ]  # fmt: skip
     (args.out / "tune.md").write_text("\n".join(md))
     (args.out / "tune.json").write_text(json.dumps({
-        "objective": args.objective, "trials": len(complete), "shipped": shipped,
+        "objective": args.objective, "engine": args.engine, "trials": len(complete),
+        "shipped": shipped,
         "tuned": best.params, "validation_seed": v_seed, "wins": wins,
         "validation_rad": {o: {"shipped": b, "tuned": a} for o, (b, a) in stats.items()},
     }, indent=2) + "\n")  # fmt: skip
-    for line in md[8:-2]:
+    for line in md[4:-2]:  # the tunables, then the validation
         console.print(line, highlight=False, soft_wrap=True, markup=False)
-    flight_cfg = args.out / "tuned_config.yaml"
     dump = tuned_cfg.model_dump(mode="json", exclude={"source_dir"})
-    flight_cfg.write_text(yaml.safe_dump(dump, sort_keys=False))
-    console.print(f"the tuned controller through the service (sim backend, lockstep, "
-                  f"{cfg.run.duration_s:g} s):")  # fmt: skip
-    return cli.main(["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", spec,
-                     "--config", str(flight_cfg), "--reference", args.reference,
-                     "--log", str(args.out / "hil.csv")])  # fmt: skip
+    (args.out / "tuned_config.yaml").write_text(yaml.safe_dump(dump, sort_keys=False))
+    return None
 
 
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:

@@ -1,5 +1,5 @@
-"""`heli-experiment identify RECORDING`: eq. (2)'s terms from a flight, by least squares
-(docs/identify-and-tune.md).
+"""`heli-experiment identify RECORDING`: eq. (2)'s terms from a flight, by two-stage least
+squares (docs/identify-and-tune.md).
 
 Eq. (1) divided by each row's inertia is linear in the combinations the data fix:
 
@@ -21,7 +21,10 @@ amplifier's gain error multiplies the same columns as its motor's thrust
 gains, so the k found are the products. The states come from a zero-phase low-pass of
 the encoder angles (scipy's filtfilt), the accelerations from its second differences,
 and the volts are filtered alike: the equation holds for the filtered signals as for
-the raw ones. Intervals: a moving-block bootstrap over the fit segment.
+the raw ones. The loop feeds the encoders' noise and Delta f into the volts and states,
+so each row is solved by two-stage least squares on instruments made of the excitation's
+reference and telegraph alone (`instruments`, `solve`). Intervals: a moving-block
+bootstrap over the fit segment.
 """
 
 from __future__ import annotations
@@ -32,13 +35,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter, filtfilt
+from scipy.signal import butter, filtfilt, lfilter
 
 from heli_hil.config import UNCERTAIN_PARAMETERS, Config, ParamsConfig, ScenarioConfig
 from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
 
 NEEDED = ("t", "theta", "psi", "u_theta", "u_psi")
+# the flight's own inputs, which neither the encoders' noise nor Delta f moves: the
+# instruments' source (excite's log has them; without them, plain least squares)
+EXOGENOUS = ("theta_ref", "psi_ref", "u_excite_theta", "u_excite_psi")
+LAGS_S = (0.05, 0.2, 0.5)  # the telegraph's causal low-passes among the instruments
 CUTOFF_HZ = 4.0  # the zero-phase low-pass before the differences
 # the fit again with these cutoffs: how far it moves widens the intervals (the filter's
 # own bias on the nonlinear terms, which no resampling of the residuals shows)
@@ -56,9 +63,15 @@ L_REL = 0.1  # l_cm from c1/a1 only when that ratio is known to +-10 %
 JY_REL = 0.15  # J_y from r only when r is known to +-15 %
 WINDOW_S = 2.0  # the simulated-vs-measured check restarts from the measured state this often
 
+METHOD_IV = "two-stage least squares on the reference and the telegraph (instruments)"
+METHOD_LS = ("least squares (no reference and telegraph columns: biased low under encoder "
+             "noise, docs/identify-and-tune.md)")  # fmt: skip
 PITCH = ("c1", "b1", "a1", "g11", "g12", "df1")
 YAW = ("r0", "q21", "q22", "beta", "df2")
-NEAR_ZERO = ("c1", "r0", "df1", "df2")  # no poor-excitation warning from their +- alone
+OFFSETS = ("df1", "df2")  # may be zero: a relative +- says nothing, so no warning from it
+# what a poorly fixed combination costs, and the motion that fixes it
+HOLDS = {"c1": ("l_cm", "fast yaw at a pitch off level"),
+         "r0": ("j_eq_y", "yaw flown at pitches far apart")}  # fmt: skip
 TERMS = ("j_eq_p", "j_eq_y", "l_cm", "k_pp", "k_py", "k_yp", "k_yy", "b_p", "b_y")
 
 
@@ -114,6 +127,7 @@ class Signals:
     period: float
     raw: dict[str, np.ndarray] = field(repr=False)
     keep: np.ndarray = field(repr=False)  # the usable rows of raw
+    z: np.ndarray | None = field(repr=False, default=None)  # instruments (`instruments`)
 
 
 def _stretches(cols: dict[str, np.ndarray], period: float) -> list[np.ndarray]:
@@ -121,6 +135,24 @@ def _stretches(cols: dict[str, np.ndarray], period: float) -> list[np.ndarray]:
     step = np.diff(cols["k"]) if "k" in cols else np.diff(cols["t"]) / period
     cuts = np.flatnonzero(np.abs(step - 1.0) > 0.5) + 1
     return [s for s in np.split(np.arange(len(cols["t"])), cuts) if len(s)]
+
+
+def instruments(cols: dict[str, np.ndarray], rows: np.ndarray, b: np.ndarray, a: np.ndarray,
+                period: float) -> np.ndarray:  # fmt: skip
+    """Functions of the reference and the telegraph alone over one stretch (rows x 18):
+    eq. (1)'s regressors of the filtered reference, and the telegraph with causal
+    low-passes of it (how the arm's rates follow it). Uncorrelated with the encoders'
+    noise and with Delta f, which the closed loop feeds back into the volts and the
+    states (the bias of least squares on noisy data)."""
+    thr, psr = (filtfilt(b, a, cols[n][rows]) for n in ("theta_ref", "psi_ref"))
+    dthr, dpsr = np.gradient(thr, period), np.gradient(psr, period)
+    ddthr, ddpsr = np.gradient(dthr, period), np.gradient(dpsr, period)
+    sn, cs = np.sin(thr), np.cos(thr)  # (sin itself would repeat thr)
+    tele = [cols[n][rows] for n in ("u_excite_theta", "u_excite_psi")]
+    lows = [lfilter([period / tau], [1.0, period / tau - 1.0], v) for v in tele for tau in LAGS_S]
+    return np.column_stack([np.ones_like(thr), thr, cs, dthr, ddthr, dpsr, ddpsr,
+                            dpsr**2 * sn * cs, dthr * dpsr * sn * cs, cs**2 * ddpsr,
+                            *tele, *lows])  # fmt: skip
 
 
 def signals(cfg: Config, cols: dict[str, np.ndarray], path: Path,
@@ -145,8 +177,9 @@ def signals(cfg: Config, cols: dict[str, np.ndarray], path: Path,
     margin = math.radians(STOP_MARGIN_DEG)
     edge = round(EDGE_S / period)
     parts: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("i", "th", "dth", "ddth", "dps", "ddps", "vp", "vy")
+        k: [] for k in ("i", "th", "dth", "ddth", "dps", "ddps", "vp", "vy", "z")
     }
+    exogenous = all(n in cols for n in EXOGENOUS)
     for rows in _stretches(cols, period):
         if len(rows) < 2 * edge + 3 * max(len(a), len(b)) + 3:
             continue
@@ -171,13 +204,15 @@ def signals(cfg: Config, cols: dict[str, np.ndarray], path: Path,
                      ("ddps", ddps), ("vp", filtfilt(b, a, u_at["u_theta"])),
                      ("vy", filtfilt(b, a, u_at["u_psi"]))):  # fmt: skip
             parts[k].append(v[ok])
+        if exogenous:
+            parts["z"].append(instruments(cols, rows, b, a, period)[ok])
     keep = np.concatenate(parts["i"]) if parts["i"] else np.zeros(0, int)
     usable = len(keep) * period
     if usable < MIN_USABLE_S:
         raise RecordingRefused(
             f"{path}: {usable:.1f} s airborne and off the stops, need {MIN_USABLE_S:g} s: too short"
         )
-    s = {k: np.concatenate(v) for k, v in parts.items() if k != "i"}
+    s = {k: np.concatenate(v) for k, v in parts.items() if k not in ("i", "z")}
     if np.std(s["vp"]) < MIN_VOLTS_SD and np.std(s["vy"]) < MIN_VOLTS_SD:
         raise RecordingRefused(
             f"{path}: the volts hardly vary (sd {np.std(s['vp']):.3f}, {np.std(s['vy']):.3f} V): "
@@ -186,7 +221,8 @@ def signals(cfg: Config, cols: dict[str, np.ndarray], path: Path,
     if np.std(s["ddth"]) < 1e-3 or np.std(s["ddps"]) < 1e-3:
         raise RecordingRefused(f"{path}: the arm hardly accelerates: no excitation")
     return Signals(cols["t"][keep], s["th"], s["dth"], s["ddth"], s["dps"], s["ddps"], s["vp"],
-                   s["vy"], period, cols, keep)  # fmt: skip
+                   s["vy"], period, cols, keep,
+                   np.concatenate(parts["z"]) if exogenous else None)  # fmt: skip
 
 
 def regressors(s: Signals, theta0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -199,8 +235,23 @@ def regressors(s: Signals, theta0: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return xp, s.ddth, xy, s.ddps
 
 
-def _lstsq(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.linalg.lstsq(x, y, rcond=None)[0]
+def solve(x: np.ndarray, y: np.ndarray, z: np.ndarray | None) -> np.ndarray:
+    """Eq. (1)'s row by two-stage least squares on the instruments `z` (the regressors
+    projected onto them, then least squares on the projection; Wooldridge, Econometric
+    Analysis of Cross Section and Panel Data, 5.1), or by least squares where there are
+    none (z = x: the same formula). From the moments of the columns scaled to rms one,
+    which cost one product a bootstrap resample."""
+    z = x if z is None else z
+    w = np.column_stack([z, x])
+    scale = np.sqrt(np.mean(w**2, axis=0))
+    scale[scale == 0] = 1.0
+    w = w / scale
+    k = z.shape[1]
+    g, gy = w.T @ w, w.T @ y
+    zz, zx = g[:k, :k], g[:k, k:]
+    proj = np.linalg.lstsq(zz, np.column_stack([zx, gy[:k]]), rcond=None)[0]
+    a, b = zx.T @ proj[:, :-1], zx.T @ proj[:, -1]
+    return np.linalg.lstsq(a, b, rcond=None)[0] / scale[k:]
 
 
 def physical(p: dict[str, float], m: float, l_nominal: float, jy_nominal: float, g: float,
@@ -271,13 +322,36 @@ class Identified:
     warnings: list[str]
     usable_s: float
     condition: tuple[float, float]
+    given: tuple[float, float, float]  # rig.params' l_cm, j_eq_y and gravity (`physical`)
+    method: str  # how the rows were solved ("two-stage least squares ..." or "least squares")
     sim: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+
+    def depends(self, term: str) -> list[str]:
+        """The held terms whose given value `term`'s value follows from (none when free)."""
+        if term in self.held:
+            return []
+        on = ["l_cm"] if "l_cm" in self.held else []
+        if "j_eq_y" in self.held and term in ("k_yp", "k_yy", "b_y"):
+            on.append("j_eq_y")
+        return on
+
+    def true_terms(self, truth: HeliParams,
+                   disturbance: tuple[float, float] = (0.0, 0.0)) -> dict[str, float]:  # fmt: skip
+        """A known plant's terms as this fit can tell them: the true combinations mapped
+        with the same held values (`physical`); where nothing is held, Table 1's own."""
+        c = combinations(truth, self.theta0, disturbance)
+        return physical(c, self.mass, *self.given, "l_cm" in self.held, "j_eq_y" in self.held,
+                        self.theta0)  # fmt: skip
 
     def params(self, cfg: Config) -> HeliParams:
         """The identified plant as a HeliParams (mass and gravity as given)."""
         base = cfg.rig.params.model_dump()
         return HeliParams(**{**base, "m_heli": self.mass,
                              **{k: e.value for k, e in self.terms.items()}})  # fmt: skip
+
+
+def _rows(z: np.ndarray | None, i: np.ndarray | slice) -> np.ndarray | None:
+    return None if z is None else z[i]
 
 
 def _blocks(n: int, size: int, rng: np.random.Generator) -> np.ndarray:
@@ -300,7 +374,8 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
     n = len(yp)
     cut = int(n * (1.0 - HOLDOUT))
     fit, val = slice(0, cut), slice(cut, n)
-    pp, py = _lstsq(xp[fit], yp[fit]), _lstsq(xy[fit], yy[fit])
+    z = s.z
+    pp, py = solve(xp[fit], yp[fit], _rows(z, fit)), solve(xy[fit], yy[fit], _rows(z, fit))
     nom = cfg.rig.params
     m = nom.m_heli if mass is None else mass
     rng = np.random.default_rng(seed)
@@ -308,23 +383,18 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
     boots = np.empty((RESAMPLES, len(PITCH) + len(YAW)))
     for b in range(RESAMPLES):
         i = _blocks(cut, size, rng)
-        boots[b] = np.concatenate([_lstsq(xp[i], yp[i]), _lstsq(xy[i], yy[i])])
+        boots[b] = np.concatenate([solve(xp[i], yp[i], _rows(z, i)),
+                                   solve(xy[i], yy[i], _rows(z, i))])  # fmt: skip
     names = (*PITCH, *YAW)
     point = dict(zip(names, np.concatenate([pp, py]), strict=True))
     alts = []
     for scale in ALT_CUTOFF:
         sa = signals(cfg, cols, path, CUTOFF_HZ * scale)
         xa, ya, xb, yb = regressors(sa, theta0)
-        ca = int(len(ya) * (1.0 - HOLDOUT))
-        alts.append(
-            dict(
-                zip(
-                    names,
-                    np.concatenate([_lstsq(xa[:ca], ya[:ca]), _lstsq(xb[:ca], yb[:ca])]),
-                    strict=True,
-                )
-            )
-        )
+        i = slice(0, int(len(ya) * (1.0 - HOLDOUT)))
+        row = np.concatenate([solve(xa[i], ya[i], _rows(sa.z, i)),
+                              solve(xb[i], yb[i], _rows(sa.z, i))])  # fmt: skip
+        alts.append(dict(zip(names, row, strict=True)))
 
     def interval(values: np.ndarray, at: float, others: list[float]) -> Estimate:
         lo, hi = np.percentile(values, [2.5, 97.5])
@@ -363,10 +433,16 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
     for k in held:
         if k in terms:
             terms[k] = Estimate(at[k], at[k], at[k])
-    warnings = [
-        f"poor excitation: {k} is known to +-{e.rel:.0%} only" for k, e in combos.items()
-        if e.rel > POOR_REL and k not in NEAR_ZERO
-    ]  # fmt: skip
+    warnings = []
+    for k, e in combos.items():
+        if e.rel <= POOR_REL or k in OFFSETS:
+            continue
+        term, motion = HOLDS.get(k, ("", ""))
+        cost = f": {term} is held at rig.params ({motion} fixes it)" if term in held else ""
+        warnings.append(f"poor excitation: {k} is known to +-{e.rel:.0%} only{cost}")
+    if z is None:
+        warnings.append(f"no {', '.join(EXOGENOUS)} columns (fly heli-experiment "
+                        "excite): least squares, too narrow under encoder noise")  # fmt: skip
     cond = tuple(float(np.linalg.cond(x / np.sqrt(np.mean(x**2, axis=0)))) for x in (xp, xy))
     for row, c in zip(("pitch", "yaw"), cond, strict=True):
         if c > 1e3:
@@ -376,7 +452,8 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
         combos, terms, held, m, theta0,
         (_nrmse(xp[fit], yp[fit], pp), _nrmse(xy[fit], yy[fit], py)),
         (_nrmse(xp[val], yp[val], pp), _nrmse(xy[val], yy[val], py)),
-        (math.nan, math.nan), warnings, n * s.period, cond,
+        (math.nan, math.nan), warnings, n * s.period, cond, (nom.l_cm, nom.j_eq_y, g),
+        METHOD_IV if z is not None else METHOD_LS,
     )  # fmt: skip
     ident.sim_rms_deg, ident.sim = simulated(cfg, ident, s, cut)
     return ident
@@ -503,14 +580,23 @@ def report_lines(ident: Identified, truth: HeliParams | None = None,
     for k, e in ident.combos.items():
         tv = f" {true_c[k]:.5g} |" if truth else ""
         lines.append(f"| {k} | {e.value:.5g} | [{e.low:.5g}, {e.high:.5g}] | {e.rel:.1%} |{tv}")
-    lines += ["", "| term | value | 95 % interval | +- |" + (" true |" if truth else ""),
-              "|---|---|---|---|" + ("---|" if truth else "")]  # fmt: skip
+    lines += ["", "| term | value | 95 % interval | +- | given |" + (" true |" if truth else ""),
+              "|---|---|---|---|---|" + ("---|" if truth else "")]  # fmt: skip
+    true_t = ident.true_terms(truth, disturbance) if truth else {}
     for k, e in ident.terms.items():
         if k in ident.held:
             continue
-        tv = f" {getattr(truth, k):.5g} |" if truth else ""
-        lines.append(f"| {k} | {e.value:.5g} | [{e.low:.5g}, {e.high:.5g}] | {e.rel:.1%} |{tv}")
-    lines += ["", *(f"- held: {k} at {v}" for k, v in ident.held.items()),
+        tv = f" {true_t[k]:.5g} |" if truth else ""
+        on = ", ".join(f"{h} held" for h in ident.depends(k)) or "-"
+        lines.append(f"| {k} | {e.value:.5g} | [{e.low:.5g}, {e.high:.5g}] | {e.rel:.1%} | "
+                     f"{on} |{tv}")  # fmt: skip
+    if any(ident.depends(k) for k in ident.terms):
+        lines += ["", "A term `given` a held one is that held value's consequence, not the rig's "
+                  "own: scale it with the held term's true value"
+                  + (" (the `true` column is the known plant's, mapped with the same held value)"
+                     if truth else "") + "."]  # fmt: skip
+    lines += ["", f"- solved by {ident.method}",
+              *(f"- held: {k} at {v}" for k, v in ident.held.items()),
               "- the amplifiers' gain errors are not told apart from the thrust gains: each "
               "multiplies its motor's column (k_pp, k_yp: pitch; k_py, k_yy: yaw), so the k "
               "found are the products",

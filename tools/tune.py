@@ -3,11 +3,13 @@ J_IAE over Monte Carlo draws, validated on fresh draws (docs/identify-and-tune.m
 
 Each trial flies the controller with the trial's values on the same `draws` plants
 (campaign seed `seed`: a paired design, as a campaign's), through tools.montecarlo's
-Flyer and engines. The study lives in DIR/study.journal (Optuna's journal storage; its
-sqlite storage cost 16 ms a commit here, 0.2 s a trial), so an
-interrupted search keeps its trials and `--resume` goes on. The validation flies the
-shipped and the tuned values on `draws` other plants (seed `seed` + VALIDATION_OFFSET),
-never the ones tuned on.
+Flyer. The study lives in DIR/study.journal (Optuna's journal storage; its sqlite
+storage cost 16 ms a commit here, 0.2 s a trial), so an interrupted search keeps its
+trials and `--resume` goes on. The search runs here (`search`: Optuna, each trial's
+draws on local processes) or through Ray Tune (`search_on_ray`: its OptunaSearch on
+the same study, trials at once on a Ray). The validation flies the shipped and the
+tuned values on `draws` other plants (seed `seed` + VALIDATION_OFFSET), never the
+ones tuned on.
 """
 
 from __future__ import annotations
@@ -59,6 +61,21 @@ def tunables(spec: str) -> dict[str, tuple[float, float]]:
         if not lo < hi:
             raise ConfigError(f"{cls.__name__}.Params.tunables {path}: low {lo} is not below {hi}")
     return found
+
+
+AT_BOUND = 0.02  # of a tunable's range: a best value this near a bound is said to be there
+
+
+def at_bounds(values: dict[str, float], bounds: dict[str, tuple[float, float]]) -> list[str]:
+    """One line per tunable whose value lies within AT_BOUND of its range from a bound:
+    the search was stopped there, and the best may lie beyond it."""
+    said = []
+    for path, (lo, hi) in bounds.items():
+        x, near = values[path], AT_BOUND * (hi - lo)
+        for end, bound in (("lower", lo), ("upper", hi)):
+            if abs(x - bound) <= near:
+                said.append(f"{path} = {x:.5g} is at its {end} bound {bound:g}")
+    return said
 
 
 def with_values(cfg: Config, name: str, values: dict[str, float]) -> Config:
@@ -115,9 +132,9 @@ class Job:
         c = mc.campaign([self.spec], self.reference, seed, self.draws, None)
         name = next(iter(c.specs))
         rows: list[dict[str, Any]] = []
-        # a flight's GcHold (heli_hil.rt) collects every generation first; freezing what
+        # a process's first GcHold (heli_hil.rt) collects every generation; freezing what
         # this process holds (Optuna's study, the imports: a big heap) leaves it only the
-        # new objects to scan, 0.16 s a flight less here. GcHold unfreezes at its end.
+        # new objects to scan, 0.16 s less then. GcHold unfreezes at its end.
         gc.freeze()
         work = mc.tasks([(i, name) for i in range(self.draws)], mc.batch_size(cfg, mc_batch()))
         flyer = _SameDraws(cfg, c, self._draws)
@@ -148,20 +165,30 @@ def mc_batch() -> int:
     return BATCH
 
 
-def study(out: Path, resume: bool, sampler: str, seed: int) -> Any:
-    """The Optuna study in DIR/study.journal: new (a DIR that holds one is refused without
-    --resume), or the one there with --resume."""
-    import optuna
-
+def check_out(out: Path, resume: bool) -> None:
+    """A ConfigError when DIR holds a tuning and --resume is not given, or the reverse."""
     db = out / STUDY
     if db.exists() and not resume:
         raise ConfigError(f"{out} holds a tuning already: add --resume, or give another --out")
     if resume and not db.exists():
         raise ConfigError(f"--resume: {out} holds no tuning ({STUDY})")
+
+
+def study(out: Path, resume: bool, sampler: str, seed: int) -> Any:
+    """The Optuna study in DIR/study.journal: new (a DIR that holds one is refused without
+    --resume), or the one there with --resume. The sampler's seed is `seed` plus the
+    trials the study holds: a resumed search does not draw its first trials again."""
+    import optuna
+
+    check_out(out, resume)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    smp = (optuna.samplers.CmaEsSampler(seed=seed) if sampler == "cmaes"
-           else optuna.samplers.TPESampler(seed=seed))  # fmt: skip
-    storage = journal(db)
+    storage = journal(out / STUDY)
+    try:
+        held = len(storage.get_all_trials(storage.get_study_id_from_name("tune"))) if resume else 0
+    except KeyError:
+        raise ConfigError(f"--resume: {out / STUDY} holds no study 'tune'") from None
+    smp = (optuna.samplers.CmaEsSampler(seed=seed + held) if sampler == "cmaes"
+           else optuna.samplers.TPESampler(seed=seed + held))  # fmt: skip
     return optuna.create_study(study_name="tune", storage=storage, sampler=smp,
                                direction="minimize", load_if_exists=resume)  # fmt: skip
 
@@ -197,39 +224,150 @@ class Stop:
             st.stop()
 
 
+def score(cfg: Config, job: Job, objective: str, values: dict[str, float]) -> float:
+    """The objective (rad) of the controller with `values` at its tunables' paths, over
+    the job's draws; FAILED for values its Params refuse (a validator's bound)."""
+    try:
+        tried = with_values(cfg, controller_class(job.spec).name, values)
+    except ConfigError:
+        return FAILED
+    j = job.j_iae(tried, job.seed)
+    return statistic(np.where(np.isfinite(j), j, FAILED), objective)
+
+
+def _baseline(cfg: Config, job: Job, st: Any) -> None:
+    """A new study's first trial: the config's own values (within the bounds), the
+    baseline every trial is compared with."""
+    if not st.trials:
+        bounds = tunables(job.spec)
+        start = current(cfg, controller_class(job.spec).name, list(bounds))
+        st.enqueue_trial({k: min(max(v, bounds[k][0]), bounds[k][1]) for k, v in start.items()})
+
+
+def _complete(st: Any) -> int:
+    import optuna
+
+    return sum(t.state == optuna.trial.TrialState.COMPLETE for t in st.trials)
+
+
 def search(cfg: Config, job: Job, objective: str, trials: int, st: Any,
            on_trial: Callable[[int, float], None] | None = None,
            stop: Stop | None = None) -> None:  # fmt: skip
-    """Run trials until the study has `trials` complete ones; the first is the config's
-    own values (the baseline every trial is compared with). With `stop`, Ctrl-C ends
-    the search after the trial it came in (Stop)."""
+    """Run trials in this process until the study has `trials` complete ones; the first
+    is the config's own values. With `stop`, Ctrl-C ends the search after the trial it
+    came in (Stop)."""
     import optuna
 
-    name = controller_class(job.spec).name
     bounds = tunables(job.spec)
-    done = [t for t in st.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if not st.trials:
-        start = current(cfg, name, list(bounds))
-        st.enqueue_trial({k: min(max(v, bounds[k][0]), bounds[k][1]) for k, v in start.items()})
+    _baseline(cfg, job, st)
     stop = stop or Stop()
 
     def evaluate(trial: optuna.Trial) -> float:
         values = {p: trial.suggest_float(p, lo, hi, log=lo > 0 or hi < 0)
                   for p, (lo, hi) in bounds.items()}  # fmt: skip
-        try:
-            tried = with_values(cfg, name, values)
-        except ConfigError:
-            return FAILED  # values the Params refuse (a validator's bound)
         stop.flying = True
         try:
-            j = job.j_iae(tried, job.seed)
+            value = score(cfg, job, objective, values)
         finally:
             stop.flying = False
-        value = statistic(np.where(np.isfinite(j), j, FAILED), objective)
         if on_trial is not None:
             on_trial(trial.number, value)
         return value
 
-    left = trials - len(done)
+    left = trials - _complete(st)
     if left > 0:
         st.optimize(evaluate, n_trials=left, catch=(), callbacks=[stop.after_trial])
+
+
+def need_ray_tune() -> None:
+    """A ConfigError when Ray is there but not Ray Tune's packages (ray[tune])."""
+    try:
+        import ray.tune  # noqa: F401
+    except ImportError:
+        raise ConfigError(
+            "--engine ray needs Ray Tune: pip install 'heli-hil[ray]' (docs/identify-and-tune.md)"
+        ) from None
+
+
+EXPERIMENT = "ray_tune"  # DIR/ray_tune: Ray Tune's experiment (its trials' results)
+# Ray Tune for heli-experiment tune: Ctrl-C is Stop's (not Tune's own handler), no progress
+# tables, and the trials in the folder heli-experiment was started in (not their own)
+RAY_ENV = {"TUNE_DISABLE_SIGINT_HANDLER": "1", "RAY_AIR_NEW_OUTPUT": "0",
+           "RAY_CHDIR_TO_TRIAL_DIR": "0"}  # fmt: skip
+
+
+def search_on_ray(cfg: Config, job: Job, objective: str, trials: int, st: Any, out: Path,
+                  on_trial: Callable[[int, float], None] | None = None,
+                  stop: Stop | None = None) -> None:  # fmt: skip
+    """The search as Ray Tune trials on the Ray this process has joined (montecarlo's
+    ray_cluster, with RAY_ENV): Ray Tune's OptunaSearch on the same study (its sampler,
+    its storage DIR/study.journal), up to `trials` complete ones, as many at once as the
+    cluster has CPUs. Each trial flies its draws in its own process; Tune keeps each
+    trial's result in DIR/ray_tune. Ctrl-C (Stop) ends the trials in flight and the
+    search; --resume goes on from the study, as the local search does."""
+    import optuna
+    from ray import tune
+    from ray.tune.search.optuna import OptunaSearch
+
+    left = trials - _complete(st)
+    if left <= 0:
+        return
+    first = len(st.trials)  # the number the next result is said with
+    _baseline(cfg, job, st)
+    stop = stop or Stop()
+
+    # no closures in these: Tune pickles its run config (tuner.pkl, for Tuner.restore)
+    class Said(tune.Callback):
+        """Each trial's result said as it comes, numbered on from the study's trials."""
+
+        def __init__(self, said: Callable[[int, float], None] | None, n: int):
+            self.said, self.n = said, n
+
+        def __getstate__(self) -> dict[str, Any]:
+            return {"said": None, "n": self.n}
+
+        def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict,
+                            **info: Any) -> None:  # fmt: skip
+            if self.said is not None:
+                self.said(self.n, result["objective"])
+            self.n += 1
+
+    class Asked(tune.Stopper):
+        """Ends the search once Ctrl-C came (Stop.asked)."""
+
+        def __init__(self, stop: Stop):
+            self.stop = stop
+
+        def __call__(self, trial_id: str, result: dict) -> bool:
+            return False
+
+        def stop_all(self) -> bool:
+            return self.stop.asked
+
+    space = {p: optuna.distributions.FloatDistribution(lo, hi, log=lo > 0 or hi < 0)
+             for p, (lo, hi) in tunables(job.spec).items()}  # fmt: skip
+    searcher = OptunaSearch(space=space, metric="objective", mode="min", sampler=st.sampler,
+                            study_name=st.study_name, storage=journal(out / STUDY))  # fmt: skip
+    flown = Job(job.spec, job.reference, job.draws, job.seed)  # in the trial's process
+    tuner = tune.Tuner(
+        tune.with_parameters(_ray_trial, cfg=cfg, job=flown, objective=objective),
+        tune_config=tune.TuneConfig(search_alg=searcher, num_samples=left, reuse_actors=True),
+        run_config=tune.RunConfig(name=EXPERIMENT, storage_path=str(out.resolve()), verbose=0,
+                                  stop=Asked(stop), callbacks=[Said(on_trial, first)]),
+    )  # fmt: skip
+    grid = tuner.fit()
+    for r in grid:  # a result Ctrl-C came after, before Tune told it to the study
+        if r.metrics and "objective" in r.metrics:
+            searcher.on_trial_complete(r.metrics["trial_id"], r.metrics)  # skips a told one
+    failed = [e for e in grid.errors if e is not None]
+    if failed and not stop.asked:
+        last = str(failed[0]).strip().splitlines()[-1]
+        raise ConfigError(f"{len(failed)} Ray Tune trial(s) failed ({last}): their logs are "
+                          f"in {out / EXPERIMENT}")  # fmt: skip
+
+
+def _ray_trial(config: dict[str, float], cfg: Config, job: Job, objective: str) -> None:
+    """One Ray Tune trial: the tunables' values of `config`, scored (`score`)."""
+    from ray import tune
+
+    tune.report({"objective": score(cfg, job, objective, config)})
