@@ -79,9 +79,15 @@ class IPD(Controller):
         return u
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
-        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+        if type(y[0]) is np.ndarray and self.compiles():  # a batch: controllers/kernel.py
             return self.batched("ipd", y, ref, u_prev, 0)[0]
         return self.mfc(y, ref, u_prev)
+
+    def compiles(self) -> bool:
+        """Whether a batch may take the compiled step, which holds the iPD's own eq. (5)
+        and (10): not for a subclass with a law of its own (its `mfc`), whose batch goes
+        through that `mfc` on the arrays (docs/controllers.md)."""
+        return type(self).mfc is IPD.mfc
 
     def batched(self, kernel: str, y: Pair, ref: RefSample,
                 u_prev: Pair, rows: int, *law: Any) -> tuple[Pair, np.ndarray]:  # fmt: skip

@@ -88,7 +88,7 @@ class IPDMFDC(Controller):
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         probe = self._probe
         p = (0.0, 0.0) if probe is None else probe(t)
-        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+        if type(y[0]) is np.ndarray and self.inner.compiles():  # controllers/kernel.py
             u, r = self.inner.batched("ipd_mfdc", y, ref, u_prev, 4, self._w, probe is not None, p)
             self.u_mfc, self.u_ddc = (r[0], r[1]), (r[2], r[3])
             return u

@@ -84,7 +84,7 @@ class IPDMFSMC(Controller):
         self.u_smc = (0.0, 0.0)
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
-        if type(y[0]) is np.ndarray:  # a batch of draws: compiled (controllers/kernel.py)
+        if type(y[0]) is np.ndarray and self.inner.compiles():  # controllers/kernel.py
             u, r = self.inner.batched("ipd_mfsmc", y, ref, u_prev, 4, self._surfaces)
             self.s, self.u_smc = (r[0], r[1]), (r[2], r[3])
             return u

@@ -83,6 +83,25 @@ def test_a_users_numpy_controller_flies_a_batch_with_the_compiled_ones_bits():
         assert np.array_equal(numpy_.data[col], compiled.data[col]), col
 
 
+def test_a_users_subclass_with_its_own_law_flies_its_law_in_a_batch():
+    """A subclass of the iPD whose `mfc` is its own (0.5 V more on pitch, 0.9 of yaw):
+    its batch equals each of its draws alone, and not the shipped iPD's batch (the
+    compiled step holds the shipped law, which would have flown instead)."""
+    cfg = load_config()
+    draws = [draw(cfg, 7, i) for i in range(2)]
+    spec = f"{DATA}:BiasedIPD"
+    batch = simulate_batch(cfg, spec, "circle", [d.scenario for d in draws],
+                           [d.seed for d in draws], duration=1.0)  # fmt: skip
+    shipped = simulate_batch(cfg, "ipd", "circle", [d.scenario for d in draws],
+                             [d.seed for d in draws], duration=1.0)  # fmt: skip
+    for j, d in enumerate(draws):
+        alone = simulate(cfg.with_scenario("draw", d.scenario), spec, "circle", "draw",
+                         seed=d.seed, duration=1.0)  # fmt: skip
+        for col in BASE_COLUMNS:
+            assert np.max(np.abs(batch.run(j).data[col] - alone.data[col])) <= 1e-9, (col, j)
+    assert np.max(np.abs(batch.data["u_theta"] - shipped.data["u_theta"])) > 0.1
+
+
 class _NaNOnSecondDraw(Controller):
     name = "nan_on_second"
     batchable = True

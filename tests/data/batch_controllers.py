@@ -45,3 +45,18 @@ class ConstantVolts(PlainIPD):
 
     def step(self, t: float, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
         return (12.0, 3.0)
+
+
+class BiasedIPD(IPD):
+    """A user's iPD with a law of its own: the shipped u_mfc (eq. 10) plus 0.5 V on
+    pitch and 0.9 of it on yaw, through `mfc` (elementwise, so it may fly batches)."""
+
+    name = "biased_ipd"
+
+    @classmethod
+    def from_config(cls, ctx: ControllerContext) -> IPD:
+        return cls(ctx.params(IpdParams, "ipd"), ctx.derivative_filter, ctx.period_s)
+
+    def mfc(self, y: Pair, ref: RefSample, u_prev: Pair) -> Pair:
+        u = super().mfc(y, ref, u_prev)
+        return (u[0] + 0.5, 0.9 * u[1])
