@@ -12,32 +12,47 @@ import pytest
 
 from heli_hil.config import load_config
 from heli_hil.tools import experiment
-from heli_hil.tools.identify import combinations, effective, identify
-from tests.harness import TOLERANT, DeviceProcess, fresh_bus_spec
+from heli_hil.tools.identify import METHOD_IV, combinations, effective, identify
+from tests.harness import TOLERANT, DeviceProcess, free_port, fresh_bus_spec
 
 SHORT = str(Path(__file__).parent / "data" / "tune_short.yaml")
 
 
 def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     """`heli-experiment excite` against heli-devsim (lockstep, the `worn` plant, off
-    Table 1 by known amounts) over udp_multicast; `identify` on the service's log: every
-    combination and every term it does not hold lies inside its 95 % interval, and the
-    plant file it writes is a config whose rig.params are those terms."""
+    Table 1 by known amounts) over udp_multicast, recorded by `heli-telemetry record`
+    over Zenoh; `identify` on the service's log: every combination and every term it
+    does not hold lies inside its 95 % interval, and the plant file it writes is a
+    config whose rig.params are those terms. `identify` on the MCAP recording of the
+    same flight finds the same (its instruments included)."""
     bus, out = fresh_bus_spec(), tmp_path / "ex"
+    port, rec_file = free_port(), tmp_path / "excite.mcap"
     conf = tmp_path / "excite.yaml"  # every check on, `coast` too (the telegraph's turns)
-    conf.write_text(Path(TOLERANT).read_text() + "run:\n  period_s: 0.01\n")  # half the cycles
+    conf.write_text(
+        Path(TOLERANT).read_text() + "run:\n  period_s: 0.01\n"  # half the cycles
+        f"telemetry:\n  listen: ['tcp/127.0.0.1:{free_port()}']\n"
+        f"  connect: ['tcp/127.0.0.1:{port}']\n  wait_for_subscriber_s: 60\n"
+    )
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record", "--out", str(rec_file),
+         "--listen", f"tcp/127.0.0.1:{port}", "--duration", "600"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
     dev = DeviceProcess(bus, tmp_path, "--lockstep", "--scenario", "worn", config=conf)
     try:
+        assert "recording" in (rec.stdout.readline() if rec.stdout else "")
         proc = subprocess.run(
             [sys.executable, "-m", "heli_hil.tools.experiment", "excite", "--bus", bus,
-             "--lockstep", "--no-telemetry", "--config", str(conf), "--duration", "30",
-             "--out", str(out)],
+             "--lockstep", "--config", str(conf), "--duration", "30", "--out", str(out)],
             capture_output=True, text=True, timeout=300, check=False,
         )  # fmt: skip
     finally:
         dev.stop()
+        rec.send_signal(signal.SIGINT)  # the recorder ends its file and exits 0
+        rec_out, rec_err = rec.communicate(timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "SAFE" in proc.stdout
+    assert rec.returncode == 0, rec_out + rec_err
     cfg = load_config()
     truth = effective(cfg.scenario("worn"), cfg.rig.params)
     ident = identify(load_config(conf), out / "excite.csv")
@@ -63,6 +78,12 @@ def test_excite_over_the_bus_identifies_the_worn_plant(netns, tmp_path):
     df = plant.scenario(plant.device.scenario).disturbance_mean  # heli-devsim's plant
     assert df == pytest.approx((ident.combos["df1"].value, ident.combos["df2"].value), rel=1e-5)
     assert (out / "identified.png").stat().st_size > 0
+    # the MCAP: the same samples (but those its publisher dropped), the same fit
+    from_mcap = identify(load_config(conf), rec_file)
+    assert from_mcap.method == METHOD_IV, from_mcap.warnings
+    for k, e in ident.combos.items():
+        m = from_mcap.combos[k]
+        assert abs(m.value - e.value) <= 0.25 * (e.high - e.low), (k, m, e)
 
 
 def _log(path: Path, n: int, **over: np.ndarray | float) -> Path:
