@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 from scipy.signal import butter, filtfilt, lfilter
+from threadpoolctl import threadpool_limits
 
 from heli_hil.config import UNCERTAIN_PARAMETERS, Config, ParamsConfig, ScenarioConfig
 from heli_hil.errors import HeliError
@@ -235,23 +236,37 @@ def regressors(s: Signals, theta0: float) -> tuple[np.ndarray, np.ndarray, np.nd
     return xp, s.ddth, xy, s.ddps
 
 
+class Row:
+    """Eq. (1)'s row as [z x y] (the instruments, the regressors, the left side) with
+    z and x scaled to rms one over the fit's rows, once: two-stage least squares does
+    not depend on their scale (the regressors' is undone), so a bootstrap resample costs
+    only its rows' product."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, z: np.ndarray | None):
+        w = np.column_stack([x if z is None else z, x])
+        scale = np.sqrt(np.mean(w**2, axis=0))
+        scale[scale == 0] = 1.0
+        self.k = w.shape[1] - x.shape[1]  # the instruments' columns
+        self.scale = scale[self.k :]
+        self.w = np.column_stack([w / scale, y])
+
+    def solve(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """The row's combinations from `rows` (a resample's, or all) by two-stage least
+        squares on the instruments (the regressors projected onto them, then least
+        squares on the projection; Wooldridge, Econometric Analysis of Cross Section and
+        Panel Data, 5.1), or by least squares where there are none (z = x: the same
+        formula), from the moments of the scaled columns."""
+        w, k = self.w[rows], self.k
+        g = w.T @ w
+        zz, zx, zy = g[:k, :k], g[:k, k:-1], g[:k, -1]
+        proj = np.linalg.lstsq(zz, np.column_stack([zx, zy]), rcond=None)[0]
+        a, b = zx.T @ proj[:, :-1], zx.T @ proj[:, -1]
+        return np.linalg.lstsq(a, b, rcond=None)[0] / self.scale  # type: ignore[no-any-return]
+
+
 def solve(x: np.ndarray, y: np.ndarray, z: np.ndarray | None) -> np.ndarray:
-    """Eq. (1)'s row by two-stage least squares on the instruments `z` (the regressors
-    projected onto them, then least squares on the projection; Wooldridge, Econometric
-    Analysis of Cross Section and Panel Data, 5.1), or by least squares where there are
-    none (z = x: the same formula). From the moments of the columns scaled to rms one,
-    which cost one product a bootstrap resample."""
-    z = x if z is None else z
-    w = np.column_stack([z, x])
-    scale = np.sqrt(np.mean(w**2, axis=0))
-    scale[scale == 0] = 1.0
-    w = w / scale
-    k = z.shape[1]
-    g, gy = w.T @ w, w.T @ y
-    zz, zx = g[:k, :k], g[:k, k:]
-    proj = np.linalg.lstsq(zz, np.column_stack([zx, gy[:k]]), rcond=None)[0]
-    a, b = zx.T @ proj[:, :-1], zx.T @ proj[:, -1]
-    return np.linalg.lstsq(a, b, rcond=None)[0] / scale[k:]
+    """Eq. (1)'s row from all of x, y (and the instruments z, or none): Row.solve."""
+    return Row(x, y, z).solve()
 
 
 def physical(p: dict[str, float], m: float, l_nominal: float, jy_nominal: float, g: float,
@@ -364,9 +379,12 @@ def _nrmse(x: np.ndarray, y: np.ndarray, p: np.ndarray) -> float:
     return float(np.sqrt(np.mean((y - x @ p) ** 2)) / np.sqrt(np.mean(y**2)))
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) -> Identified:
     """Fit eq. (2)'s combinations to the recording at `path` and map them to Table 1's
-    terms (module docstring); RecordingRefused for a recording that cannot."""
+    terms (module docstring); RecordingRefused for a recording that cannot. On one BLAS
+    thread: its products are small, and more threads only contend (a bootstrap's
+    solve took 5x as long on OpenBLAS's two threads of a busy 2-vCPU machine)."""
     cols = read_recording(path)
     s = signals(cfg, cols, path)
     theta0 = float(np.mean(s.th))
@@ -375,7 +393,8 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
     cut = int(n * (1.0 - HOLDOUT))
     fit, val = slice(0, cut), slice(cut, n)
     z = s.z
-    pp, py = solve(xp[fit], yp[fit], _rows(z, fit)), solve(xy[fit], yy[fit], _rows(z, fit))
+    rp, ry = Row(xp[fit], yp[fit], _rows(z, fit)), Row(xy[fit], yy[fit], _rows(z, fit))
+    pp, py = rp.solve(), ry.solve()
     nom = cfg.rig.params
     m = nom.m_heli if mass is None else mass
     rng = np.random.default_rng(seed)
@@ -383,8 +402,7 @@ def identify(cfg: Config, path: Path, mass: float | None = None, seed: int = 0) 
     boots = np.empty((RESAMPLES, len(PITCH) + len(YAW)))
     for b in range(RESAMPLES):
         i = _blocks(cut, size, rng)
-        boots[b] = np.concatenate([solve(xp[i], yp[i], _rows(z, i)),
-                                   solve(xy[i], yy[i], _rows(z, i))])  # fmt: skip
+        boots[b] = np.concatenate([rp.solve(i), ry.solve(i)])
     names = (*PITCH, *YAW)
     point = dict(zip(names, np.concatenate([pp, py]), strict=True))
     alts = []
