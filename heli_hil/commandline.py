@@ -15,6 +15,7 @@ import os
 import sys
 import textwrap
 import threading
+import time
 import traceback
 import warnings
 from collections import Counter
@@ -146,19 +147,30 @@ def console_script(main: Main, prog: str) -> Callable[[Sequence[str] | None], No
     return script
 
 
-def leftover_threads() -> list[threading.Thread]:
-    """The threads still alive that Python would wait for at exit (not daemons). heli_hil
-    starts none it does not join: these are a controller's (or a plugin's) left over."""
+# how long `leave` waits for threads that are ending anyway: a Zenoh subscriber's
+# callback thread ('pyo3-closure') busy in a callback when its session closed ends
+# about 0.28 s later, whatever its queue held (300 or 5000 samples)
+GRACE_S = 1.0
+
+
+def leftover_threads(grace_s: float = 0.0) -> list[threading.Thread]:
+    """The threads still alive that Python would wait for at exit (not daemons), after
+    waiting up to `grace_s` in all for them to end. heli_hil starts none it does not
+    join: past the grace, these are a controller's (or a plugin's) left over."""
     main = threading.main_thread()
-    return [t for t in threading.enumerate() if t is not main and not t.daemon and t.is_alive()]
+    deadline = time.monotonic() + grace_s
+    left = [t for t in threading.enumerate() if t is not main and not t.daemon]
+    for t in left:
+        t.join(max(0.0, deadline - time.monotonic()))
+    return [t for t in left if t.is_alive()]
 
 
 def leave(prog: str, code: int | str | None) -> NoReturn:
     """End the process with `code` (as sys.exit takes it). Where threads are left over
-    (`leftover_threads`), which would keep it alive for ever after the rig was made safe
-    and the log written, even past SIGTERM, name them in one line and end at once
-    (os._exit, after flushing)."""
-    left = leftover_threads()
+    (`leftover_threads`, past GRACE_S), which would keep it alive for ever after the rig
+    was made safe and the log written, even past SIGTERM, name them in one line and end
+    then (os._exit, after flushing)."""
+    left = leftover_threads(GRACE_S)
     if not left:
         sys.exit(code)
     if isinstance(code, str):  # sys.exit's message

@@ -164,3 +164,46 @@ def test_the_state_sample_is_wanted_as_soon_as_the_wait_sees_a_subscriber():
         telemetry.close()
         session.close()
     assert not NoTelemetry().wants("state")
+
+
+ENDS_WITH_A_QUEUE = """
+import json, sys, threading, time, zenoh
+from heli_hil.commandline import console_script
+
+def config(**endpoints):
+    c = zenoh.Config()
+    c.insert_json5("scouting/multicast/enabled", "false")
+    for k, v in endpoints.items():
+        c.insert_json5(f"{k}/endpoints", json.dumps([v]))
+    return c
+
+def main(argv):
+    pub_s = zenoh.open(config(listen=sys.argv[1]))
+    pub = pub_s.declare_publisher("heli/q/state")
+    sub_s = zenoh.open(config(connect=sys.argv[1]))
+    got = []
+    sub = sub_s.declare_subscriber("heli/q/state", lambda s: (got.append(1), time.sleep(0.001)))
+    while len(got) < 20:
+        pub.put(b"0" * 100)
+    for _ in range(300):  # a queue the callback thread still works through at the end
+        pub.put(b"0" * 100)
+    sub.undeclare()
+    sub_s.close()
+    pub_s.close()
+    return 0
+
+console_script(main, "queue")(None)
+"""
+
+
+def test_a_tool_ends_without_a_warning_while_zenoh_drains_its_callback_queue(tmp_path):
+    """A subscriber's callbacks run on Zenoh's own Python thread ('pyo3-closure'), which
+    goes on taking the samples queued before its session closed: the tools' common end
+    (heli_hil.commandline.leave) named it as a thread left running, and ended at once,
+    until it waited a grace (GRACE_S) for threads that are ending anyway."""
+    script = tmp_path / "queue.py"
+    script.write_text(ENDS_WITH_A_QUEUE)
+    proc = subprocess.run([sys.executable, str(script), f"tcp/127.0.0.1:{free_port()}"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "ending without waiting" not in proc.stderr, proc.stderr
