@@ -183,7 +183,8 @@ def test_tune_on_ray_tune_writes_what_the_local_engine_writes(netns, tmp_path):
     (2 CPUs: two trials at once), 3 trials of 3 draws; each trial's result is in Tune's
     experiment folder and the same value is the study's trial; the report, the tuned
     section, the validation and the lockstep flight are written as the local engine's,
-    and the local engine resumes the study."""
+    and --resume on Ray goes on from the study, keeps the best so far on SIGINT, and the
+    local engine resumes it."""
     import optuna
 
     from heli_hil.tools.tune import EXPERIMENT, journal
@@ -207,10 +208,34 @@ def test_tune_on_ray_tune_writes_what_the_local_engine_writes(netns, tmp_path):
     assert "on Ray Tune" in (out / "tune.md").read_text()
     assert (out / "ecdf.png").stat().st_size > 0 and (out / "hil.csv").stat().st_size > 0
     assert experiment.main(args) == 2  # the folder holds a tuning: refused before Ray starts
-    local = ["tune", "--controller", "ipd", "--draws", "3", "--trials", "4", "--config", SHORT,
-             "--jobs", "1", "--resume", "--out", str(out)]  # fmt: skip
+    # --resume on Ray goes on from the study; SIGINT once a trial of it has ended: exit
+    # 130, the best so far in tuned.yaml
+    args[args.index("--trials") + 1] = "40"
+    proc = subprocess.Popen([sys.executable, "-m", "heli_hil.tools.experiment", *args,
+                             "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith("trial "):
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "--resume goes on" in rest, rest + err
+    st = optuna.load_study(study_name="tune", storage=journal(out / "study.journal"))
+    done = [t for t in st.trials if t.value is not None]
+    assert 4 <= len(done) < 40
+    ipd = load_config(out / "tuned.yaml").controllers.section("ipd")
+    assert ipd.kp == pytest.approx((st.best_params["kp.0"], st.best_params["kp.1"]))
+    more = len(done) + 1  # complete trials: those in flight at the SIGINT do not count
+    local = ["tune", "--controller", "ipd", "--draws", "3", "--trials", str(more),
+             "--config", SHORT, "--jobs", "1", "--resume", "--out", str(out)]  # fmt: skip
     assert experiment.main(local) == 0  # the local engine goes on with the same study
-    assert json.loads((out / "tune.json").read_text())["trials"] == 4
+    assert json.loads((out / "tune.json").read_text())["trials"] == more
+    st = optuna.load_study(study_name="tune", storage=journal(out / "study.journal"))
+    assert sum(t.value is not None for t in st.trials) == more
 
 
 def test_tune_on_ray_refuses_bad_input_in_one_line(tmp_path, capsys, monkeypatch):
