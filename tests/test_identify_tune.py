@@ -147,25 +147,32 @@ def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):
     assert json.loads((out / "tune.json").read_text())["trials"] == 31
 
 
+def interrupted(args: list[str], after: str) -> tuple[int, str, str]:
+    """heli-experiment `args` sent SIGINT at its first line that starts with `after`:
+    its exit code, the rest of its output and its errors."""
+    proc = subprocess.Popen([sys.executable, "-m", "heli_hil.tools.experiment", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if line.startswith(after):
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=180)
+    finally:
+        proc.kill()
+    return proc.returncode, rest, err
+
+
 def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
     """SIGINT during the search: exit 130, the best of the trials that ended written to
     tuned.yaml (a config whose section validates), the study kept for --resume."""
     out = tmp_path / "t"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "heli_hil.tools.experiment", "tune", "--controller", "ipd",
-         "--draws", "12", "--trials", "500", "--config", SHORT, "--jobs", "1", "--out",
-         str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    code, rest, err = interrupted(
+        ["tune", "--controller", "ipd", "--draws", "12", "--trials", "500", "--config", SHORT,
+         "--jobs", "1", "--out", str(out)], "trial 1:",  # the second trial has ended
     )  # fmt: skip
-    try:
-        for line in proc.stdout:  # the first trial's line: one trial has ended
-            if line.startswith("trial 1:"):
-                break
-        proc.send_signal(signal.SIGINT)
-        rest, err = proc.communicate(timeout=120)
-    finally:
-        proc.kill()
-    assert proc.returncode == 130, err
+    assert code == 130, err
     assert "--resume goes on" in rest
     import optuna
 
@@ -211,19 +218,8 @@ def test_tune_on_ray_tune_writes_what_the_local_engine_writes(netns, tmp_path):
     # --resume on Ray goes on from the study; SIGINT once a trial of it has ended: exit
     # 130, the best so far in tuned.yaml
     args[args.index("--trials") + 1] = "40"
-    proc = subprocess.Popen([sys.executable, "-m", "heli_hil.tools.experiment", *args,
-                             "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
-    try:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            if line.startswith("trial "):
-                break
-        proc.send_signal(signal.SIGINT)
-        rest, err = proc.communicate(timeout=180)
-    finally:
-        proc.kill()
-    assert proc.returncode == 130 and "--resume goes on" in rest, rest + err
+    code, rest, err = interrupted([*args, "--resume"], "trial ")
+    assert code == 130 and "--resume goes on" in rest, rest + err
     st = optuna.load_study(study_name="tune", storage=journal(out / "study.journal"))
     done = [t for t in st.trials if t.value is not None]
     assert 4 <= len(done) < 40
