@@ -138,18 +138,24 @@ def flags(args: argparse.Namespace) -> dict[str, object]:
 
 
 def summary_lines(
-    cfg: Config, res: RunResult, controller: str, reference: str, collected: Path | None = None
-) -> list[str]:
+    cfg: Config, res: RunResult, controller: str, reference: str, collected: Path | None = None,
+    stopped: tuple[str, float] | None = None,
+) -> list[str]:  # fmt: skip
     """What a user reads at the end of a run; for a --probe collection (`collected`: its
-    --log file) what it collected instead of a J_IAE, which means nothing there."""
+    --log file) what it collected instead of a J_IAE, which means nothing there. A run
+    `stopped` by a signal (its name, and the duration asked for) says so: its figures
+    are of the part flown."""
     t = res.timing
     j = res.j_iae()
     driven = res.still_driven
+    flown = float(res.log["t"][-1]) if t.cycles and len(res.log.get("t", ())) else 0.0
     lines = [
         f"{PROG}: {controller} on {reference}: {res.state.value}"
         + (f", RIG STILL DRIVEN (pitch {driven[0]:.1f} V, yaw {driven[1]:.1f} V applied after "
            "DISABLE): cut amplifier power" if driven is not None else "")
         + (f" ({res.fault})" if res.fault else "")
+        + (f" (stopped by {stopped[0]} at t = {flown:.2f} s of {stopped[1]:g} s: the "
+           "figures below are of the part flown)" if stopped is not None else "")
     ]  # fmt: skip
     if t.cycles and collected is not None:
         times = res.log["t"]
@@ -232,6 +238,16 @@ def backend_choice(args: argparse.Namespace) -> tuple[str, str | None]:
     return name, args.bus if name == "can" else args.board
 
 
+def planned(
+    args: argparse.Namespace,
+) -> tuple[str, str | None, Config, tuple[Controller, Reference, float]]:
+    """What the command line asks to fly, checked before anything starts: the backend
+    and its channel, the config, and the flight (ConfigError names a mistake)."""
+    name, channel = backend_choice(args)
+    cfg = config_from(args.config, flags(args))
+    return name, channel, cfg, flight(args, cfg)
+
+
 def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference, float]:
     """The controller, reference and duration to fly: the ones asked for, or with
     --probe the MFDDC data collection of Section V-B."""
@@ -289,9 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("\n".join(list_controllers()))
         return 0
     try:
-        backend_name, channel = backend_choice(args)
-        cfg = config_from(args.config, flags(args))
-        controller, reference, duration = flight(args, cfg)
+        backend_name, channel, cfg, (controller, reference, duration) = planned(args)
         lab = (
             lab_client(cfg, cfg.service.rig, "service.rig", RIG_DIRS)
             if cfg.telemetry.enabled
@@ -341,8 +355,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             duration=duration, lockstep=args.lockstep,
             clear_watchdog=args.clear_watchdog, remote=remote,
         )  # fmt: skip
+        stopped_by: list[str] = []
+
+        def stop(sig: int, _frame: object) -> None:
+            stopped_by.append(signal.Signals(sig).name)
+            service.stop.set()
+
         for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: service.stop.set())
+            signal.signal(sig, stop)
         result = service.run()
         result.notes += trust_notes
         if result.refused:
@@ -352,7 +372,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if log is not None and result.timing.cycles:  # the data first: a reader that
             log.write(result.log)  # went away (`| head`) must not lose it
         try:
-            for line in summary_lines(cfg, result, name, reference.name, collected):
+            ended = (stopped_by[0], duration) if stopped_by else None
+            for line in summary_lines(cfg, result, name, reference.name, collected, ended):
                 print(line, flush=True)
         except BrokenPipeError:  # nobody reads the summary any more: the exit code says it
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -72,13 +72,14 @@ def test_ten_runs_against_one_device_each_end_as_documented(device):
     # 2, 3 SIGINT and SIGTERM
     for sig in (signal.SIGINT, signal.SIGTERM):
         code, out, err = signalled(sig)
-        assert code == 0 and ": SAFE" in out, err
+        assert code == 0 and f": SAFE (stopped by {sig.name} at t = " in out, err
+        assert "s of 60 s: the figures below are of the part flown)" in out, out
         assert_device_safe(dev)
     # 4 a second service while one flies: refused, and the first flies on to SAFE
     first = hil(dev.bus, *RUN, "--duration", "6")
     wait_until(lambda: flying(dev), "service never got going")
-    code, out, _ = run()
-    assert code == 1 and "in use by another service" in out
+    code, out, err = run()  # nothing of it armed: a refusal in one line, exit 2
+    assert code == 2 and "in use by another service" in err and err.count("\n") == 1, err
     code, out, err = finish(first)
     assert code == 0 and ": SAFE" in out, err
     # 5 SIGKILL: the device's watchdog zeroes the outputs and latches

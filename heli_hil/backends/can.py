@@ -373,7 +373,7 @@ class CanBackend(Backend):
         return notes
 
     def _open_session(self) -> None:
-        """OPEN until the device takes this run's session; BackendError when another
+        """OPEN until the device takes this run's session; BackendRefused when another
         live service holds it."""
         shown = {int(self._status.get("session", 0)), int(self._status.get("open_request", 0))}
         sid = secrets.randbelow(65535) + 1
@@ -389,7 +389,7 @@ class CanBackend(Backend):
             f = self._foreign
             live = f is not None and time.monotonic() - f[1] < FOREIGN_LIVE_S
             if f is not None and live and f[0] == int(st["session"]):
-                raise BackendError(
+                raise BackendRefused(  # nothing of this run was armed: a refusal
                     f"the device on bus '{self.spec}' is in use by another service "
                     f"(session 0x{f[0]:04x}); stop it first"
                 )
