@@ -239,6 +239,26 @@ def test_a_command_line_mistake_is_one_line_in_every_script():
         assert "starting" not in proc.stdout, prog  # heli-demo started no device
 
 
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [(["--controller", "ipdd"], "unknown controller 'ipdd'"),
+     (["--reference", "circel"], "circel"),
+     (["--scenario", "wron"], "unknown scenario 'wron'"),
+     (["--config", "BAD"], "run.duraton_s")],
+)  # fmt: skip
+def test_heli_demo_refuses_what_heli_hil_would_before_it_starts_a_device(tmp_path, argv, says):
+    """A misspelt controller, reference or scenario, or a config heli-hil refuses: one
+    line, exit 2, and no device started (it printed that it started heli-devsim and
+    flew, and only heli-hil refused)."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("run:\n  duraton_s: 10\n")
+    argv = [str(bad) if a == "BAD" else a for a in argv]
+    proc = subprocess.run([sys.executable, "-m", "heli_hil.tools.demo", *argv],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert proc.returncode == 2 and proc.stdout == "", proc.stdout
+    assert len(proc.stderr.strip().splitlines()) == 1 and says in proc.stderr, proc.stderr
+
+
 def _console_scripts() -> dict[str, str]:
     import tomllib
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from heli_hil import cli as hil
 from heli_hil.bus import DEFAULT_GROUP
 from heli_hil.commandline import Parser, add_bus_argument, console_script, positive, summary
+from heli_hil.config import ConfigError
 from heli_hil.console import fail
 from heli_hil.tools.devclient import DeviceProcess
 
@@ -39,13 +40,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                     args.reference, "--duration", str(args.duration), *rest]  # fmt: skip
     service = hil.parser()
     service.prog = "heli-demo"
-    service.parse_args(service_argv)  # a flag neither knows ends here: exit 2, nothing started
+    flags = service.parse_args(service_argv)  # a flag neither knows: exit 2, nothing started
+    try:  # what heli-hil would refuse, and the device's plant: before anything starts
+        cfg = hil.planned(flags)[2]
+        cfg.scenario(args.scenario)
+    except ConfigError as exc:
+        return fail("heli-demo", exc)
     with tempfile.TemporaryDirectory() as tmp:
         print(f"heli-demo: starting heli-devsim on {args.bus} ({args.scenario} plant)", flush=True)
         try:
             # the device outlives the service's way out: a Ctrl-C in the terminal reaches
-            # heli-hil only, which makes the rig safe; the device is stopped after that
-            dev = DeviceProcess(args.bus, Path(tmp), "--scenario", args.scenario, own_session=True)
+            # heli-hil only, which makes the rig safe; the device is stopped after that.
+            # It takes the service's --config too (its plant, scenarios and watchdog).
+            dev = DeviceProcess(args.bus, Path(tmp), "--scenario", args.scenario,
+                                own_session=True, config=flags.config)  # fmt: skip
         except RuntimeError as exc:
             return fail("heli-demo", exc)
         try:
