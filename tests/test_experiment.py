@@ -124,7 +124,10 @@ def test_the_campaign_flies_the_faults_it_is_given(monkeypatch, capsys):
             '{"target": "amplifier.yaw", "kind": "gain", "factor": 0.25}']  # fmt: skip
     assert experiment.main(argv) == 0
     assert flown == [
+        None,  # the same flight without a fault first: the peak error the rows compare with
         {"target": "encoder.pitch", "kind": "drift", "counts_per_s": 50},
         {"target": "amplifier.yaw", "kind": "gain", "factor": 0.25},
     ]
-    assert "| encoder.pitch drift counts_per_s=50 | no |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| encoder.pitch drift counts_per_s=50 | no |" in out
+    assert f"| {fault_campaign.NO_FAULT} | no |" in out and "0 of 2 faults detected" in out

@@ -90,7 +90,12 @@ def header(lockstep: bool) -> str:
     )
 
 
-def label(spec: dict[str, Any]) -> str:
+NO_FAULT = "none (the same flight, no fault)"  # the row a fault's peak error compares with
+
+
+def label(spec: dict[str, Any] | None) -> str:
+    if spec is None:
+        return NO_FAULT
     extra = " ".join(f"{k}={v}" for k, v in spec.items() if k not in ("target", "kind"))
     return f"{spec['target']} {spec['kind']}" + (f" {extra}" if extra else "")
 
@@ -99,16 +104,17 @@ def true_peak_error(
     cfg: Config,
     scenario: str,
     res: RunResult,
-    spec: dict[str, Any],
+    spec: dict[str, Any] | None,
     at: float,
     upto: float,
     seed: int | None = None,
 ) -> float:
     """The device's physics replayed from the applied volts, with the fault: the peak
     of max(|theta - theta_d|, |psi - psi_d|) over [at, upto], degrees (the plant's
-    noise and disturbance of `seed`, default run.seed)."""
+    noise and disturbance of `seed`, default run.seed; no fault for `spec` None)."""
     dev = Device(cfg, scenario=scenario, seed=cfg.run.seed if seed is None else seed)
-    dev.faults.add(parse_fault({**spec, "at_s": at}), 0.0)
+    if spec is not None:
+        dev.faults.add(parse_fault({**spec, "at_s": at}), 0.0)
     dev.enabled = True
     dev.sample(0.0)  # the sample a lockstep device sends on ENABLE
     d, dt, peak = res.log, cfg.run.period_s, 0.0
@@ -160,7 +166,7 @@ def fly(
 
 
 def fly_one(
-    cfg: Config, spec: dict[str, Any], *, controller: str, reference: str, scenario: str,
+    cfg: Config, spec: dict[str, Any] | None, *, controller: str, reference: str, scenario: str,
     at: float, duration: float, lockstep: bool, tmp: Path,
 ) -> Outcome:  # fmt: skip
     res = fly(cfg, spec, controller=controller, reference=reference, scenario=scenario,
@@ -217,11 +223,12 @@ def run_campaign(
     specs: Sequence[dict[str, Any]] | None = None,
 ) -> list[Outcome]:  # fmt: skip
     """Every fault of `specs` (default FAULTS), or those whose label starts with one of
-    `only`."""
+    `only`, after the same flight without a fault (NO_FAULT: the controller's own peak
+    error over the same span, which a fault's row compares with)."""
     specs = [s for s in specs or FAULTS if not only or any(label(s).startswith(o) for o in only)]
     out = []
     with network_namespace(), tempfile.TemporaryDirectory() as tmp:
-        for spec in specs:
+        for spec in [None, *specs]:
             o = fly_one(cfg, spec, controller=controller, reference=reference,
                         scenario=scenario, at=at, duration=duration, lockstep=lockstep,
                         tmp=Path(tmp))  # fmt: skip
@@ -231,6 +238,7 @@ def run_campaign(
 
 
 def summary(outcomes: Sequence[Outcome]) -> str:
+    outcomes = [o for o in outcomes if o.fault != NO_FAULT]
     det = [o for o in outcomes if o.detected]
     times = np.array([o.detect_s for o in det if o.detect_s is not None])
     worst = f", slowest {times.max() * 1e3:.0f} ms" if len(times) else ""
