@@ -174,6 +174,7 @@ def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
     )  # fmt: skip
     assert code == 130, err
     assert "--resume goes on" in rest
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err  # the trial unsaid
     import optuna
 
     from heli_hil.tools.tune import journal
@@ -183,6 +184,88 @@ def test_ctrl_c_keeps_the_best_trial_so_far(tmp_path):
     assert ipd.kp == pytest.approx((best.best_params["kp.0"], best.best_params["kp.1"]))
     assert ipd.kd == pytest.approx((best.best_params["kd.0"], best.best_params["kd.1"]))
     assert not (out / "tune.md").exists()  # no validation of an interrupted search
+
+
+def test_resume_refuses_another_search_and_says_when_none_is_left(tmp_path, capsys):
+    """--resume of a study made for another search (the controller, the objective, the
+    draws, the flights' duration; either engine) is refused in one line naming what
+    differs, the study untouched; --trials no more than it holds says so and validates
+    its best. The flight through the service is said to be one from rest, not the
+    validation's measure."""
+    out = tmp_path / "t"
+    base = ["tune", "--draws", "3", "--config", SHORT, "--jobs", "1", "--out", str(out)]
+    assert experiment.main([*base, "--controller", "ipd", "--trials", "2"]) == 0
+    said = capsys.readouterr().out
+    assert "Then the tuned controller flies once through the service" in said
+    assert "from rest on the stop" in said and "from rest on the stop" in (
+        out / "tune.md").read_text()  # fmt: skip
+    study = (out / "study.journal").read_bytes()
+    for other, names in [
+        (["--controller", "lqr"], "controller ipd there, lqr here"),
+        (["--controller", "ipd", "--objective", "median"], "objective p95 there, median here"),
+        (["--controller", "ipd", "--draws", "5"], "draws 3 there, 5 here"),
+        (["--controller", "ipd", "--duration", "2"], "duration_s 1.5 there, 2.0 here"),
+        (["--controller", "ipd", "--draws", "5", "--engine", "ray"], "draws 3 there, 5 here"),
+    ]:
+        assert experiment.main([*base, "--trials", "3", "--resume", *other]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "holds another tuning" in err and names in err, err
+    assert (out / "study.journal").read_bytes() == study
+    assert experiment.main([*base, "--controller", "ipd", "--trials", "1", "--resume"]) == 0
+    said = capsys.readouterr().out
+    assert "the study holds 2 complete trials already (--trials 1): nothing to search" in said
+
+
+def test_refusals_create_nothing_and_excite_writes_its_config(tmp_path, capsys):
+    """A refused tune, excite or identify creates no --out folder; excite names the
+    backends it knows, offline too, as heli-experiment; an offline excite writes the
+    config it flew, as over a bus."""
+    out = tmp_path / "o"
+    for argv in (
+        ["tune", "--controller", "ipd", "--trials", "0"],
+        ["tune", "--controller", "nope"],
+        ["excite", "--backend", "offlin"],
+        ["identify", str(tmp_path / "none.csv")],
+    ):
+        assert experiment.main([*argv, "--out", str(out)]) == 2, argv
+        assert not out.exists(), argv
+    err = capsys.readouterr().err
+    assert "heli-experiment: error: unknown backend 'offlin' (known: can, quanser, sim, " \
+        "offline)" in err, err  # fmt: skip
+    argv = ["excite", "--backend", "offline", "--duration", "17", "--config", SHORT]
+    assert experiment.main([*argv, "--out", str(out)]) == 0
+    assert load_config(out / "excite_config.yaml").run.duration_s == 17
+    assert (out / "excite.csv").stat().st_size > 0
+
+
+def test_ctrl_c_in_a_flight_is_said_without_a_traceback(tmp_path, capfd, monkeypatch):
+    """Ctrl-C while a trial flies (the second: its flight ends at once, as a real one's
+    does): no traceback of Optuna's, exit 130, the trial kept as failed, the first one's
+    values in tuned.yaml."""
+    import optuna
+
+    from heli_hil.tools import tune
+
+    flown = []
+
+    def score(cfg, job, objective, values):  # the second flight is interrupted
+        flown.append(values)
+        if len(flown) == 2:
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+        return 0.1
+
+    monkeypatch.setattr(tune, "score", score)
+    out = tmp_path / "t"
+    argv = ["tune", "--controller", "ipd", "--draws", "3", "--trials", "5", "--config", SHORT,
+            "--out", str(out)]  # fmt: skip
+    assert experiment.main(argv) == 130
+    said = capfd.readouterr()
+    assert "Traceback" not in said.err and "KeyboardInterrupt" not in said.err, said.err
+    assert "interrupted: the best of 1 trials" in said.out
+    st = optuna.load_study(study_name="tune", storage=tune.journal(out / "study.journal"))
+    assert [t.state.name for t in st.trials] == ["COMPLETE", "FAIL"]
+    ipd = load_config(out / "tuned.yaml").controllers.section("ipd")
+    assert ipd.kp == pytest.approx((flown[0]["kp.0"], flown[0]["kp.1"]))
 
 
 def test_tune_on_ray_tune_writes_what_the_local_engine_writes(netns, tmp_path):

@@ -173,6 +173,8 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     ctrls = _names(args.controller, CONTROLLER_NAMES, "controller")
     refs = _names(args.reference, REFERENCE_NAMES, "reference")
     scens = _names(args.scenario, sorted(cfg.scenarios), "scenario")
+    if args.out:  # before any run: a folder that cannot be written loses nothing
+        output_dir(args.out)
     e = cfg.experiment
     specs = [RunSpec(c, r, s, cfg.run.seed, e.start) for s in scens for r in refs for c in ctrls]
     t0 = time.perf_counter()
@@ -589,6 +591,8 @@ def cmd_faults(args: argparse.Namespace, cfg: Config) -> int:
     duration = cfg.run.duration_s if args.duration is not None else args.at + 7.0
     if not 0 < args.at < duration:
         raise ConfigError("--at must lie inside the flight (0 < at < --duration)")
+    if args.out is not None:  # the table's file, in a folder that can be written
+        output_dir(args.out.parent)
     mode = "real time" if args.realtime else "lockstep"
     print(
         f"{args.controller} on the {args.reference}, {args.scenario} plant, {mode}, fault at "
@@ -611,35 +615,42 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
     import yaml
 
     from heli_hil import cli
+    from heli_hil.backends import backend_names
     from heli_hil.references import FileReference
     from heli_hil.tools import excite
 
-    if args.scenario is not None and args.backend != "offline":
+    known = [*backend_names(), "offline"]
+    if args.backend is not None and args.backend not in known:
+        raise ConfigError(f"unknown backend '{args.backend}' (known: {', '.join(known)})")
+    offline = args.backend == "offline"
+    if args.scenario is not None and not offline:
         raise ConfigError(
             "--scenario is the plant of --backend offline: on a rig's backend the "
             "device's plant flies (heli-devsim --scenario NAME --config FILE)"
         )
+    for flag in ("bus", "board"):
+        if offline and getattr(args, flag) is not None:
+            raise ConfigError(f"--{flag} is for a rig's backend, not offline")
+    scenario = args.scenario or "nominal"
+    if offline:
+        cfg.scenario(scenario)  # an unknown name ends here
     over: dict[str, Any] = {}
     if args.duration is not None:
         over["duration_s"] = args.duration
     if args.seed is not None:
         over["seed"] = args.seed
     flying = excite.plan(cfg.updated({"excite": over}) if over else cfg)
+    output_dir(args.out)
     ref = excite.write_reference(flying.excite, args.out / "excite_reference.csv")
-    log = args.out / "excite.csv"
-    if args.backend == "offline":
-        for flag in ("bus", "board"):
-            if getattr(args, flag) is not None:
-                raise ConfigError(f"--{flag} is for a rig's backend, not offline")
-        scenario = args.scenario or "nominal"
+    log, cfg_path = args.out / "excite.csv", args.out / "excite_config.yaml"
+    dump = flying.model_dump(mode="json", exclude={"source_dir"})
+    cfg_path.write_text(yaml.safe_dump(dump, sort_keys=False))
+    if offline:
         res = simulate(flying, excite.SPEC, FileReference(ref), scenario)
         res.save_csv(log)
         console.print(f"excitation flown offline ({scenario} plant, "
                       f"{flying.run.duration_s:g} s): {log}")  # fmt: skip
         return 0
-    cfg_path = args.out / "excite_config.yaml"
-    dump = flying.model_dump(mode="json", exclude={"source_dir"})
-    cfg_path.write_text(yaml.safe_dump(dump, sort_keys=False))
     argv = ["--config", str(cfg_path), "--controller", excite.SPEC, "--reference", str(ref),
             "--log", str(log)]  # fmt: skip
     for flag in ("backend", "bus", "board"):
@@ -654,7 +665,8 @@ def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
 
     known = cfg.scenario(args.truth) if args.truth else None
     truth = idn.effective(known, cfg.rig.params) if known else None
-    ident = idn.identify(cfg, args.recording, args.mass)
+    ident = idn.identify(cfg, args.recording, args.mass)  # a recording refused ends here
+    output_dir(args.out)
     lines = idn.report_lines(ident, truth, known.disturbance_mean if known else (0.0, 0.0))
     plot = args.out / "identified.png"
     idn.plot(ident, plot)
@@ -681,24 +693,25 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     spec = args.controller
     tune.tunables(spec)  # a controller without tunables ends here
     mc.check_engine(args.engine, args.ray_address, local=True)
-    tune.check_out(args.out, args.resume)  # before a Ray starts
     job = tune.Job(spec, args.reference, args.draws, args.seed, args.jobs, args.engine,
                    args.ray_address)  # fmt: skip
+    ident = tune.identity(cfg, job, args.objective, args.sampler)
+    tune.check_out(args.out, args.resume, ident)  # before a Ray starts, or a trial flies
+    output_dir(args.out)
     with contextlib.ExitStack() as on_ray:
         if args.engine == "ray":  # the search, and the validation's draws
             on_ray.enter_context(mc.ray_cluster(args.ray_address, args.jobs, tune.RAY_ENV))
             tune.need_ray_tune()
-        code = _tune_and_validate(args, cfg, job)
+        code = _tune_and_validate(args, cfg, job, ident)
     if code is not None:
         return code
-    console.print(f"the tuned controller through the service (sim backend, lockstep, "
-                  f"{cfg.run.duration_s:g} s):")  # fmt: skip
     return cli.main(["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", spec,
                      "--config", str(args.out / "tuned_config.yaml"), "--reference",
                      args.reference, "--log", str(args.out / "hil.csv")])  # fmt: skip
 
 
-def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int | None:
+def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any,
+                       ident: dict[str, Any]) -> int | None:  # fmt: skip
     """cmd_tune's search, its validation and its report, with the engine's Ray joined
     (for --engine ray); the exit code of a search that ended early, or None: the flight
     is next."""
@@ -710,7 +723,12 @@ def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int |
 
     spec, bounds = args.controller, tune.tunables(args.controller)
     name = controller_class(spec).name
-    st = tune.study(args.out, args.resume, args.sampler, args.seed)
+    st = tune.study(args.out, args.resume, args.sampler, args.seed, ident)
+    held = tune.complete_trials(st)
+    if held >= args.trials:
+        console.print(f"the study holds {held} complete trials already (--trials "
+                      f"{args.trials}): nothing to search; validating its best",
+                      highlight=False, soft_wrap=True)  # fmt: skip
     t0 = time.perf_counter()
     stop = tune.Stop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -724,8 +742,6 @@ def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int |
             tune.search_on_ray(cfg, job, args.objective, args.trials, st, args.out, said, stop)
         else:
             tune.search(cfg, job, args.objective, args.trials, st, said, stop)
-    except KeyboardInterrupt:
-        pass  # a flight ended by Ctrl-C: Optuna has recorded its trial as failed
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, interrupt)
@@ -770,7 +786,8 @@ def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int |
         "",
         f"{len(complete)} trials ({args.sampler}{', on Ray Tune' * (args.engine == 'ray')}), "
         f"{time.perf_counter() - t0:.1f} s; "
-        f"{args.reference}, {cfg.run.duration_s:g} s scored after {cfg.experiment.settle_s:g} s; "
+        f"{args.reference}, {cfg.run.duration_s:g} s scored, started "
+        f"{start_text(cfg, cfg.experiment.start)}; "
         f"tuning seed {args.seed}: the shipped values {np.degrees(base):.4f} deg, the best "
         f"{np.degrees(best.value):.4f} deg.",
         "",
@@ -782,6 +799,7 @@ def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int |
         f"The tuned values win on {wins:.0%} of the validation draws (a tie counts half)."
         + (" No trial beat the shipped values: they are the tuned ones." if best.number == 0
            else ""), "",
+        service_flight(cfg, args.reference), "",
         "![ECDF of J_IAE, shipped and tuned](ecdf.png)", "",
     ]  # fmt: skip
     (args.out / "tune.md").write_text("\n".join(md))
@@ -791,11 +809,23 @@ def _tune_and_validate(args: argparse.Namespace, cfg: Config, job: Any) -> int |
         "tuned": best.params, "validation_seed": v_seed, "wins": wins,
         "validation_rad": {o: {"shipped": b, "tuned": a} for o, (b, a) in stats.items()},
     }, indent=2) + "\n")  # fmt: skip
-    for line in md[4:-2]:  # the tunables, then the validation
+    for line in md[4:-2]:  # the tunables, the validation, then what the flight is
         console.print(line, highlight=False, soft_wrap=True, markup=False)
     dump = tuned_cfg.model_dump(mode="json", exclude={"source_dir"})
     (args.out / "tuned_config.yaml").write_text(yaml.safe_dump(dump, sort_keys=False))
     return None
+
+
+def service_flight(cfg: Config, reference: str) -> str:
+    """What tune's flight through the service is, and how its J_IAE differs from the
+    validation's: one flight on one plant from rest, not a statistic of draws."""
+    return (
+        f"Then the tuned controller flies once through the service (sim backend, lockstep, "
+        f"into hil.csv): the {cfg.device.scenario} plant, {reference} for "
+        f"{cfg.run.duration_s:g} s from rest on the stop, the lift-off scored too. Its "
+        f"J_IAE, in heli-hil's summary, is of that one flight, not a statistic of the "
+        f"validation's draws (started {start_text(cfg, cfg.experiment.start)})."
+    )
 
 
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -816,9 +846,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             "run.duration_s": args.duration,
             "controllers.ipd_mfdc.weights": path_flag(args.weights),
         })  # fmt: skip
-        out = getattr(args, "out", None)
-        if out is not None:  # before any run: a folder that cannot be written loses nothing
-            output_dir(out if args.command != "faults" else out.parent)
         cmds = {
             "run": cmd_run,
             "paper": cmd_paper,

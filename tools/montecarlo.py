@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from heli_hil.config import Config, ConfigError
+from heli_hil.console import output_dir
 from heli_hil.contract import ControllerFault
 from heli_hil.controllers.registry import controller_class
 from heli_hil.references import TRACKING, reference_of
@@ -274,6 +275,7 @@ def prepare(out: Path, cfg: Config, c: Campaign, resume: bool) -> list[dict[str,
         return read_rows(rows)
     if resume:
         raise ConfigError(f"--resume: {out} holds no campaign")
+    output_dir(out)  # before any flight: a folder that cannot be written loses nothing
     ident_path.write_text(json.dumps(ident, indent=2) + "\n")
     return []
 

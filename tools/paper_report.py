@@ -16,6 +16,7 @@ from pathlib import Path
 from rich.progress import Progress
 
 from heli_hil.config import Config
+from heli_hil.console import output_dir
 from heli_hil.controllers.registry import CONTROLLER_NAMES
 from heli_hil.references import TRACKING
 from heli_hil.tools import figures, paper_sweep, report
@@ -72,6 +73,7 @@ def cpu_s() -> float:
 def cmd_paper(args: argparse.Namespace, cfg: Config) -> int:
     out: Path = args.out
     ctrls, e = _names(args.controller, CONTROLLER_NAMES, "controller"), cfg.experiment
+    output_dir(out)  # before any run: a folder that cannot be written loses nothing
     seed0 = cfg.run.seed
     specs = [RunSpec(c, "step", s, seed0, "rest") for s in ("nominal", "uncertain") for c in ctrls]
     specs += [

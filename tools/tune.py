@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import gc
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -101,10 +102,15 @@ def _lists(x: Any) -> Any:
     return x
 
 
+def section_of(cfg: Config, name: str) -> Any:
+    """The section controllers.<name> as plain data (JSON's types)."""
+    raw = cfg.controllers.section(name)
+    return raw.model_dump(mode="json") if hasattr(raw, "model_dump") else raw or {}
+
+
 def current(cfg: Config, name: str, paths: list[str]) -> dict[str, float]:
     """The config's values at the tunables' paths: the shipped (or given) ones."""
-    raw = cfg.controllers.section(name)
-    section: Any = raw.model_dump() if hasattr(raw, "model_dump") else raw or {}
+    section = section_of(cfg, name)
     out = {}
     for path in paths:
         node = section
@@ -165,32 +171,77 @@ def mc_batch() -> int:
     return BATCH
 
 
-def check_out(out: Path, resume: bool) -> None:
-    """A ConfigError when DIR holds a tuning and --resume is not given, or the reverse."""
+IDENTITY = "heli_hil.identity"  # the study's user attribute: what its trials were scored on
+
+
+def identity(cfg: Config, job: Job, objective: str, sampler: str) -> dict[str, Any]:
+    """What defines the scores of a study's trials, stored in the study as it is made:
+    --resume must find it the same (all but --trials, --jobs and --engine may change).
+    The campaign's (tools.montecarlo: the uncertainty, the flights' timing, start and
+    direction) and the parts of the config the controller flies with."""
+    c = mc.campaign([job.spec], job.reference, job.seed, job.draws, None)
+    name = next(iter(c.specs))
+    flights = {k: v for k, v in c.identity(cfg).items()
+               if k not in ("controllers", "point", "faults", "healthy")}  # fmt: skip
+    flown = cfg.model_dump(mode="json", include={"rig", "safety", "derivative_filter"})
+    found = {"controller": job.spec, "objective": objective, "draws": job.draws,
+             "sampler": sampler, **flights, **flown,
+             f"controllers.{name}": section_of(cfg, name),
+             f"references.{job.reference}": cfg.model_dump(
+                 mode="json", include={"references": {job.reference}})["references"]}  # fmt: skip
+    return json.loads(json.dumps(found))  # as the study's storage gives it back
+
+
+def check_out(out: Path, resume: bool, ident: dict[str, Any]) -> None:
+    """A ConfigError when DIR holds a tuning and --resume is not given, or the reverse,
+    or when the study there was made for another search than `ident` (`identity`):
+    before any trial is flown, the study only read."""
     db = out / STUDY
     if db.exists() and not resume:
         raise ConfigError(f"{out} holds a tuning already: add --resume, or give another --out")
-    if resume and not db.exists():
+    if not resume:
+        return
+    if not db.exists():
         raise ConfigError(f"--resume: {out} holds no tuning ({STUDY})")
+    storage = journal(db)
+    try:
+        attrs = storage.get_study_user_attrs(storage.get_study_id_from_name("tune"))
+    except KeyError:
+        raise ConfigError(f"--resume: {db} holds no study 'tune'") from None
+    held = attrs.get(IDENTITY)
+    if held is None:
+        raise ConfigError(f"--resume: {out} holds a tuning that does not record what it "
+                          "searched (made before tune stored it): give another --out")  # fmt: skip
+    # a key it lacks is another controller's section or reference's: named as those
+    diff = [_differs(k, held[k], v) for k, v in ident.items() if k in held and held[k] != v]
+    if diff:
+        raise ConfigError(f"--resume: {out} holds another tuning ({'; '.join(diff)}): give "
+                          "the same settings, or another --out")  # fmt: skip
 
 
-def study(out: Path, resume: bool, sampler: str, seed: int) -> Any:
-    """The Optuna study in DIR/study.journal: new (a DIR that holds one is refused without
-    --resume), or the one there with --resume. The sampler's seed is `seed` plus the
-    trials the study holds: a resumed search does not draw its first trials again."""
+def _differs(key: str, held: Any, given: Any) -> str:
+    """How `key` differs: both values where they are short, else its name."""
+    if all(isinstance(v, str | int | float | None) for v in (held, given)):
+        return f"{key} {held} there, {given} here"
+    return f"{key} differs"
+
+
+def study(out: Path, resume: bool, sampler: str, seed: int, ident: dict[str, Any]) -> Any:
+    """The Optuna study in DIR/study.journal (after check_out): new, `ident` stored in
+    it, or the one there with --resume. The sampler's seed is `seed` plus the trials the
+    study holds: a resumed search does not draw its first trials again."""
     import optuna
 
-    check_out(out, resume)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = journal(out / STUDY)
-    try:
-        held = len(storage.get_all_trials(storage.get_study_id_from_name("tune"))) if resume else 0
-    except KeyError:
-        raise ConfigError(f"--resume: {out / STUDY} holds no study 'tune'") from None
+    held = len(storage.get_all_trials(storage.get_study_id_from_name("tune"))) if resume else 0
     smp = (optuna.samplers.CmaEsSampler(seed=seed + held) if sampler == "cmaes"
            else optuna.samplers.TPESampler(seed=seed + held))  # fmt: skip
-    return optuna.create_study(study_name="tune", storage=storage, sampler=smp,
-                               direction="minimize", load_if_exists=resume)  # fmt: skip
+    st = optuna.create_study(study_name="tune", storage=storage, sampler=smp,
+                             direction="minimize", load_if_exists=resume)  # fmt: skip
+    if not resume:
+        st.set_user_attr(IDENTITY, ident)
+    return st
 
 
 def journal(path: Path) -> Any:
@@ -203,7 +254,7 @@ def journal(path: Path) -> Any:
 
 class Stop:
     """Ctrl-C (SIGINT, SIGTERM) during a search: while a trial flies, it ends the flight at
-    once (heli_hil.contract.interrupt: Optuna records the trial as failed); between
+    once (heli_hil.contract.interrupt: `search` records the trial as failed); between
     flights, while Optuna writes its storage, it waits for the trial to be written and
     stops the search there, so the study file is never cut mid-write."""
 
@@ -244,7 +295,8 @@ def _baseline(cfg: Config, job: Job, st: Any) -> None:
         st.enqueue_trial({k: min(max(v, bounds[k][0]), bounds[k][1]) for k, v in start.items()})
 
 
-def _complete(st: Any) -> int:
+def complete_trials(st: Any) -> int:
+    """The complete trials of the study `st`."""
     import optuna
 
     return sum(t.state == optuna.trial.TrialState.COMPLETE for t in st.trials)
@@ -265,18 +317,26 @@ def search(cfg: Config, job: Job, objective: str, trials: int, st: Any,
     def evaluate(trial: optuna.Trial) -> float:
         values = {p: trial.suggest_float(p, lo, hi, log=lo > 0 or hi < 0)
                   for p, (lo, hi) in bounds.items()}  # fmt: skip
-        stop.flying = True
         try:
+            stop.flying = True
             value = score(cfg, job, objective, values)
+        except KeyboardInterrupt:  # Ctrl-C in its flight (Stop): the trial fails, unsaid
+            stop.flying = False
+            optuna.logging.set_verbosity(optuna.logging.ERROR)  # its two lines on NaN
+            return math.nan
         finally:
             stop.flying = False
         if on_trial is not None:
             on_trial(trial.number, value)
         return value
 
-    left = trials - _complete(st)
+    left = trials - complete_trials(st)
     if left > 0:
-        st.optimize(evaluate, n_trials=left, catch=(), callbacks=[stop.after_trial])
+        said = optuna.logging.get_verbosity()
+        try:
+            st.optimize(evaluate, n_trials=left, catch=(), callbacks=[stop.after_trial])
+        finally:
+            optuna.logging.set_verbosity(said)
 
 
 def need_ray_tune() -> None:
@@ -309,7 +369,7 @@ def search_on_ray(cfg: Config, job: Job, objective: str, trials: int, st: Any, o
     from ray import tune
     from ray.tune.search.optuna import OptunaSearch
 
-    left = trials - _complete(st)
+    left = trials - complete_trials(st)
     if left <= 0:
         return
     first = len(st.trials)  # the number the next result is said with
