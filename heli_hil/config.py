@@ -1,18 +1,23 @@
 """Configuration: YAML files merged over `configs/default.yaml`, validated by a schema.
 
 Every mistake in a config file is reported as one `ConfigError` line that names the
-field (e.g. ``controllers.ipd.alpha: Field required``).
+field and says what is wrong in the config's words (`describe`): e.g.
+``controllers.ipd.alpha: Field required``, ``run.duraton_s: unknown key (did you mean
+duration_s?)``, ``controllers.ipd.kp: expected a list of 2 numbers, got 3``.
 """
 
 from __future__ import annotations
 
 import copy
+import difflib
+import json
 import re
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal
+from types import UnionType
+from typing import Annotated, Any, ClassVar, Literal, Union, get_args, get_origin
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -906,13 +911,104 @@ def read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
-def _describe(err: ValidationError) -> str:
+TYPE_ERRORS = {
+    "tuple_type", "list_type", "dict_type", "model_type", "model_attributes_type",
+    "float_type", "float_parsing", "int_type", "int_parsing", "int_from_float", "bool_type",
+    "bool_parsing", "string_type", "literal_error", "path_type", "too_short", "too_long",
+}  # fmt: skip  # pydantic's errors of a value of the wrong kind (pydantic_core ErrorType)
+PLURALS = {"a number": "numbers", "a whole number": "whole numbers", "a string": "strings"}
+
+
+def _unwrap(tp: Any) -> Any:
+    """`tp` without its Annotated constraints and its `| None`."""
+    while True:
+        if get_origin(tp) is Annotated:
+            tp = get_args(tp)[0]
+        elif get_origin(tp) in (Union, UnionType):
+            rest = [a for a in get_args(tp) if a is not type(None)]
+            if len(rest) != 1:
+                return tp
+            tp = rest[0]
+        else:
+            return tp
+
+
+def _type_at(model: type[BaseModel], loc: tuple[str | int, ...]) -> Any:
+    """The type the field at `loc` of `model` takes (None: it cannot be told)."""
+    tp: Any = model
+    for part in loc:
+        tp = _unwrap(tp)
+        origin, args = get_origin(tp), get_args(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            field = tp.model_fields.get(str(part))
+            if field is None:
+                return None
+            tp = field.annotation
+        elif origin is tuple and isinstance(part, int):
+            if args[-1:] == (Ellipsis,):
+                tp = args[0]
+            elif part < len(args):
+                tp = args[part]
+            else:
+                return None
+        elif origin is list and isinstance(part, int):
+            tp = args[0]
+        elif origin is dict:
+            tp = args[1]
+        else:
+            return None
+    return _unwrap(tp)
+
+
+def _expected(tp: Any) -> str | None:
+    """What a value of type `tp` is, in a config's words (None: no words for it)."""
+    origin, args = get_origin(tp), get_args(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(str(a) for a in args)
+    if origin is tuple and args[-1:] != (Ellipsis,):
+        kinds = {_expected(_unwrap(a)) for a in args}
+        each = PLURALS.get(kinds.pop(), "values") if len(kinds) == 1 else "values"
+        return f"a list of {len(args)} {each}"
+    if origin in (tuple, list):
+        return "a list"
+    words = {bool: "true or false", int: "a whole number", float: "a number", str: "a string",
+             Path: "a path", dict: "a mapping"}  # fmt: skip
+    if origin is dict or (isinstance(tp, type) and issubclass(tp, BaseModel)):
+        return "a mapping"
+    return words.get(tp)
+
+
+def _shown(value: Any) -> str:
+    """A value as the config wrote it, cut short: 3, 'abc', [1, 2, 3], true, null."""
+    text = repr(value) if isinstance(value, str) else json.dumps(value, default=str)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def describe(err: ValidationError, model: type[BaseModel], prefix: tuple[str, ...] = (),
+             note: str = "") -> str:  # fmt: skip
+    """The first of `err`'s errors (from validating `model`) as one line in the config's
+    words (then `note`), its place in the config as `prefix` then its location:
+    `run.duraton_s: unknown key (did you mean duration_s?)`,
+    `controllers.ipd.kp: expected a list of 2 numbers, got 3`; pydantic's own text where
+    the model's types give no better."""
     first = err.errors()[0]
-    loc = ".".join(str(p) for p in first["loc"] if not str(p).startswith("function-after"))
+    loc = tuple(p for p in first["loc"] if not str(p).startswith("function-after"))
+    where = ".".join(str(p) for p in (*prefix, *loc))
+    msg = first["msg"].removeprefix("Value error, ")  # a validator's own message
+    kind, tp = first["type"], _type_at(model, loc)
+    wanted = _expected(tp) if kind in TYPE_ERRORS else None
+    fixed = get_origin(tp) is tuple and get_args(tp)[-1:] != (Ellipsis,)
+    if kind == "extra_forbidden":
+        parent = _type_at(model, loc[:-1])
+        known = [k for k in getattr(parent, "model_fields", ()) if k != "source_dir"]
+        near = difflib.get_close_matches(str(loc[-1]), known, n=3)
+        hint = f"did you mean {' or '.join(near)}?" if near else f"known: {', '.join(known)}"
+        msg = f"unknown key ({hint})" if known else "unknown key"
+    elif wanted is not None and (kind not in ("too_short", "too_long") or fixed):
+        msg = f"expected {wanted}, got {_shown(first['input'])}"
     more = len(err.errors()) - 1
     suffix = f" (and {more} more)" if more else ""
-    msg = first["msg"].removeprefix("Value error, ")  # a validator's own message
-    return f"{loc or 'config'}: {msg}{suffix}"
+    return f"{where or 'config'}: {msg}{note}{suffix}"
 
 
 PATH_KEYS = (
@@ -995,11 +1091,7 @@ def _controllers(data: dict[str, Any]) -> dict[str, Any]:
         try:
             out[name] = model.model_validate(raw)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(p) for p in ("controllers", name, *first["loc"]))
-            msg = first["msg"].removeprefix("Value error, ")
-            more = len(exc.errors()) - 1
-            raise ConfigError(f"{loc}: {msg}" + (f" (and {more} more)" if more else "")) from None
+            raise ConfigError(describe(exc, model, ("controllers", name))) from None
     return {**data, "controllers": out}
 
 
@@ -1009,6 +1101,6 @@ def validate_config(data: dict[str, Any], source_dir: Path, origin: Path | None 
     try:
         return Config.model_validate({**_controllers(data), "source_dir": source_dir})
     except ValidationError as exc:
-        raise ConfigError(f"config {where}{_describe(exc)}") from None
+        raise ConfigError(f"config {where}{describe(exc, Config)}") from None
     except ConfigError as exc:
         raise ConfigError(f"config {where}{exc}") from None

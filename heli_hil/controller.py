@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from heli_hil.config import ConfigError, FilterConfig
+from heli_hil.config import ConfigError, FilterConfig, describe
 from heli_hil.model import HeliParams
 from heli_hil.references import RefSample
 
@@ -60,11 +60,8 @@ class ControllerContext:
         try:
             return model.model_validate({} if raw is None else raw)
         except ValidationError as exc:
-            first = exc.errors()[0]
-            loc = ".".join(str(p) for p in first["loc"])
-            where = f"controllers.{key}" + (f".{loc}" if loc else "")
             none = f" (the config has no section controllers.{key})" if raw is None else ""
-            raise ConfigError(f"{where}: {first['msg']}{none}") from None
+            raise ConfigError(describe(exc, model, ("controllers", key), none)) from None
 
     def resolve(self, path: str | Path) -> Path:
         """A path from the config, relative to the folder of the file that named it."""

@@ -43,8 +43,34 @@ def test_wrong_type_is_named(tmp_path):
 
 def test_misspelt_key_is_named(tmp_path):
     path = write(tmp_path, {"run": {"perod_s": 0.001}})
-    with pytest.raises(ConfigError, match=r"run\.perod_s: Extra inputs are not permitted"):
+    with pytest.raises(ConfigError, match=r"run\.perod_s: unknown key \(did you mean period_s\?\)"):
         load_config(path)
+
+
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        ({"run": {"duraton_s": 10}}, "run.duraton_s: unknown key (did you mean duration_s?)"),
+        ({"controllers": {"ipd": {"kpp": [1, 2]}}}, "ipd.kpp: unknown key (did you mean kp?)"),
+        ({"bogus": 1}, "bogus: unknown key (known: run, rig, safety,"),
+        ({"controllers": {"ipd": {"kp": 3}}}, "ipd.kp: expected a list of 2 numbers, got 3"),
+        ({"controllers": {"ipd": {"kd": [1, 2, 3]}}}, "kd: expected a list of 2 numbers, got [1,"),
+        ({"excite": {"band_hz": 0.5}}, "excite.band_hz: expected a list of 2 numbers, got 0.5"),
+        ({"scenarios": {"x": {"plant": {"m_heli": "x"}}}}, "m_heli: expected a number, got 'x'"),
+        ({"run": {"seed": 1.5}}, "run.seed: expected a whole number, got 1.5"),
+        ({"telemetry": {"enabled": "maybe"}}, "enabled: expected true or false, got 'maybe'"),
+        ({"experiment": {"start": "sky"}}, "start: expected one of rest, reference, got 'sky'"),
+        ({"rig": {"amplifier": {"yaw": {"gain": 7}}}}, "gain: expected one of 1, 3, 5, got 7"),
+        ({"experiment": {"seeds": 3}}, "experiment.seeds: expected a list, got 3"),
+        ({"lab": {"router": 5}}, "lab.router: expected a string, got 5"),
+    ],
+)  # fmt: skip
+def test_a_mistake_is_said_in_the_configs_words(over, message):
+    """An unknown key suggests the nearest known ones; a value of the wrong kind says
+    what the field takes (from its type), on one line."""
+    with pytest.raises(ConfigError) as exc:
+        load_config(overrides=over)
+    assert message in str(exc.value) and "\n" not in str(exc.value), exc.value
 
 
 def test_clamp_above_amplifier_is_refused(tmp_path):
@@ -110,7 +136,10 @@ def test_relative_paths_keep_the_folder_of_the_file_that_wrote_them(tmp_path):
     ("over", "message"),
     [
         # ratings come from the named amplifier model, never from a free number
-        ({"rig": {"amplifier": {"pitch": {"max_motor_volts": 48.0}}}}, "max_motor_volts: Extra"),
+        (
+            {"rig": {"amplifier": {"pitch": {"max_motor_volts": 48.0}}}},
+            "max_motor_volts: unknown key",
+        ),
         ({"rig": {"amplifier": {"pitch": {"model": "UPM-48-10"}}}}, "rig.amplifier.pitch.model"),
         ({"rig": {"amplifier": {"yaw": {"gain": 7}}}}, "rig.amplifier.yaw.gain"),
         ({"safety": {"max_motor_volts": [48.0, 15.0]}}, "above the UPM-24-05's rating of 24"),

@@ -92,7 +92,7 @@ def test_a_broken_file_and_bad_parameters_are_one_line(tmp_path, capsys):
             "controllers.gravity_pd.kp: Field required (the config has no "
             "section controllers.gravity_pd)",
         ),
-        (bad, "controllers.gravity_pd.kp.1: Input should be a valid number"),
+        (bad, "controllers.gravity_pd.kp.1: expected a number, got 'x'"),
     ):
         with pytest.raises(ConfigError) as exc:
             make_controller(EXAMPLE_FILE, load_config(config))
