@@ -53,6 +53,7 @@ from heli_hil.csvio import OutputFile
 from heli_hil.lab.client import RIG_DIRS, lab_client
 from heli_hil.lab.deadman import Deadman
 from heli_hil.lab.estop import EstopError, EstopGate, trusted_operators
+from heli_hil.loop import check_log_fits
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.safety import State
 from heli_hil.service import RemoteGate, RunResult, Service
@@ -292,6 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         backend_name, channel = backend_choice(args)
         cfg = config_from(args.config, flags(args))
         controller, reference, duration = flight(args, cfg)
+        check_log_fits(cfg.run.period_s, round(duration / cfg.run.period_s) + 1)
         lab = (
             lab_client(cfg, cfg.service.rig, "service.rig", RIG_DIRS)
             if cfg.telemetry.enabled

@@ -16,6 +16,7 @@ The clocks (`clock_for` picks one from the backend and the run):
 
 from __future__ import annotations
 
+import os
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from heli_hil.backends.base import Backend, Sample
+from heli_hil.config import ConfigError
 from heli_hil.contract import CheckedController
 from heli_hil.cycle import Cycle
 from heli_hil.flightlog import LOG_COLUMNS, log_row
@@ -170,6 +172,37 @@ def clock_for(backend: Backend, lockstep: bool, *, policy_fault: bool = False,
     return DeadlineClock(policy_fault, spin_s, lead_s)
 
 
+class FlightTooLong(ConfigError):
+    """A flight whose log would not fit in this machine's memory."""
+
+
+def _size(n_bytes: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n_bytes < 1024:
+            return f"{n_bytes:.1f} {unit}"
+        n_bytes /= 1024
+    return f"{n_bytes:.1f} TiB"
+
+
+LEAST_ROW_BYTES = 8 * (len(LOG_COLUMNS) + TimingStats.COLUMNS)  # a cycle's log and timing
+
+
+def check_log_fits(period: float, n_max: int, row_bytes: int = LEAST_ROW_BYTES) -> None:
+    """Refuse (FlightTooLong) a flight of `n_max` cycles of `period` whose log and
+    timing, `row_bytes` a cycle (default: the least any flight's take), would pass this
+    machine's memory: before anything is allocated or flown (numpy's zeros may be given
+    pages the machine cannot back, and the flight die when they are written). Every Loop
+    checks its own rows; a tool checks the least up front, before it writes a file."""
+    need = n_max * row_bytes
+    have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    if need > have:
+        raise FlightTooLong(
+            f"a flight of {(n_max - 1) * period:g} s ({n_max:.3g} cycles of {period:g} s) "
+            f"needs at least {_size(need)} for its log, more than this machine's "
+            f"{_size(have)} of memory: fly a shorter --duration"
+        )
+
+
 class FlightLog:
     """A flight's rows as they are flown: one array of floats (a flight) or a column
     each (a batch: those that differ by draw with an axis over the draws; only the
@@ -185,6 +218,15 @@ class FlightLog:
         else:
             self.kept = [(i, c, np.zeros((rows,) if c in self.SHARED else (rows, draws)))
                          for i, c in enumerate(columns) if keep is None or c in keep]  # fmt: skip
+
+    @classmethod
+    def row_bytes(cls, columns: tuple[str, ...], draws: int | None = None,
+                  keep: Sequence[str] | None = None) -> int:  # fmt: skip
+        """The bytes a row of such a log takes (float64)."""
+        if draws is None:
+            return 8 * len(columns)
+        return 8 * sum(1 if c in cls.SHARED else draws
+                       for c in columns if keep is None or c in keep)  # fmt: skip
 
     def put(self, row: int, values: tuple[Any, ...]) -> None:
         if self.draws is None:
@@ -232,6 +274,8 @@ class Loop:
         self.timing_every = max(1, round(1.0 / (timing_rate_hz * period)))
         self.internal_names = ctrl.internals() if isinstance(ctrl, CheckedController) else {}
         self.columns = (*LOG_COLUMNS, *backend.log_columns, *self.internal_names)
+        stats_row = 8 * TimingStats.COLUMNS
+        check_log_fits(period, n_max, FlightLog.row_bytes(self.columns, draws, keep) + stats_row)
         self.log = FlightLog(n_max, self.columns, draws, keep)
         self.stats = TimingStats(n_max)
         self.rows = 0  # rows logged so far

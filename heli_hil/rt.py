@@ -247,8 +247,10 @@ class TimingStats:
     """Wake-up lateness, compute time, the sample's age and each stage's time per cycle
     (s), one row a cycle in one preallocated array, so that a summary is one sort."""
 
+    COLUMNS = 3 + len(STAGES)  # lateness, compute, age, STAGES
+
     def __init__(self, capacity: int):
-        self.rows = np.zeros((capacity, 3 + len(STAGES)))  # lateness, compute, age, STAGES
+        self.rows = np.zeros((capacity, self.COLUMNS))
         self.n = 0
         self.overruns = 0
         self.missed = 0

@@ -128,3 +128,48 @@ def test_the_campaign_flies_the_faults_it_is_given(monkeypatch, capsys):
         {"target": "amplifier.yaw", "kind": "gain", "factor": 0.25},
     ]
     assert "| encoder.pitch drift counts_per_s=50 | no |" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["run", "--controller", "ipd", "--reference", "circle"],
+        ["preflight", "--controller", "ipd"],
+        ["montecarlo", "--controller", "ipd", "--draws", "2"],
+        ["tune", "--controller", "ipd", "--draws", "2", "--trials", "1"],
+    ],
+)
+@pytest.mark.parametrize(
+    ("duration", "says"),
+    [
+        ("0.001", "a flight of 0.001 s (--duration, run.duration_s) is shorter than one "
+         "control period (run.period_s 0.005 s): it has no J_IAE to score"),
+        ("1e9", "a flight of 1e+09 s (2e+11 cycles of 0.005 s) needs at least"),
+    ],
+)  # fmt: skip
+def test_a_duration_no_flight_can_fly_is_refused_before_anything_is_written(
+    command, duration, says, tmp_path, capsys
+):
+    """Shorter than a period (no J_IAE), or a log beyond the machine's memory: one line,
+    exit 2, and no --out folder, so the same --out is still free."""
+    out = tmp_path / "out"
+    argv = [*command, "--duration", duration]
+    assert experiment.main(argv + ["--out", str(out)] * (command[0] != "preflight")) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_each_flight_checks_its_own_log_against_the_memory(cfg, tmp_path, capsys):
+    """The check at the allocation, with the flight's own columns, for a caller that
+    did not check up front; and heli-hil's, before it opens a backend or a --log."""
+    from heli_hil import cli
+    from heli_hil.loop import FlightTooLong
+
+    with pytest.raises(FlightTooLong, match=r"flight of 1e\+09 s .* more than this machine's"):
+        simulate(cfg, "ipd", "circle", "nominal", duration=1e9)
+    log = tmp_path / "hil.csv"
+    argv = ["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", "ipd",
+            "--duration", "1e9", "--log", str(log)]  # fmt: skip
+    assert cli.main(argv) == 2
+    assert "needs at least" in capsys.readouterr().err and not log.exists()

@@ -50,13 +50,14 @@ from heli_hil.errors import HeliError
 from heli_hil.references import REFERENCE_NAMES, TRACKING, reference_of
 from heli_hil.safety import State
 from heli_hil.tools import figures, report
-from heli_hil.tools.simulate import SimResult, simulate
+from heli_hil.tools.simulate import SimResult, check_flights, simulate
 
 if TYPE_CHECKING:
     from heli_hil.tools.montecarlo import Campaign
 
 console = Console()
 STARTS = ("reference", "rest")
+OFFLINE = ("run", "paper", "preflight", "montecarlo", "tune")  # fly run.duration_s offline
 
 
 @dataclass(frozen=True)
@@ -816,6 +817,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "run.duration_s": args.duration,
             "controllers.ipd_mfdc.weights": path_flag(args.weights),
         })  # fmt: skip
+        if args.command in OFFLINE:
+            check_flights(cfg)
         out = getattr(args, "out", None)
         if out is not None:  # before any run: a folder that cannot be written loses nothing
             output_dir(out if args.command != "faults" else out.parent)

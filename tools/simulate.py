@@ -19,7 +19,7 @@ from heli_hil.csvio import write_columns
 from heli_hil.cycle import Cycle
 from heli_hil.device_sim.offline import OfflineBackend
 from heli_hil.flightlog import LOG_COLUMNS, TRUE_COLUMNS
-from heli_hil.loop import Loop, VirtualClock
+from heli_hil.loop import Loop, VirtualClock, check_log_fits
 from heli_hil.metrics import j_iae
 from heli_hil.references import Reference, Settled, make_reference
 from heli_hil.safety import Guard
@@ -60,6 +60,26 @@ class SimResult:
     def save_csv(self, path: Path) -> None:
         """All columns as CSV with a header line; SI units, rad."""
         write_columns(path, self.data)
+
+
+def recorded_cycles(cfg: Config, duration: float | None = None) -> int:
+    """The cycles after t = 0 of a flight of `duration` (default run.duration_s) at
+    run.period_s; a ConfigError for one shorter than a period (no J_IAE to score)."""
+    dt = cfg.run.period_s
+    d = cfg.run.duration_s if duration is None else duration
+    if d < dt:
+        raise ConfigError(
+            f"a flight of {d:g} s (--duration, run.duration_s) is shorter than one control "
+            f"period (run.period_s {dt:g} s): it has no J_IAE to score"
+        )
+    return round(d / dt)
+
+
+def check_flights(cfg: Config) -> None:
+    """Refuse, before anything is flown or written, a run.duration_s no flight can fly:
+    shorter than a period, or a log that would pass the machine's memory
+    (heli_hil.loop.check_log_fits, which each flight's Loop meets again, exactly)."""
+    check_log_fits(cfg.run.period_s, recorded_cycles(cfg) + 1)
 
 
 def simulate(
@@ -170,7 +190,7 @@ def _fly(
     `first` (negative: settling on the reference's start, unrecorded) to the duration's
     end: the columns of BASE_COLUMNS and the controller's internals."""
     dt = cfg.run.period_s
-    n = round((cfg.run.duration_s if duration is None else duration) / dt)
+    n = recorded_cycles(cfg, duration)
     cycle = Cycle(Settled(ref), ctrl, Guard.from_config(cfg), health)  # type: ignore[arg-type]
     loop = Loop(backend, VirtualClock(), cycle, period=dt, n_max=n + 1, draws=backend.draws,
                 keep=keep)  # fmt: skip
