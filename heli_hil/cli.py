@@ -35,6 +35,7 @@ from heli_hil.commandline import (
     add_rig_argument,
     config_from,
     console_script,
+    existing_file,
     path_flag,
     positive,
 )
@@ -97,7 +98,7 @@ def parser() -> argparse.ArgumentParser:
     add_rig_argument(p)
     p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
-    p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
+    p.add_argument("--weights", type=existing_file, help="compensator weights for ipd_mfdc")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     p.add_argument(
         "--ros2", action="store_true",

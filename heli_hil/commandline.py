@@ -94,6 +94,15 @@ def positive(text: str) -> float:
     return value
 
 
+def existing_file(text: str) -> Path:
+    """An argparse type: a file that exists (--weights: refused when missing, whichever
+    controller flies, not found missing only by the one that reads it)."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: no such file")
+    return path
+
+
 def path_flag(path: Path | None) -> str | None:
     """A path flag as a config value: absolute, so that it means the caller's folder and
     not the folder of the config file it overrides."""

@@ -242,6 +242,7 @@ def test_duration_and_weights_flags_are_config_keys(tmp_path, monkeypatch):
     f = tmp_path / "c.yaml"
     f.write_text("run: {duration_s: 7}\nmfdc: {collect: {duration_s: 9}}\n"
                  "controllers: {ipd_mfdc: {weights: elsewhere.yaml}}\n")  # fmt: skip
+    (tmp_path / "mine.yaml").write_text("")  # --weights must name a file
     monkeypatch.chdir(tmp_path)
 
     def cfg_of(*argv: str):

@@ -63,6 +63,7 @@ def test_start_and_direction_flags_reach_the_runs(capsys):
     rev = " ".join(capsys.readouterr().out.split())
     assert "started at rest on the stop, forward" in rest
     assert "on the reference after 10 s unscored, reverse" in rev
+    assert "circle J_IAE [deg]" in rev  # the unit in brackets is not taken for a style
 
 
 @pytest.mark.parametrize(
@@ -173,3 +174,20 @@ def test_each_flight_checks_its_own_log_against_the_memory(cfg, tmp_path, capsys
             "--duration", "1e9", "--log", str(log)]  # fmt: skip
     assert cli.main(argv) == 2
     assert "needs at least" in capsys.readouterr().err and not log.exists()
+
+
+@pytest.mark.parametrize("command", [["run", "--controller", "lqr"], ["identify", "x.csv"]])
+def test_a_missing_weights_file_is_refused_whatever_the_controller(command, tmp_path, capsys):
+    """--weights is read by ipd_mfdc only: a missing one is refused for any command."""
+    from heli_hil import cli
+
+    gone = str(tmp_path / "gone.yaml")
+    for main, argv in (
+        (experiment.main, [*command, "--weights", gone, "--out", str(tmp_path / "o")]),
+        (cli.main, ["--backend", "sim", "--controller", "lqr", "--weights", gone]),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and f"argument --weights: {gone}: no such file" in err, err
+    assert not (tmp_path / "o").exists()

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from heli_hil.config import load_config
 from heli_hil.tools import experiment
@@ -107,7 +108,10 @@ def _log(path: Path, n: int, **over: np.ndarray | float) -> Path:
         (lambda p: _log(p, 12000, theta=-0.2, psi=0.0, u_theta=14.0, u_psi=0.0), "no excitation"),
         (lambda p: (p.write_text("a,b\n1,2\n3,4\n"), p)[1], "missing t, theta"),
         (lambda p: _log(p, 12000, theta=np.where(np.arange(12000) == 77, np.nan, -0.2)),
-         "not finite at row 78"),
+         "not finite at row 78 (1 row)"),
+        (lambda p: _log(p, 12000, theta=np.where(np.arange(12000) >= 77, np.nan, -0.2)),
+         "not finite at row 78 (11923 rows)"),
+        (lambda p: p, "rec.csv: no such file"),
     ],
 )  # fmt: skip
 def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, make, says):
@@ -115,8 +119,17 @@ def test_bad_recordings_are_refused_in_one_line(tmp_path, capsys, make, says):
     code = experiment.main(["identify", str(rec), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert code == 2
-    assert err.count("\n") == 1 and says in err, err
+    assert err.count("\n") == 1 and says in err and err.count(str(rec)) == 1, err
     assert not (tmp_path / "o" / "plant.yaml").exists()
+
+
+def test_identify_names_what_it_wrote_on_one_line_however_narrow(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(experiment, "console", Console(width=40))
+    assert experiment.main(["excite", "--backend", "offline", "--out", str(tmp_path)]) == 0
+    assert experiment.main(["identify", str(tmp_path / "excite.csv"), "--out", str(tmp_path)]) == 0
+    wrote = [line for line in capsys.readouterr().out.splitlines() if "plant.yaml" in line]
+    assert wrote == [f"wrote {tmp_path / 'plant.yaml'}, {tmp_path / 'identify.md'}, "
+                     f"{tmp_path / 'identified.png'}"]  # fmt: skip
 
 
 def test_tune_ipd_beats_the_shipped_gains_on_fresh_draws(tmp_path):

@@ -90,9 +90,10 @@ def test_section_v_c_as_a_point_is_heli_experiment_run_uncertain():
         assert row["end"] == "tracked" and row["j_iae_rad"] == pytest.approx(run.j_iae(), rel=1e-6)
 
 
-def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path):
+def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path, capsys):
     common = ["montecarlo", "--controller", "ipd,lqr", "--draws", "3", "--seed", "5", *SHORT]
     assert experiment.main([*common, "--jobs", "1", "--out", str(tmp_path / "a")]) == 0
+    assert "J_IAE [deg] over 3 draws" in capsys.readouterr().out  # summary.md's unit too
     assert experiment.main([*common, "--jobs", "2", "--out", str(tmp_path / "b")]) == 0
     a, b = rows_of(tmp_path / "a"), rows_of(tmp_path / "b")
     assert len(a) == 6 and a == b

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from rich.console import Console
+from rich.markup import escape  # a unit in brackets, [deg], is not a style
 from rich.progress import Progress
 from rich.table import Table
 
@@ -33,6 +34,7 @@ from heli_hil.commandline import (
     add_config_argument,
     config_from,
     console_script,
+    existing_file,
     path_flag,
     positive,
     summary,
@@ -163,7 +165,7 @@ def print_table(title: str, table: dict[str, dict[str, float]]) -> None:
     t.add_column("controller")
     refs = list(table)
     for ref in refs:
-        t.add_column(f"{ref} J_IAE [deg]", justify="right")
+        t.add_column(escape(f"{ref} J_IAE [deg]"), justify="right")
     ctrls = list(dict.fromkeys(c for ref in refs for c in table[ref]))
     for c in ctrls:
         t.add_row(figures.label(c), *(f"{table[r][c]:.3f}" if c in table[r] else "-" for r in refs))
@@ -224,7 +226,7 @@ def common_options() -> argparse.ArgumentParser:
     c = Parser(add_help=False, argument_default=argparse.SUPPRESS)
     add_config_argument(c)
     c.add_argument("--jobs", type=int, help="runs in parallel (default 2)")
-    c.add_argument("--weights", type=Path, help="compensator weights file for ipd_mfdc")
+    c.add_argument("--weights", type=existing_file, help="compensator weights file for ipd_mfdc")
     c.add_argument("--duration", type=positive, help="seconds per run (default: run.duration_s)")
     c.add_argument(
         "--start", choices=STARTS,
@@ -505,7 +507,7 @@ def _campaign_report(args: argparse.Namespace, cfg: Config, c: Campaign, rows: l
     summary = cr.write_summary(
         args.out, rows, st, f"Monte Carlo campaign: {args.reference}, {what}", c.healthy
     )
-    t = Table(title=f"J_IAE [deg] over {what} ({args.reference})")
+    t = Table(title=escape(f"J_IAE [deg] over {what} ({args.reference})"))
     for col in ("controller", "median", "p5", "p95", "CVaR95", "wins vs iPD", "ends"):
         t.add_column(col, justify="left" if col in ("controller", "ends") else "right")
     for s in st:
@@ -531,7 +533,7 @@ def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:
         for col in ("scenario", "reference", "end", "J_IAE [deg]", "step p99 [us]",
                     "on a clamp [s]"):  # fmt: skip
             t.add_column(
-                col, justify="left" if col in ("scenario", "reference", "end") else "right"
+                escape(col), justify="left" if col in ("scenario", "reference", "end") else "right"
             )
         for f in flights:
             p99 = f"{np.percentile(f.steps, 99) * 1e6:.1f}" if f.steps else "-"
@@ -666,7 +668,8 @@ def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
     (args.out / "identify.md").write_text("\n".join(md))
     for line in lines:
         console.print(line, highlight=False, soft_wrap=True, markup=False)
-    console.print(f"wrote {args.out / 'plant.yaml'}, {args.out / 'identify.md'}, {plot}")
+    console.print(f"wrote {args.out / 'plant.yaml'}, {args.out / 'identify.md'}, {plot}",
+                  highlight=False, soft_wrap=True)  # fmt: skip
     return 0
 
 

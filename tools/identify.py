@@ -93,8 +93,11 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
     else:
         try:
             table = np.genfromtxt(path, delimiter=",", names=True)
-        except (OSError, ValueError) as exc:
-            raise RecordingRefused(f"{path}: not a readable CSV log ({exc})") from None
+        except FileNotFoundError:
+            raise RecordingRefused(f"{path}: no such file") from None
+        except (OSError, ValueError) as exc:  # an OSError's text repeats the path
+            why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            raise RecordingRefused(f"{path}: not a readable CSV log ({why})") from None
         names = table.dtype.names or ()
         cols = {n: np.atleast_1d(table[n]).astype(float) for n in names}
     missing = [c for c in NEEDED if c not in cols]
@@ -107,7 +110,8 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
         bad = np.flatnonzero(~np.isfinite(cols[c]))
         if len(bad):
             raise RecordingRefused(
-                f"{path}: column {c} is not finite at row {bad[0] + 1} ({len(bad)} rows)"
+                f"{path}: column {c} is not finite at row {bad[0] + 1} ({len(bad)} "
+                f"row{'s' * (len(bad) != 1)})"
             )
     return cols
 
