@@ -35,6 +35,7 @@ from heli_hil.commandline import (
     add_rig_argument,
     config_from,
     console_script,
+    existing_file,
     path_flag,
     positive,
 )
@@ -53,6 +54,7 @@ from heli_hil.csvio import OutputFile
 from heli_hil.lab.client import RIG_DIRS, lab_client
 from heli_hil.lab.deadman import Deadman
 from heli_hil.lab.estop import EstopError, EstopGate, trusted_operators
+from heli_hil.loop import check_log_fits
 from heli_hil.references import REFERENCE_NAMES, Reference, hover_reference, make_reference
 from heli_hil.safety import State
 from heli_hil.service import RemoteGate, RunResult, Service
@@ -96,7 +98,7 @@ def parser() -> argparse.ArgumentParser:
     add_rig_argument(p)
     p.add_argument("--period", type=float, help="control period, s (default: run.period_s)")
     p.add_argument("--lockstep", action="store_true", help="device in lockstep: no deadlines")
-    p.add_argument("--weights", type=Path, help="compensator weights for ipd_mfdc")
+    p.add_argument("--weights", type=existing_file, help="compensator weights for ipd_mfdc")
     p.add_argument("--no-telemetry", action="store_true", help="do not open a Zenoh session")
     p.add_argument(
         "--ros2", action="store_true",
@@ -245,7 +247,9 @@ def planned(
     and its channel, the config, and the flight (ConfigError names a mistake)."""
     name, channel = backend_choice(args)
     cfg = config_from(args.config, flags(args))
-    return name, channel, cfg, flight(args, cfg)
+    controller, reference, duration = flight(args, cfg)
+    check_log_fits(cfg.run.period_s, round(duration / cfg.run.period_s) + 1)
+    return name, channel, cfg, (controller, reference, duration)
 
 
 def flight(args: argparse.Namespace, cfg: Config) -> tuple[Controller, Reference, float]:

@@ -63,6 +63,7 @@ def test_start_and_direction_flags_reach_the_runs(capsys):
     rev = " ".join(capsys.readouterr().out.split())
     assert "started at rest on the stop, forward" in rest
     assert "on the reference after 10 s unscored, reverse" in rev
+    assert "circle J_IAE [deg]" in rev  # the unit in brackets is not taken for a style
 
 
 @pytest.mark.parametrize(
@@ -131,3 +132,65 @@ def test_the_campaign_flies_the_faults_it_is_given(monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "| encoder.pitch drift counts_per_s=50 | no |" in out
     assert f"| {fault_campaign.NO_FAULT} | no |" in out and "0 of 2 faults detected" in out
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["run", "--controller", "ipd", "--reference", "circle"],
+        ["preflight", "--controller", "ipd"],
+        ["montecarlo", "--controller", "ipd", "--draws", "2"],
+        ["tune", "--controller", "ipd", "--draws", "2", "--trials", "1"],
+    ],
+)
+@pytest.mark.parametrize(
+    ("duration", "says"),
+    [
+        ("0.001", "a flight of 0.001 s (--duration, run.duration_s) is shorter than one "
+         "control period (run.period_s 0.005 s): it has no J_IAE to score"),
+        ("1e9", "a flight of 1e+09 s (2e+11 cycles of 0.005 s) needs at least"),
+    ],
+)  # fmt: skip
+def test_a_duration_no_flight_can_fly_is_refused_before_anything_is_written(
+    command, duration, says, tmp_path, capsys
+):
+    """Shorter than a period (no J_IAE), or a log beyond the machine's memory: one line,
+    exit 2, and no --out folder, so the same --out is still free."""
+    out = tmp_path / "out"
+    argv = [*command, "--duration", duration]
+    assert experiment.main(argv + ["--out", str(out)] * (command[0] != "preflight")) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and len(err.splitlines()) == 1, err
+    assert not out.exists()
+
+
+def test_each_flight_checks_its_own_log_against_the_memory(cfg, tmp_path, capsys):
+    """The check at the allocation, with the flight's own columns, for a caller that
+    did not check up front; and heli-hil's, before it opens a backend or a --log."""
+    from heli_hil import cli
+    from heli_hil.loop import FlightTooLong
+
+    with pytest.raises(FlightTooLong, match=r"flight of 1e\+09 s .* more than this machine's"):
+        simulate(cfg, "ipd", "circle", "nominal", duration=1e9)
+    log = tmp_path / "hil.csv"
+    argv = ["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", "ipd",
+            "--duration", "1e9", "--log", str(log)]  # fmt: skip
+    assert cli.main(argv) == 2
+    assert "needs at least" in capsys.readouterr().err and not log.exists()
+
+
+@pytest.mark.parametrize("command", [["run", "--controller", "lqr"], ["identify", "x.csv"]])
+def test_a_missing_weights_file_is_refused_whatever_the_controller(command, tmp_path, capsys):
+    """--weights is read by ipd_mfdc only: a missing one is refused for any command."""
+    from heli_hil import cli
+
+    gone = str(tmp_path / "gone.yaml")
+    for main, argv in (
+        (experiment.main, [*command, "--weights", gone, "--out", str(tmp_path / "o")]),
+        (cli.main, ["--backend", "sim", "--controller", "lqr", "--weights", gone]),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and f"argument --weights: {gone}: no such file" in err, err
+    assert not (tmp_path / "o").exists()
