@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from heli_hil.config import describe
 from heli_hil.errors import HeliError
 
 Pos = Annotated[float, Field(gt=0)]
@@ -62,6 +63,10 @@ FaultSpec = Annotated[
     EncoderFault | AmplifierFault | BusFault | CampaignFault, Field(discriminator="target")
 ]
 _ADAPTER = TypeAdapter(FaultSpec)
+_BY_TARGET: dict[str, type[_Spec]] = {
+    t: m for m in (EncoderFault, AmplifierFault, BusFault, CampaignFault)
+    for t in get_args(m.model_fields["target"].annotation)
+}  # fmt: skip
 
 
 class FaultError(HeliError, ValueError):
@@ -72,10 +77,18 @@ def parse_fault(data: dict[str, Any]) -> EncoderFault | AmplifierFault | BusFaul
     """A validated fault spec, or FaultError naming the problem."""
     try:
         return _ADAPTER.validate_python(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        raise FaultError(f"fault {data!r}: {loc}: {first['msg']}") from None
+    except ValidationError:
+        model = _BY_TARGET.get(str(data.get("target")))
+        if model is None:
+            raise FaultError(
+                f"fault {data!r}: target: expected one of "
+                f"{', '.join(_BY_TARGET)}, got {data.get('target')!r}"
+            ) from None
+        try:  # that target's model alone: its keys and types, without the tag in the place
+            model.model_validate(data)
+        except ValidationError as own:
+            raise FaultError(f"fault {data!r}: {describe(own, model)}") from None
+        raise  # the union refused what its member takes: not a user's mistake
 
 
 @dataclass

@@ -98,7 +98,10 @@ def test_a_run_without_true_angles_is_scored_on_the_measured_ones():
     [
         ('{"target": 3', "--fault '{\"target\": 3' is not JSON"),
         ("encoder.pitch", "give TARGET KIND"),
-        ("encoder.pitch drift counts_per_z=5", "counts_per_z: Extra inputs are not permitted"),
+        (
+            "encoder.pitch drift counts_per_z=5",
+            "counts_per_z: unknown key (did you mean counts_per_s or counts?)",
+        ),
     ],
 )
 def test_a_bad_fault_for_the_campaign_is_one_line_before_any_flight(spec, error, capsys):

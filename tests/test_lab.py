@@ -106,10 +106,11 @@ def test_a_bad_access_control_file_or_lab_directory_is_one_line(lab, tmp_path, c
     root, _ = lab
     bad = tmp_path / "acl.yaml"
     bad.write_text("roles:\n  student:\n    publish: ['heli/**']\n")
-    with pytest.raises(AclError, match=r"roles: Value error, unknown role 'student'"):
+    with pytest.raises(AclError, match=r"roles: unknown role 'student'"):
         load_acl(bad)
     bad.write_text("roles:\n  station:\n    puts: ['heli/**']\n")
-    with pytest.raises(AclError, match=r"roles.station.puts: Extra inputs"):
+    known = r"\(known: publish, subscribe, token, watch\)"
+    with pytest.raises(AclError, match=rf"roles.station.puts: unknown key {known}"):
         load_acl(bad)
     # the router refuses to start on it, and on a lab directory holding a certificate the
     # lab CA did not sign (another lab's station copied in), naming the file
@@ -126,7 +127,7 @@ def test_a_bad_access_control_file_or_lab_directory_is_one_line(lab, tmp_path, c
     assert lab_cli.main(["certs", "--out", str(forged), "--rig", "a/b"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 3, err
-    assert "roles.station.puts: Extra inputs are not permitted" in err[0]
+    assert "roles.station.puts: unknown key (known: publish, subscribe, token" in err[0]
     assert f"{forged}/stations/s1.pem: not signed by the lab CA" in err[1]
     assert "rig name 'a/b': use letters, digits, '_' and '-' only" in err[2]
 

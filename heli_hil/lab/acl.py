@@ -12,6 +12,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
+from heli_hil.config import describe
 from heli_hil.errors import HeliError
 from heli_hil.lab.certs import ROLES
 
@@ -77,9 +78,7 @@ def load_acl(path: Path | None = None) -> Acl:
     except yaml.YAMLError as exc:
         raise AclError(f"{path}: not YAML ({' '.join(str(exc).split())})") from None
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
-        raise AclError(f"{path}: {where}: {err['msg']}") from None
+        raise AclError(f"{path}: {describe(exc, Acl)}") from None
 
 
 def access_control(acl: Acl, members: dict[str, list[str]]) -> dict[str, Any]:
