@@ -355,3 +355,12 @@ def test_a_best_value_at_its_bound_is_said():
     said = at_bounds({"kp.0": 39.3, "kp.1": 12.0, "kd.0": 0.6}, bounds)
     assert said == ["kp.0 = 39.3 is at its upper bound 40", "kd.0 = 0.6 is at its lower bound 0.5"]
     assert at_bounds({"kp.0": 38.0, "kp.1": 2.0, "kd.0": 1.0}, bounds) == []
+
+
+def test_excite_on_a_bus_the_service_refuses_leaves_no_files(tmp_path, capsys):
+    """The service refuses a --bus it cannot open (one line, exit 2): the reference and
+    the config excite wrote for it go again, and the --out folder it made."""
+    out = tmp_path / "ex"
+    assert experiment.main(["excite", "--bus", "nosuchcan9", "--out", str(out)]) == 2
+    assert "nosuchcan9" in capsys.readouterr().err
+    assert not out.exists()

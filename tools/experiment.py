@@ -48,7 +48,7 @@ from heli_hil.controllers.registry import (
     controller_class,
     make_controller,
 )
-from heli_hil.errors import HeliError
+from heli_hil.errors import EXIT_REFUSED, HeliError
 from heli_hil.references import REFERENCE_NAMES, TRACKING, reference_of
 from heli_hil.safety import State
 from heli_hil.tools import figures, report
@@ -643,6 +643,7 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
     if args.seed is not None:
         over["seed"] = args.seed
     flying = excite.plan(cfg.updated({"excite": over}) if over else cfg)
+    made = not args.out.exists()
     output_dir(args.out)
     ref = excite.write_reference(flying.excite, args.out / "excite_reference.csv")
     log, cfg_path = args.out / "excite.csv", args.out / "excite_config.yaml"
@@ -660,7 +661,13 @@ def cmd_excite(args: argparse.Namespace, cfg: Config) -> int:
         if getattr(args, flag) is not None:
             argv += [f"--{flag}", getattr(args, flag)]
     argv += ["--lockstep"] * args.lockstep + ["--no-telemetry"] * args.no_telemetry
-    return cli.main(argv)
+    code = cli.main(argv)
+    if code == EXIT_REFUSED:  # the service refused the rig (a bus, a board): nothing stays
+        for f in (ref, cfg_path):
+            f.unlink(missing_ok=True)
+        if made and not any(args.out.iterdir()):
+            args.out.rmdir()
+    return code
 
 
 def cmd_identify(args: argparse.Namespace, cfg: Config) -> int:
