@@ -105,6 +105,21 @@ def test_the_rows_do_not_depend_on_the_jobs_and_the_summary_is_written(tmp_path,
     assert (tmp_path / "a" / "sensitivity.png").stat().st_size > 0
 
 
+def test_a_controller_that_faults_on_every_draw_is_said_why_and_exits_1(tmp_path, capsys):
+    """Every draw of it ended in a controller fault (a ZeroDivisionError in its step):
+    the table said 'controller fault 3' and the campaign exited 0; now a line gives the
+    fault in the contract's words, from its first draw flown alone, and the exit is 1.
+    The other controller's rows are as they are."""
+    bad = "tests/data/bad_controllers.py:Raises"
+    argv = ["montecarlo", "--controller", f"ipd,{bad}", "--draws", "3", *SHORT,
+            "--out", str(tmp_path / "mc")]  # fmt: skip
+    assert experiment.main(argv) == 1
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if "every draw ended in a controller fault" in x)
+    assert "draw 0's:" in line and "ZeroDivisionError" in line, line
+    assert sum(r["end"] == "tracked" for r in rows_of(tmp_path / "mc")) == 3  # the iPD's
+
+
 def test_an_interrupted_campaign_keeps_its_rows_and_resumes(tmp_path):
     out = tmp_path / "mc"
     args = [sys.executable, "-m", "heli_hil.tools.experiment", "montecarlo", "--controller",

@@ -489,6 +489,7 @@ def _campaign_report(args: argparse.Namespace, cfg: Config, c: Campaign, rows: l
     """The table, DIR/summary.md (or faults.md) and the exit code of a campaign."""
     from heli_hil.tools import campaign_report as cr
     from heli_hil.tools import fault_draws as fd
+    from heli_hil.tools import montecarlo as mc
     from heli_hil.tools.uncertainty import nominal
 
     rate = flown / elapsed if elapsed > 0 else float("nan")
@@ -520,8 +521,16 @@ def _campaign_report(args: argparse.Namespace, cfg: Config, c: Campaign, rows: l
     console.print(t)
     for line in cr.supervision_lines(rows, c.healthy):
         console.print(line, highlight=False, soft_wrap=True)
+    # a controller that broke its contract on every draw: why, from its first draw alone
+    broken = [s.name for s in st if s.n and s.ends.get("controller fault", 0) == s.n]
+    for name in broken:
+        first = min(r["draw"] for r in rows if r["controller"] == name)
+        why = mc.Flyer(cfg, c).fault_of(name, first)
+        console.print(f"{figures.label(name)}: every draw ended in a controller fault; draw "
+                      f"{first}'s: {why or 'not again when flown alone'}", highlight=False,
+                      soft_wrap=True, markup=False)  # fmt: skip
     console.print(f"{done_line}; {summary}")
-    return 1 if c.healthy and cr.false_alarms(rows)[0] else 0
+    return 1 if broken or (c.healthy and cr.false_alarms(rows)[0]) else 0
 
 
 def cmd_preflight(args: argparse.Namespace, cfg: Config) -> int:

@@ -173,19 +173,34 @@ class Flyer:
         on_ref = self.cfg.experiment.start == "reference" and self.c.reference in TRACKING
         return self.cfg.experiment.settle_s if on_ref else 0.0
 
-    def _fly_one(self, name: str, d: Draw) -> dict[str, Any]:
+    def _flight(self, name: str, d: Draw) -> SimResult:
+        """Draw `d` flown alone (HealthFault, ControllerFault as they come)."""
         cfg = self.cfg
+        return simulate(
+            cfg.with_scenario("draw", d.scenario), self.c.specs[name],
+            reference_of(cfg, self.c.reference), "draw", seed=d.seed,
+            settle_s=self._settle(), supervise=self.c.healthy,
+        )  # fmt: skip
+
+    def _fly_one(self, name: str, d: Draw) -> dict[str, Any]:
         try:
-            res = simulate(
-                cfg.with_scenario("draw", d.scenario), self.c.specs[name],
-                reference_of(cfg, self.c.reference), "draw", seed=d.seed,
-                settle_s=self._settle(), supervise=self.c.healthy,
-            )  # fmt: skip
+            res = self._flight(name, d)
         except HealthFault as exc:
             return self._row(name, d, None, f"tripped {exc.check}")
         except ControllerFault:
             return self._row(name, d, None)
         return self._row(name, d, res)
+
+    def fault_of(self, name: str, index: int | str) -> str | None:
+        """What ends draw `index`'s flight alone as a controller fault, in its own words
+        (the contract's: the exception, where and when); None where it flies."""
+        try:
+            self._flight(name, self.plant(index))
+        except ControllerFault as exc:
+            return str(exc)
+        except HealthFault:
+            return None
+        return None
 
     def _row(self, name: str, d: Draw, res: SimResult | None,
              end: str = "controller fault") -> dict[str, Any]:  # fmt: skip
