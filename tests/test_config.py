@@ -15,6 +15,7 @@ import yaml
 
 from heli_hil.config import CONFIG_DIR, DEFAULT_CONFIG, ConfigError, load_config, validate_config
 from heli_hil.controllers.registry import make_controller
+from heli_hil.controllers.weights import load_weights
 
 
 def write(tmp_path, data):
@@ -98,6 +99,11 @@ def test_unreadable_and_malformed_files(tmp_path):
     bad.write_text("run: [1, 2\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(bad)
+    binary = tmp_path / "g.yaml"  # a config or a weights file that is not text at all
+    binary.write_bytes(bytes(range(128, 256)))
+    for read in (load_config, load_weights):
+        with pytest.raises(ConfigError, match=r"g\.yaml: not a text file"):
+            read(binary)
 
 
 def test_override_merges_key_by_key(tmp_path):

@@ -111,6 +111,16 @@ def test_cli_refuses_bad_data_in_one_line_and_writes_nothing(recorded, tmp_path)
     assert "e_theta" in text and not out.exists()
 
 
+def test_an_out_that_cannot_be_written_is_refused_before_the_training(tmp_path, capsys):
+    """--out in a folder that is not there: one line, exit 2, before the data is read
+    (it trained for 8 s, then a FileNotFoundError traceback, exit 1)."""
+    out = tmp_path / "no" / "such" / "w.yaml"
+    assert train_mfdc.main(["--data", str(tmp_path / "unread.csv"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"--out {out}: cannot write" in err, err
+    assert not out.parent.exists()
+
+
 def test_window_outside_the_data_is_refused(data_file, tmp_path):
     code = train_mfdc.main(
         ["--data", str(data_file), "--out", str(tmp_path / "w.yaml"), "--window", "30", "40"]

@@ -23,7 +23,7 @@ from heli_hil.tools.irl import IterationReport
 from heli_hil.tools.mfdc_data import load_training_data
 from heli_hil.tools.mfdc_learn import learn
 
-console = Console()
+console = Console(soft_wrap=True)  # a log of lines: none broken mid-sentence
 
 
 def parser() -> argparse.ArgumentParser:
@@ -42,11 +42,25 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def writable(path: Path) -> None:
+    """ConfigError now, before the training, where `path` cannot be written (a folder
+    that is not there, no permission); nothing of it is left."""
+    existed = path.exists()
+    try:
+        with path.open("a"):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--out {path}: cannot write ({exc.strerror or exc})") from None
+    if not existed:
+        path.unlink()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         if args.out.suffix not in (".yaml", ".yml"):
             raise ConfigError(f"--out {args.out}: weights are written as .yaml")
+        writable(args.out)
         cfg = config_from(args.config, {
             "mfdc.train.window_s": args.window, "mfdc.train.tolerance": args.tolerance,
             "mfdc.train.q": args.q, "mfdc.train.r": args.r,
@@ -97,7 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "gaps": [list(g) for g in data.gaps],
         "checks": fig,
     }
-    save_weights(args.out, weights, provenance)
+    try:
+        save_weights(args.out, weights, provenance)
+    except OSError as exc:
+        return fail("heli-train-mfdc", ConfigError(f"--out {args.out}: cannot write ({exc})"))
     for name, row in zip(("pitch", "yaw"), weights, strict=True):
         console.print(f"  w_u {name}: " + ", ".join(f"{v:+.4f}" for v in row))
     console.print(f"wrote {args.out}")
