@@ -67,18 +67,22 @@ class IPDMFDC(Controller):
         self.inner = IPD(ipd, filt, dt)
         self._w = w_u
         self._probe = probe
+        self.weights_file: Path | None = None  # where w_u came from (from_config)
         self.u_mfc: Pair = (0.0, 0.0)
         self.u_ddc: Pair = (0.0, 0.0)
 
     @classmethod
     def from_config(cls, ctx: ControllerContext) -> IPDMFDC:
         try:
-            weights = load_weights(ctx.resolve(ctx.params(IpdMfdcParams).weights))
+            path = ctx.resolve(ctx.params(IpdMfdcParams).weights)
+            weights = load_weights(path)
         except ConfigError as exc:
             raise ConfigError(
                 f"ipd_mfdc weights (controllers.ipd_mfdc.weights, --weights): {exc}"
             ) from None
-        return cls(ctx.params(IpdParams, "ipd"), weights, ctx.derivative_filter, ctx.period_s)
+        made = cls(ctx.params(IpdParams, "ipd"), weights, ctx.derivative_filter, ctx.period_s)
+        made.weights_file = path
+        return made
 
     def reset(self) -> None:
         self.inner.reset()
@@ -98,6 +102,9 @@ class IPDMFDC(Controller):
         )
         self.u_mfc, self.u_ddc = u_mfc, (c1, c2)
         return (u1, u2)
+
+    def source(self) -> str | None:
+        return None if self.weights_file is None else f"the weights of {self.weights_file}"
 
     def internals(self) -> dict[str, float]:
         return {

@@ -369,6 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(sig, stop)
         result = service.run()
         result.notes += trust_notes
+        if (src := controller.source()) is not None:
+            result.notes.insert(0, f"{controller.name} flew {src}")
         if result.refused:
             return fail(PROG, RuntimeError(result.fault))
         name = controller.name if args.probe is None else "mfdc_probe"

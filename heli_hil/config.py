@@ -1010,7 +1010,7 @@ def describe(err: ValidationError, model: type[BaseModel], prefix: tuple[str, ..
         msg = f"expected {wanted}, got {_shown(first['input'])}"
     more = len(err.errors()) - 1
     suffix = f" (and {more} more)" if more else ""
-    return f"{where or 'config'}: {msg}{note}{suffix}"
+    return f"{where}: {msg}{note}{suffix}" if where else f"{msg}{note}{suffix}"
 
 
 PATH_KEYS = (

@@ -98,3 +98,8 @@ class Controller(ABC):
     def internals(self) -> dict[str, float]:
         """Named internal signals of the last step (for logs and telemetry)."""
         return {}
+
+    def source(self) -> str | None:
+        """Where its parameters came from, when not the config alone (a learned weights
+        file): the run's summary names it. None by default."""
+        return None

@@ -91,6 +91,9 @@ class RemoteGate(Protocol):
 
     def report(self) -> dict[str, Any]: ...
 
+    def notes(self) -> list[str]:
+        """What the run's summary says of it (what it refused), in lines."""
+
     def close(self) -> None: ...
 
 
@@ -204,6 +207,8 @@ class Service:
                 stats.ended(tripped)
                 self._announce(notes)  # before the disarm: what the rig is doing now
             notes += self._make_safe()
+        for g in self.remote:
+            notes += g.notes()
             safe_after = time.monotonic() - tripped
         if over := self.checked.overruns:
             notes.append(

@@ -212,6 +212,9 @@ def test_an_operators_estop_stops_and_latches_and_bad_ones_are_refused(
         code, out, err = finish(proc)
         assert code == 1 and "FAULT (remote E-stop by alice at t=" in out, out + err
         assert "the device latched the stop: the next run needs --clear-watchdog" in out
+        if not realtime:  # the summary says what it refused, by reason
+            said = next(x for x in out.splitlines() if "E-stop: refused" in x)
+            assert all(f"{r} " in said for r in REASONS), said
         st = dev.ask("status")
         assert st["watchdog_expired"] and not st["enabled"] and st["motor_v"] == [0.0, 0.0]
         arrived = wait_until(lambda: station.last().get("estop", {}).get("taken_monotonic_s"),

@@ -148,6 +148,17 @@ def test_learned_compensator_beats_ipd_on_every_tracking_reference(cfg, learned)
         assert mfdc < ipd, ref
 
 
+def test_heli_hil_names_the_weights_file_it_flew(learned, capsys):
+    """A flight's summary says which weights ipd_mfdc flew: learned ones are files of
+    the user's, and two look alike in a summary."""
+    from heli_hil import cli
+
+    argv = ["--backend", "sim", "--lockstep", "--no-telemetry", "--controller", "ipd_mfdc",
+            "--weights", str(learned), "--duration", "0.2"]  # fmt: skip
+    assert cli.main(argv) == 0
+    assert f"note: ipd_mfdc flew the weights of {learned.resolve()}" in capsys.readouterr().out
+
+
 def test_shipped_weights_are_what_the_documented_commands_produce(learned):
     shipped = np.array(load_weights(CONFIG_DIR / "weights" / "learned_sim.yaml"))
     assert np.allclose(np.array(load_weights(learned)), shipped, atol=1e-6)

@@ -64,5 +64,9 @@ class Deadman:
     def report(self) -> dict[str, object]:
         return {"stations": sorted(s.rsplit("/", 1)[-1] for s in tuple(self.alive))}
 
+    def notes(self) -> list[str]:
+        """Nothing: a dead-man that stopped the run says so as its fault."""
+        return []
+
     def close(self) -> None:
         self._sub.undeclare()

@@ -350,6 +350,14 @@ class EstopGate:
     def report(self) -> dict[str, object]:
         return self.intake.report()
 
+    def notes(self) -> list[str]:
+        """The E-stops this run refused, by reason, and the last one's why."""
+        i = self.intake
+        if not (n := sum(i.refused.values())):
+            return []
+        by = ", ".join(f"{k} {v}" for k, v in i.refused.items() if v)
+        return [f"E-stop: refused {n} message(s) ({by}); the last: {i.last_refusal}"]
+
     def close(self) -> None:
         self._sub.undeclare()
 
