@@ -69,11 +69,17 @@ class SimBoard:
 
     def _physics(self, now: float) -> None:
         if self.wd_timeout is not None and not self.expired and self.wd_deadline <= now:
-            self.hw.advance(self.wd_deadline, self._motor())
+            self.hw.advance(self.wd_deadline, self._motor(), True)
             self.expired, self.expired_at = True, self.wd_deadline
             if self.expiration_state is not None:
                 self.outputs = self.expiration_state
-        self.hw.advance(now, self._motor())
+        self.hw.advance(now, self._motor(), self.flying)
+
+    @property
+    def flying(self) -> bool:
+        """A control loop flies the rig: its watchdog runs and has not expired (the
+        backends start it when they arm and stop it when they disarm)."""
+        return self.wd_timeout is not None and not self.expired
 
     def _motor(self) -> tuple[float, float]:
         return self.hw.motor_volts(self.outputs)

@@ -67,8 +67,13 @@ class Device:
         """Device time the physics has reached."""
         return self.hw.t
 
+    @property
+    def flying(self) -> bool:
+        """The amplifiers are enabled and the watchdog has not latched them at 0 V."""
+        return self.enabled and not self.expired
+
     def _driven(self) -> tuple[float, float]:
-        return self.motor if self.enabled and not self.expired else (0.0, 0.0)
+        return self.motor if self.flying else (0.0, 0.0)
 
     def applied(self, now: float) -> tuple[float, float]:
         """Motor volts reaching the motors: 0 V unless enabled and not expired."""
@@ -76,7 +81,7 @@ class Device:
 
     def advance(self, now: float) -> None:
         """Integrate the plant from the last instant to `now` with the held output."""
-        self.hw.advance(now, self._driven())
+        self.hw.advance(now, self._driven(), self.flying)
 
     # -- frames in -------------------------------------------------------------------
     @property

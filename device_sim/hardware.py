@@ -20,6 +20,7 @@ from heli_hil.device_sim.scenario import RandomStreams, Uncertainty
 from heli_hil.rig import EncoderSpec, IndexLatch, RigIO
 
 HISTORY_S = 2.0  # true counts kept for the 'delayed' encoder fault
+PARKED = (0.0, 0.0)  # Delta f on an arm no loop flies: none
 
 
 def read_encoders(
@@ -95,13 +96,17 @@ class Hardware:
         faulted = (f.amplifier("pitch", motor[0], now), f.amplifier("yaw", motor[1], now))
         return self.rig.clip(faulted)
 
-    def advance(self, now: float, motor: tuple[float, float]) -> None:
-        """Integrate from the last instant to `now` with the amplifiers driving `motor`."""
+    def advance(self, now: float, motor: tuple[float, float], flying: bool) -> None:
+        """Integrate from the last instant to `now` with the amplifiers driving `motor`.
+        Delta f acts only while `flying` (amplifiers enabled under a control loop): it is
+        the flight's lumped disturbance (docs/design-choices.md, *Delta f acts only in
+        flight*), so a parked arm stays where it came to rest."""
         span = now - self.t
         if span <= 0.0:
             return
         steps = max(1, math.ceil(span / self.max_substep - 1e-9))
-        self.plant.advance(self.applied(motor, self.t), span, steps, self._dist)
+        dist = self._dist if flying else PARKED
+        self.plant.advance(self.applied(motor, self.t), span, steps, dist)
         self.t = now
 
     def zero_encoders(self) -> None:

@@ -445,3 +445,66 @@ def test_a_device_stalled_while_taking_frames_dates_them_by_their_arrival(monkey
         loop.join(timeout=10)
         client.close()
         bus.shutdown()
+
+
+YAW_COUNT_RAD = 2 * math.pi / 8192
+
+
+def _parked_drift(sample, period: float) -> float:
+    """How far a rig parked at t = 0 yaws from 5 s on to 30 s, `sample(t)` (its yaw
+    after sampling at t) called every control period. The uncertain scenario's Delta f_2
+    (mean 0.31 rad/s^2) against the yaw's viscous friction alone drove a parked arm at
+    0.07 rad/s, 1.7 rad in those 25 s; parked, the arm coasts to rest in a few of its
+    yaw time constants (Lambda_2 / B_y <= 0.29 s) and then holds still, as a real rig
+    does, so it moves less than one yaw count (0.77 mrad)."""
+    t, yaw = 0.0, {}
+    for mark in (5.0, 30.0):
+        while t < mark - 1e-9:
+            t += period
+            y = sample(t)
+        yaw[mark] = y
+    return abs(yaw[30.0] - yaw[5.0])
+
+
+def test_a_disabled_device_does_not_yaw_away_between_flights(cfg):
+    """heli-devsim, uncertain: a flight of 2 s, DISABLE, and the parked arm stays."""
+    from heli_hil.device_sim.device import Device
+
+    dev, dt, seq = Device(cfg, scenario="uncertain"), cfg.run.period_s, iter(range(1, 10**6))
+
+    def send(frame_id: int, t: float, **fields) -> None:
+        dev.handle(P.encode(frame_id, {"seq": next(seq), "session": 9, **fields}), t, t)
+
+    send(P.CTRL, 0.0, request=int(P.Request.OPEN))
+    send(P.CTRL, 0.0, request=int(P.Request.ENABLE))
+    for k in range(1, 401):
+        send(P.CMD, (k - 1) * dt, pitch_board_v=2.0, yaw_board_v=1.0)
+        dev.sample(k * dt)
+    flown = dev.plant.state[1]
+    t0 = dev.t
+    send(P.CTRL, t0, request=int(P.Request.DISABLE))
+    assert flown > 0.5 and not dev.enabled  # it flew, and is parked
+    assert _parked_drift(lambda t: (dev.sample(t0 + t), dev.plant.state[1])[1], dt) < YAW_COUNT_RAD
+
+
+def test_a_sim_board_no_loop_flies_does_not_yaw_away(cfg):
+    """The sim board (`--backend sim`, the fake Quanser board), uncertain: a loop of 2 s
+    (watchdog running), then its watchdog stopped, and the parked arm stays."""
+    from heli_hil.device_sim.board import SimBoard
+
+    board, dt = SimBoard(cfg, scenario="uncertain"), cfg.run.period_s
+    board.watchdog_start(0.0, 0.05)
+    for k in range(1, 401):
+        board.watchdog_reload(k * dt)
+        board.write_analog(k * dt, (2.0, 1.0))
+        board.read_encoder(k * dt)
+    t0 = 400 * dt
+    board.write_analog(t0, (0.0, 0.0))
+    board.watchdog_stop(t0)
+    assert board.hw.plant.state[1] > 0.5  # it flew
+
+    def sample(t: float) -> float:
+        board.read_encoder(t0 + t)
+        return board.hw.plant.state[1]
+
+    assert _parked_drift(sample, dt) < YAW_COUNT_RAD
