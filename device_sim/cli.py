@@ -32,7 +32,13 @@ from heli_hil.config import ConfigError
 from heli_hil.console import fail
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
-from heli_hil.device_sim.runner import ControlServer, Runner, control_request, default_control_path
+from heli_hil.device_sim.runner import (
+    ControlServer,
+    Runner,
+    SocketHeld,
+    control_request,
+    default_control_path,
+)
 from heli_hil.errors import HeliError
 from heli_hil.protocol import DEVICE_TX
 from heli_hil.rt import make_realtime
@@ -208,6 +214,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     control_path = args.control or default_control_path(args.bus)
     try:
         control = ControlServer(control_path)
+    except SocketHeld as exc:
+        bus.shutdown()
+        return fail(PROG, exc)
     except OSError as exc:
         bus.shutdown()
         return fail(PROG, OSError(f"cannot listen on {control_path}: {exc.strerror or exc}"))

@@ -14,6 +14,7 @@ import json
 import os
 import queue
 import socket
+import stat
 import tempfile
 import threading
 import time
@@ -28,6 +29,7 @@ from heli_hil.bus import Pending, is_own_echo, received_ago
 from heli_hil.config import DeviceConfig, TimingConfig
 from heli_hil.device_sim.device import Device
 from heli_hil.device_sim.faults import FaultError, parse_fault
+from heli_hil.errors import HeliError
 from heli_hil.protocol import DEVICE_TX
 
 RECV_SLICE_S = 0.02  # longest wait in one recv or sleep, so control requests are served promptly
@@ -78,15 +80,43 @@ class SendDelay:
 ANSWER_TIMEOUT_S = max(5.0, float(os.environ.get("HELI_READY_TIMEOUT_S", "5")))
 
 
+class SocketHeld(HeliError):
+    """Another device answers on the control socket's path."""
+
+
+def _answers(path: Path) -> bool:
+    """Someone listens on the Unix socket at `path`. A socket there that refuses the
+    connection is a dead device's leftover; any other failure (no such file, a path
+    too long, no permission) is for bind to report."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(1.0)
+        try:
+            s.connect(str(path))
+        except (BlockingIOError, TimeoutError):
+            return True  # a live device with a full backlog
+        except OSError:
+            return False
+    return True
+
+
 class ControlServer:
-    """JSON-lines requests on a Unix socket, answered by the device loop's thread."""
+    """JSON-lines requests on a Unix socket, answered by the device loop's thread.
+    It refuses a path another device listens on (SocketHeld), replaces a dead
+    device's leftover socket, and on close removes only the socket it made."""
 
     def __init__(self, path: Path):
         self.path = path
+        if _answers(path):
+            raise SocketHeld(
+                f"another device holds the control socket {path} (heli-devsim status "
+                f"--control {path} shows it); stop that one, or give this one --control"
+            )
         with contextlib.suppress(FileNotFoundError):
-            path.unlink()
+            if stat.S_ISSOCK(path.stat().st_mode):  # anything else: bind says it is there
+                path.unlink()
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.bind(str(path))
+        self._made = _identity(path)
         self._sock.listen(4)
         # appended by this server's thread, taken by the device loop (deque: thread-safe,
         # and free to look at when empty, as it is nearly always)
@@ -103,13 +133,15 @@ class ControlServer:
             with conn:
                 try:
                     line = conn.makefile("r").readline()
+                    if not line:  # closed unasked: a device probing whether this one lives
+                        continue
                     req = json.loads(line)
                     if not isinstance(req, dict):
                         raise ValueError("request must be a JSON object")
                 except (ValueError, OSError) as exc:
-                    conn.sendall(
-                        (json.dumps({"ok": False, "error": f"bad request: {exc}"}) + "\n").encode()
-                    )
+                    refusal = json.dumps({"ok": False, "error": f"bad request: {exc}"})
+                    with contextlib.suppress(OSError):  # the asker may have gone
+                        conn.sendall((refusal + "\n").encode())
                     continue
                 reply: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
                 self.requests.append((req, reply))
@@ -123,7 +155,14 @@ class ControlServer:
     def close(self) -> None:
         self._sock.close()
         with contextlib.suppress(FileNotFoundError):
-            self.path.unlink()
+            if _identity(self.path) == self._made:  # not another device's, made since
+                self.path.unlink()
+
+
+def _identity(path: Path) -> tuple[int, int]:
+    """(device, inode) of the file at `path`."""
+    st = path.stat()
+    return st.st_dev, st.st_ino
 
 
 # what a CAN controller reports for a form error on the bus (<linux/can/error.h>):
@@ -375,7 +414,13 @@ class Runner:
 
 
 def default_control_path(bus_spec: str) -> Path:
-    """Where a device on `bus_spec` listens for control requests by default."""
+    """Where a device on `bus_spec` listens for control requests by default: one path
+    per bus and network namespace (the inode of /proc/self/ns/net), since the same bus
+    spec names a different bus in each namespace while the file system is shared."""
     safe = "".join(ch if ch.isalnum() else "_" for ch in bus_spec)
     base = Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir())  # TMPDIR too
-    return base / f"heli-devsim-{safe}.sock"
+    try:
+        net = f"-net{os.stat('/proc/self/ns/net').st_ino}"
+    except OSError:  # no network namespaces here (not Linux): one per bus
+        net = ""
+    return base / f"heli-devsim-{safe}{net}.sock"

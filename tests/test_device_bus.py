@@ -1,7 +1,12 @@
 """The device simulator as a separate process on a real python-can bus (udp_multicast in
 a network namespace of the test run's own), driven by this process as the client."""
 
+import json
 import math
+import os
+import subprocess
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import can
@@ -11,6 +16,7 @@ import pytest
 from heli_hil import protocol as P
 from heli_hil.config import ScenarioConfig, load_config
 from heli_hil.device_sim.plant import Plant
+from heli_hil.device_sim.runner import control_request
 from tests.harness import TOLERANT, Client, DeviceProcess, fresh_bus_spec, wait_until
 
 LOCKSTEP = pytest.mark.device_args("--lockstep", "--scenario", "nominal")
@@ -331,7 +337,8 @@ def test_default_control_socket_follows_tmpdir(tmp_path, monkeypatch):
     monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     monkeypatch.setattr(tempfile, "tempdir", None)  # let tempfile read TMPDIR again
-    assert default_control_path("vcan0") == tmp_path / "heli-devsim-vcan0.sock"
+    net = os.stat("/proc/self/ns/net").st_ino  # one socket per network namespace
+    assert default_control_path("vcan0") == tmp_path / f"heli-devsim-vcan0-net{net}.sock"
 
 
 def test_own_echo_is_dropped_in_the_kernel_and_nothing_else(netns):
@@ -508,3 +515,68 @@ def test_a_sim_board_no_loop_flies_does_not_yaw_away(cfg):
         return board.hw.plant.state[1]
 
     assert _parked_drift(sample, dt) < YAW_COUNT_RAD
+
+
+def _devsim(*argv: str, prefix: Sequence[str] = (), env=None) -> tuple[subprocess.Popen, Path]:
+    """heli-devsim `argv` started (after `prefix`, e.g. `ip netns exec NAME`), and the
+    control socket its ready line names."""
+    from heli_hil.tools.devclient import die_with_parent
+
+    proc = subprocess.Popen([*prefix, sys.executable, "-m", "heli_hil.device_sim", *argv],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, preexec_fn=die_with_parent)  # fmt: skip
+    ready = proc.stdout.readline()  # its first line: ready, or closed when it refused
+    assert "ready" in ready, (ready, proc.wait(timeout=30), proc.stderr.read())
+    return proc, Path(ready.rsplit("control ", 1)[1].strip())
+
+
+def _stopped(proc: subprocess.Popen) -> int:
+    proc.terminate()
+    code = proc.wait(timeout=30)
+    proc.stdout.close()
+    proc.stderr.close()
+    return code
+
+
+def test_devices_in_two_network_namespaces_keep_their_own_control_sockets(netns):
+    """The same bus spec in two namespaces is two buses, so two devices: each gets a
+    default control socket of its own, and stopping the second leaves the first's,
+    which `heli-devsim status` in the first's namespace finds."""
+    import tempfile
+
+    from heli_hil.tools.netns import another_namespace
+
+    env = {k: v for k, v in os.environ.items() if k != "XDG_RUNTIME_DIR"}
+    spec = fresh_bus_spec()
+    with tempfile.TemporaryDirectory(prefix="hh", dir="/tmp") as short:  # AF_UNIX: 107 bytes
+        env["TMPDIR"] = short
+        first, path = _devsim("--bus", spec, "--lockstep", env=env)
+        try:
+            with another_namespace("b") as there:
+                second, other = _devsim("--bus", spec, "--lockstep", prefix=there, env=env)
+                assert other != path and _stopped(second) == 0
+            status = subprocess.run([sys.executable, "-m", "heli_hil.device_sim", "status",
+                                     "--bus", spec], capture_output=True, text=True, env=env,
+                                    timeout=60)  # fmt: skip
+            assert status.returncode == 0, status.stderr
+            assert json.loads(status.stdout)["lockstep"] is True
+        finally:
+            assert _stopped(first) == 0
+        assert not path.exists()
+
+
+def test_a_device_refuses_a_control_socket_another_device_holds(tmp_path):
+    """A second heli-devsim on a live device's control socket refuses in one line
+    (exit 2) and leaves the socket to its holder, which still answers."""
+    first, path = _devsim("--bus", "virtual:first", "--control", str(tmp_path / "c.sock"))
+    try:
+        second = subprocess.run([sys.executable, "-m", "heli_hil.device_sim", "--bus",
+                                 "virtual:second", "--control", str(path), "--duration", "1"],
+                                capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert second.returncode == 2 and second.stdout == ""
+        assert f"another device holds the control socket {path}" in second.stderr
+        assert len(second.stderr.strip().splitlines()) == 1
+        assert control_request(path, {"op": "status"})["ok"]
+    finally:
+        assert _stopped(first) == 0
+    assert not path.exists()

@@ -31,13 +31,7 @@ def network_namespace() -> Iterator[str | None]:
         return
     name = f"hh-test-{os.getpid()}"
     libc = ctypes.CDLL("libc.so.6", use_errno=True)
-    try:
-        _ip("netns", "add", name)
-        _ip("-n", name, "link", "set", "lo", "up", "multicast", "on")
-        _ip("-n", name, "route", "add", "224.0.0.0/4", "dev", "lo")
-    except (subprocess.CalledProcessError, OSError):
-        with contextlib.suppress(subprocess.CalledProcessError):
-            _ip("netns", "del", name)
+    if not _made(name):
         yield None
         return
     home = os.open("/proc/self/ns/net", os.O_RDONLY)
@@ -51,6 +45,34 @@ def network_namespace() -> Iterator[str | None]:
         libc.setns(home, CLONE_NEWNET)
         os.close(home)
         os.close(target)
+        with contextlib.suppress(subprocess.CalledProcessError):
+            _ip("netns", "del", name)
+
+
+def _made(name: str) -> bool:
+    """Make namespace `name` with multicast on loopback; False (and none left) if not."""
+    try:
+        _ip("netns", "add", name)
+        _ip("-n", name, "link", "set", "lo", "up", "multicast", "on")
+        _ip("-n", name, "route", "add", "224.0.0.0/4", "dev", "lo")
+    except (subprocess.CalledProcessError, OSError):
+        with contextlib.suppress(subprocess.CalledProcessError, OSError):
+            _ip("netns", "del", name)
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def another_namespace(suffix: str) -> Iterator[list[str]]:
+    """A second namespace like `network_namespace`'s, not entered: yields the command
+    prefix that runs a process in it (`ip netns exec NAME`), and deletes it after.
+    Needs root, as `network_namespace` does (RuntimeError otherwise)."""
+    name = f"hh-test-{os.getpid()}-{suffix}"
+    if not _made(name):
+        raise RuntimeError(f"cannot make the network namespace {name}")
+    try:
+        yield ["ip", "netns", "exec", name]
+    finally:
         with contextlib.suppress(subprocess.CalledProcessError):
             _ip("netns", "del", name)
 
