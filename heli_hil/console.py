@@ -29,3 +29,17 @@ def output_dir(path: Path, flag: str = "--out") -> Path:
     except OSError as exc:
         raise OutputError(f"{flag} {path}: cannot write ({exc.strerror or exc})") from None
     return path
+
+
+def output_file(path: Path, flag: str = "--out", *, how: str) -> Path:
+    """`path` as a new file in a folder that can be written, checked before the work
+    that writes it and without touching it; OutputError otherwise (an existing file is
+    never written over: `how` says what to do instead)."""
+    if path.exists():
+        raise OutputError(f"{flag} {path} exists, and is never written over: {how}")
+    try:
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as exc:
+        raise OutputError(f"{flag} {path}: cannot write ({exc.strerror or exc})") from None
+    return path

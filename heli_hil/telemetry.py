@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import re
+import socket
 import time
 from collections.abc import Iterable
 from functools import cache
@@ -87,13 +88,27 @@ def open_session(cfg: TelemetryConfig, lab: LabClient | None = None) -> zenoh.Se
     try:
         return zenoh.open(zenoh_config(cfg, lab))
     except Exception as exc:
-        where = (
-            f"listen {cfg.listen}, connect {cfg.connect}" if lab is None
-            else f"lab router {lab.router} as {lab.name}, certificate {lab.cert}"
-        )  # fmt: skip
-        raise TelemetryError(
-            f"cannot open a Zenoh session ({where}): {zenoh_reason(exc)}"
-        ) from None
+        reason = zenoh_reason(exc)
+        if lab is None:
+            where = f"listen {cfg.listen}, connect {cfg.connect}"
+        else:
+            where = f"lab router {lab.router} as {lab.name}, certificate {lab.cert}"
+            if reason.startswith("Unable to connect"):
+                reason = router_unreachable(lab)
+        raise TelemetryError(f"cannot open a Zenoh session ({where}): {reason}") from None
+
+
+def router_unreachable(lab: LabClient) -> str:
+    """Why the lab router could not be joined: nothing takes a TCP connection on its
+    port (the router is down, or another address), or something does and the TLS
+    session failed (a certificate or CA that is not the lab's)."""
+    host, _, port = lab.router.split("/", 1)[-1].rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=2).close()
+    except (OSError, ValueError) as exc:
+        why = getattr(exc, "strerror", None) or exc
+        return f"the router is not running there (tcp {host}:{port}: {why})"
+    return f"the router is up, the TLS handshake failed: a certificate not of the lab CA {lab.ca}?"
 
 
 ALL_RIGS = "*"  # `--rig '*'`: every rig, a key-expression chunk's wildcard

@@ -3,6 +3,7 @@ mode, mutual TLS, access control) on 127.0.0.1, certificates made by `heli-lab c
 real heli-hil services and heli-telemetry stations as its TLS clients."""
 
 import contextlib
+import itertools
 import json
 import shutil
 import signal
@@ -159,7 +160,10 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     cfg.write_text(yaml.safe_dump(data))
     argv[2] = str(cfg)
     assert telemetry_cli.main(argv) == 2
-    # and a rig whose router is not there refuses to start (nothing armed)
+    # a recorder so refused writes nothing (the session comes before the file)
+    rec = ["record", "--config", str(cfg), "--station", "s1", "--out", str(root / "no.mcap")]
+    assert telemetry_cli.main(rec) == 2
+    # and a rig whose router is not there refuses to start (nothing armed), as a recorder
     data["lab"] = {
         "enabled": True,
         "dir": str(root / "lab"),
@@ -168,10 +172,20 @@ def test_refused_at_the_door_without_a_lab_certificate(lab, capsys):
     cfg.write_text(yaml.safe_dump(data))
     argv = ["--backend", "sim", "--controller", "ipd", "--rig", "rig-c", "--config", str(cfg)]
     assert cli.main(argv) == 2
+    assert telemetry_cli.main(rec) == 2
+    assert not (root / "no.mcap").exists()
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 2 and not any(".rs:" in e for e in err), err
+    assert len(err) == 4 and not any(".rs:" in e for e in err), err
     assert all("cannot open a Zenoh session (lab router tls/127.0.0.1:" in e for e in err)
-    assert "as s1, certificate" in err[0] and "as rig-c, certificate" in err[1]
+    assert "as s1, certificate" in err[0] and "as rig-c, certificate" in err[2]
+    # which of the two it is: a certificate the router refused, or no router there
+    ca = root / "lab" / "ca.pem"
+    for e in err[:2]:
+        assert e.endswith(f"the router is up, the TLS handshake failed: a certificate not of "
+                          f"the lab CA {ca}?"), e  # fmt: skip
+    for e in err[2:]:
+        assert "the router is not running there (tcp 127.0.0.1:" in e, e
+        assert e.endswith(": Connection refused)"), e
 
 
 def test_two_rigs_one_recording_a_station_cannot_put_an_operator_stops(lab, tmp_path, capsys):
@@ -430,3 +444,52 @@ def test_a_frozen_router_or_station_is_seen_within_the_lease(lab, tmp_path):
     assert rig.returncode == 1, out + err
     assert "FAULT (dead-man: no station (lab/station/*) seen for" in out, out + err
     assert took < 6.0, f"the frozen station was seen gone after {took:.1f} s"
+
+
+def test_a_router_stall_mid_flight_is_a_loss_the_recording_names(lab, tmp_path):
+    """The router frozen (SIGSTOP) during a real-time flight, until the recorder has seen
+    the rig's token go (its lease): the recorder does not take that for the rig's end. It
+    says the rig is lost, records on when the router is back (SIGCONT; the sessions
+    reconnect by themselves) to the rig's own end status, SAFE, and its last line names
+    the loss and the state samples missing across it, counted from their seq."""
+    root, router = lab
+    conf = str(root / "lab.yaml")
+    rec_file = tmp_path / "stall.mcap"
+    rec = child("-m", "heli_hil.tools.telemetry_cli", "record", "--rig", "rig-c", "--out",
+                str(rec_file), "--config", conf, "--duration", "60")  # fmt: skip
+    watcher = session_as(root, "s2")
+    got: list[int] = []
+    watcher.declare_subscriber(
+        "heli/rig-c/state", lambda s: got.append(json.loads(s.payload.to_bytes())["seq"])
+    )
+    rig = child("-m", "heli_hil", "--backend", "sim", "--controller", "ipd", "--duration", "8",
+                "--rig", "rig-c", "--config", conf)  # fmt: skip
+    lines: list[str] = []
+    try:
+        assert "recording heli/rig-c/" in rec.stdout.readline()
+        reader = threading.Thread(target=lambda: lines.extend(rec.stdout), daemon=True)
+        reader.start()
+        wait_until(lambda: len(got) > 20, "the rig's telemetry before the stall")
+        router.proc.send_signal(signal.SIGSTOP)
+        try:
+            wait_until(lambda: any("rig-c lost at t = " in x for x in lines), "the loss")
+        finally:
+            router.proc.send_signal(signal.SIGCONT)
+        out, err = rig.communicate(timeout=60)
+        assert rig.returncode == 0 and "SAFE" in out, out + err
+        rec.wait(timeout=60)
+        reader.join(timeout=30)
+    finally:
+        watcher.close()
+        for p in (rig, rec):
+            if p.poll() is None:
+                p.kill()
+    assert rec.returncode == 0, "".join(lines) + rec.stderr.read()
+    last = lines[-1]
+    assert "wrote " in last and "; rig-c lost at t = " in last, lines
+    # the cycles not recorded across the stall, by the loop counter k (the rig publishes
+    # no state sample while none subscribes: seq does not count those)
+    cycles = int(last.split("s (no end status), ")[1].split(" cycles not recorded")[0])
+    ks = [d["k"] for d in read_stream(rec_file, "state")]
+    assert cycles in [b - a - 1 for a, b in itertools.pairwise(ks)], cycles
+    assert read_stream(rec_file, "status")[-1]["state"] == "SAFE"

@@ -3,6 +3,7 @@
 A real Zenoh session on 127.0.0.1, the service over the in-process sim backend."""
 
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -21,6 +22,7 @@ from heli_hil.service import Service
 from heli_hil.telemetry import NoTelemetry, Telemetry
 from heli_hil.tools import telemetry_cli
 from heli_hil.tools.devclient import die_with_parent
+from heli_hil.tools.recording import read_stream
 from tests.harness import free_port, wait_until
 
 
@@ -207,3 +209,83 @@ def test_a_tool_ends_without_a_warning_while_zenoh_drains_its_callback_queue(tmp
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "ending without waiting" not in proc.stderr, proc.stderr
+
+
+def state(seq: int) -> bytes:
+    """A state sample as the service publishes it (the fields a recording's reader takes)."""
+    t = 0.1 * seq
+    return json.dumps({"v": 2, "seq": seq, "t": t, "k": seq, "y": [0.1, 0.2], "y_ref": [0.0, 0.0],
+                       "e": [0.1, 0.2], "u_cmd": [1.0, 2.0], "u": [1.0, 2.0],
+                       "internals": {}}).encode()  # fmt: skip
+
+
+def status(seq: int, state_: str) -> bytes:
+    return json.dumps({"v": 2, "seq": seq, "state": state_, "fault": "", "controller": "ipd",
+                       "device": {"enabled": False}}).encode()  # fmt: skip
+
+
+def test_record_never_writes_over_a_recording(tmp_path, capsys):
+    """An existing --out is refused in one line before any session, and kept as it was."""
+    keep = tmp_path / "keep.mcap"
+    keep.write_bytes(b"635 kB of a flight")
+    assert telemetry_cli.main(["record", "--out", str(keep), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {keep} exists, and is never written over: give another --out" in err, err
+    assert len(err.splitlines()) == 1 and keep.read_bytes() == b"635 kB of a flight"
+
+
+def record_a_loss(out: Path, comes_back: bool) -> tuple[int, str, str]:
+    """`record --rig '*'` of a rig (this process) whose token goes after state samples 1-3;
+    it comes back with 7, 8 and its end status, or the recorder gets a Ctrl-C."""
+    port = free_port()
+    rec = subprocess.Popen(
+        [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record", "--rig", "*",
+         "--out", str(out), "--listen", f"tcp/127.0.0.1:{port}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=die_with_parent,
+    )  # fmt: skip
+    c = zenoh.Config()
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    session = zenoh.open(c)
+    try:
+        assert "recording heli/*/" in rec.stdout.readline()
+        token = session.liveliness().declare_token("heli/fake/alive")
+        pub = session.declare_publisher("heli/fake/state")
+        wait_until(lambda: pub.matching_status.matching, "the recorder's subscriber")
+        for seq in (1, 2, 3):
+            pub.put(state(seq))
+        token.undeclare()  # gone, without its end status
+        assert "fake lost at t = 0.3 s (its token went" in rec.stdout.readline()
+        if comes_back:
+            token = session.liveliness().declare_token("heli/fake/alive")
+            for seq in (7, 8):
+                pub.put(state(seq))
+            session.put("heli/fake/status", status(1, "SAFE"))
+        else:
+            rec.send_signal(signal.SIGINT)
+        stdout, stderr = rec.communicate(timeout=60)
+    finally:
+        session.close()
+        if rec.poll() is None:
+            rec.kill()
+    return rec.returncode, stdout, stderr
+
+
+def test_a_rig_lost_without_its_end_status_is_waited_for_and_named(tmp_path):
+    """A rig whose liveliness token goes without its last status (SAFE, FAULT) is lost,
+    not ended: the recorder says so, records on when it is back, and its last line names
+    the loss and the state samples missing across it (exit 0: the run's end was
+    recorded). Lost and not back when the recording ends (here Ctrl-C): exit 1."""
+    rc, out, err = record_a_loss(tmp_path / "back.mcap", comes_back=True)
+    assert rc == 0, out + err
+    assert "fake back after" in out
+    last = out.splitlines()[-1]
+    assert "(1 rig: fake): state 5 samples (3 missing)" in last, last
+    assert "; fake lost at t = 0.3 s for " in last, last
+    assert last.endswith("s (no end status), 3 cycles not recorded (3 missing by seq)"), last
+    assert [d["seq"] for d in read_stream(tmp_path / "back.mcap", "state")] == [1, 2, 3, 7, 8]
+    rc, out, err = record_a_loss(tmp_path / "gone.mcap", comes_back=False)
+    assert rc == 1, out + err
+    last = out.splitlines()[-1]
+    assert last.endswith("; fake lost at t = 0.3 s (no end status), not back when the "
+                         "recording ended"), last  # fmt: skip

@@ -37,7 +37,9 @@ class Recorder:
     publishes with telemetry.ros2 on instead, in ROS 2's MCAP profile (one rig)."""
 
     def __init__(self, path: Path, rig: str, ros2: Callable[[Writer], Any] | None = None):
-        self._fh: BinaryIO = path.open("wb")
+        """Creates `path`, which must not exist (FileExistsError): a recording is never
+        written over."""
+        self._fh: BinaryIO = path.open("xb")
         self._w = Writer(self._fh)
         self._w.start(profile="" if ros2 is None else "ros2", library="heli_hil")
         self._ch: dict[str, int] = {}
@@ -69,24 +71,27 @@ class Recorder:
         """The rigs recorded (that sent at least one sample)."""
         return sorted({rig_of(t) for t in self._last})
 
-    def add(self, topic: str, payload: bytes, t_ns: int) -> None:
-        """One sample of `topic` (heli/<rig>/<stream>), received at `t_ns`."""
+    def add(self, topic: str, payload: bytes, t_ns: int) -> dict[str, Any] | None:
+        """One sample of `topic` (heli/<rig>/<stream>), received at `t_ns`; returns it
+        decoded (None when it is not a numbered JSON object: counted, not written)."""
         stream = topic.rsplit("/", 1)[-1]
         try:
-            seq = int(json.loads(payload)["seq"])
+            d = json.loads(payload)
+            seq = int(d["seq"])
         except (ValueError, KeyError, TypeError):
             self.invalid += 1
-            return
+            return None
         last = self._last.get(topic)
         if last is not None and seq > last + 1:
             self.missing[stream] += seq - last - 1
         self._last[topic] = seq
         self.count[stream] += 1
         if self.ros2 is not None:
-            self.ros2.add(stream, json.loads(payload), t_ns)
-            return
+            self.ros2.add(stream, d, t_ns)
+            return d
         channel = self._channel(topic, stream, payload)
         self._w.add_message(channel, log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq)
+        return d
 
     def close(self) -> None:
         self._w.finish()

@@ -19,7 +19,8 @@ import json
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from heli_hil.commandline import (
@@ -32,8 +33,8 @@ from heli_hil.commandline import (
     summary,
 )
 from heli_hil.config import Config, ConfigError
-from heli_hil.console import fail, output_dir
-from heli_hil.errors import HeliError
+from heli_hil.console import fail, output_dir, output_file
+from heli_hil.errors import EXIT_FAULT, EXIT_SAFE, HeliError
 from heli_hil.lab.client import lab_client
 from heli_hil.telemetry import ALL_RIGS, STREAMS, key, open_session, rig_of
 from heli_hil.tools.recording import Recorder
@@ -135,9 +136,133 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0
 
 
+@dataclass
+class Loss:
+    """A rig's liveliness token gone without its end status: from `since_ns`, when its
+    last sample before arrived, to `back_ns`, when its token or a sample came again
+    (None: not back); times of arrival, ns."""
+
+    t: float | None  # the rig's own time (its last state sample's `t`), s
+    seq: int | None  # its last state sample's seq
+    k: int | None  # and loop counter
+    since_ns: int
+    back_ns: int | None = None
+    # across it, from the first state sample after: the cycles not recorded (by `k`),
+    # and of them the samples missing by `seq` (the service builds none while no
+    # subscriber matches, as while the router is away: `seq` counts only those sent)
+    cycles: int | None = None
+    missing: int | None = None
+
+    @property
+    def at(self) -> str:
+        return "before its first state sample" if self.t is None else f"at t = {self.t:.1f} s"
+
+    @property
+    def seconds(self) -> float:
+        """How long it lasted, until it was back."""
+        return ((self.back_ns or self.since_ns) - self.since_ns) / 1e9
+
+    def describe(self, rig: str) -> str:
+        if self.back_ns is None:
+            return f"{rig} lost {self.at} (no end status), not back when the recording ended"
+        gap = f"{rig} lost {self.at} for {self.seconds:.1f} s (no end status)"
+        if self.cycles is None:
+            return gap
+        return f"{gap}, {self.cycles} cycles not recorded ({self.missing} missing by seq)"
+
+
+class Runs:
+    """Each rig's run as a recording sees it: seen (by its token or a sample), ended by
+    its last status (SAFE or FAULT), or lost while its token is gone without that status
+    (the router died or stalled, or the service was killed), until it is back; `note`
+    says each loss and each return as it happens. A token's end overtakes the samples
+    sent before it (Zenoh sends declarations ahead of data), so it is a loss only when
+    no end status followed within GRACE_NS."""
+
+    GRACE_NS = 500_000_000
+
+    def __init__(self, note: Callable[[str], None]) -> None:
+        self._note = note
+        self._gone: dict[str, int] = {}  # rigs whose token went, by when, in the grace
+        self.seen: set[str] = set()
+        self.ended: set[str] = set()
+        self.losses: dict[str, list[Loss]] = collections.defaultdict(list)
+        self._state: dict[str, tuple[float | None, int, int | None]] = {}  # last (t, seq, k)
+        self._arrived: dict[str, int] = {}  # when the last sample arrived, ns
+
+    def _lost(self, rig: str) -> Loss | None:
+        losses = self.losses.get(rig)
+        return losses[-1] if losses and losses[-1].back_ns is None else None
+
+    def token(self, rig: str, alive: bool, t_ns: int) -> None:
+        self.seen.add(rig)
+        lost = self._lost(rig)
+        if alive:
+            self._gone.pop(rig, None)
+            if lost is not None:
+                self._back(rig, lost, t_ns)
+        elif lost is None and rig not in self.ended:
+            self._gone.setdefault(rig, t_ns)
+
+    def tick(self, now_ns: int | None) -> None:
+        """Each token gone for GRACE_NS without the rig's end status is a loss (at the
+        recording's end, `now_ns` None: each gone at all)."""
+        for rig, since in list(self._gone.items()):
+            if now_ns is None or now_ns - since >= self.GRACE_NS:
+                del self._gone[rig]
+                t, seq, k = self._state.get(rig, (None, None, None))
+                loss = Loss(t, seq, k, self._arrived.get(rig, since))
+                self.losses[rig].append(loss)
+                self._note(
+                    f"{rig} lost {loss.at} (its token went, no end status): recording on "
+                    "until its end status, --duration or Ctrl-C"
+                )
+
+    def _back(self, rig: str, lost: Loss, t_ns: int) -> None:
+        lost.back_ns = t_ns
+        self._note(f"{rig} back after {lost.seconds:.1f} s")
+
+    def sample(self, rig: str, stream: str, d: dict, t_ns: int) -> None:
+        self.seen.add(rig)
+        self._arrived[rig] = t_ns
+        if (lost := self._lost(rig)) is not None:
+            self._back(rig, lost, t_ns)
+        if stream == "state":
+            losses = self.losses.get(rig)
+            gap = losses[-1] if losses and losses[-1].cycles is None else None
+            seq, k = int(d["seq"]), d.get("k")
+            k = k if isinstance(k, int) else None  # not a number: no cycles counted
+            if gap is not None and gap.seq is not None and None not in (gap.k, k):
+                gap.cycles, gap.missing = max(0, k - gap.k - 1), max(0, seq - gap.seq - 1)
+            self._state[rig] = (d.get("t"), seq, k)
+        elif stream == "status" and d.get("state") in ("SAFE", "FAULT"):
+            self.ended.add(rig)
+            self._gone.pop(rig, None)
+
+    @property
+    def done(self) -> bool:
+        """Every rig seen has ended its run."""
+        return bool(self.seen) and self.seen <= self.ended
+
+    @property
+    def still_lost(self) -> list[str]:
+        """The rigs lost and not back."""
+        return sorted(r for r in self.losses if self._lost(r) is not None)
+
+    def report(self) -> str:
+        """The losses, `; `-joined, each rig's in order (empty without any)."""
+        return "; ".join(x.describe(r) for r in sorted(self.losses) for x in self.losses[r])
+
+
+def plural(n: int, noun: str) -> str:
+    """`n` and the noun, plural unless `n` is 1."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     if args.out.suffix != ".mcap":
         raise ConfigError(f"--out {args.out}: recordings are MCAP files (.mcap)")
+    output_file(args.out, how="give another --out, or move that recording away first")
     cfg = _config(args)
     rig = ALL_RIGS if args.rig == ALL_RIGS else cfg.service.rig
     ros2 = None
@@ -155,26 +280,14 @@ def cmd_record(args: argparse.Namespace) -> int:
         def ros2(w):
             return Ros2Bag(w, rig, namespace, stops)
 
+    st = Station(args)  # every refusal comes before the file is created
     try:  # before any subscription: a path that cannot be written records nothing
         recorder = Recorder(args.out, rig, ros2)
     except OSError as exc:
+        st.close()
         raise ConfigError(f"--out {args.out}: cannot write ({exc.strerror or exc})") from None
-    try:
-        st = Station(args)
-    except Exception:
-        recorder.close()
-        raise
+    # samples and each rig's liveliness token (PUT: its service is up), in arrival order
     q: collections.deque[tuple[str, bytes, int]] = collections.deque()
-    # each rig's liveliness token: seen (its service is up), gone (it left)
-    alive: dict[str, str] = {}
-
-    def on_token(sample) -> None:
-        r = rig_of(str(sample.key_expr))
-        if str(sample.kind).endswith("PUT"):
-            alive[r] = "seen"
-        elif r in alive:
-            alive[r] = "gone"
-
     subs = [
         st.session.declare_subscriber(
             key(rig, s),
@@ -183,26 +296,30 @@ def cmd_record(args: argparse.Namespace) -> int:
         for s in STREAMS
     ]
     token_sub = st.session.liveliness().declare_subscriber(
-        key(rig, "alive"), on_token, history=True
+        key(rig, "alive"),
+        lambda smp: q.append((str(smp.key_expr), str(smp.kind).encode(), time.time_ns())),
+        history=True,
     )
     stop = _stop_on_signals()
     t_end = None if args.duration is None else time.monotonic() + args.duration
     print(f"{PROG}: recording heli/{rig}/ to {args.out}", flush=True)
-    # a rig's last status (SAFE or FAULT) marks the end of its run; the recording ends
-    # when every rig it has seen (by token or sample) has ended or left
-    ended: set[str] = set()
+    runs = Runs(lambda text: print(f"{PROG}: {text}", flush=True))
+
+    def take(topic: str, payload: bytes, t_ns: int) -> None:
+        stream = topic.rsplit("/", 1)[-1]
+        if stream == "alive":
+            runs.token(rig_of(topic), payload.endswith(b"PUT"), t_ns)
+        elif (d := recorder.add(topic, payload, t_ns)) is not None:
+            runs.sample(rig_of(topic), stream, d, t_ns)
+
+    # the recording ends when every rig it has seen has ended its run; a rig lost is
+    # waited for (the session reconnects by itself when the router is back)
     try:
         while not stop.is_set():
             while q:
-                topic, payload, t_ns = q.popleft()
-                recorder.add(topic, payload, t_ns)
-                if topic.endswith("/status") and json.loads(payload).get("state") in (
-                    "SAFE", "FAULT",
-                ):  # fmt: skip
-                    ended.add(rig_of(topic))
-            seen = set(alive) | set(recorder.rigs)
-            done = {r for r in seen if r in ended or alive.get(r) == "gone"}
-            if (seen and done == seen) or (t_end is not None and time.monotonic() >= t_end):
+                take(*q.popleft())
+            runs.tick(time.time_ns())
+            if runs.done or (t_end is not None and time.monotonic() >= t_end):
                 break
             time.sleep(0.005)
     finally:
@@ -210,20 +327,24 @@ def cmd_record(args: argparse.Namespace) -> int:
             s.undeclare()
         token_sub.undeclare()
         while q:  # what arrived before the subscribers closed is kept too
-            recorder.add(*q.popleft())
+            take(*q.popleft())
+        runs.tick(None)
         recorder.close()
         st.close()
     c, m = recorder.count, recorder.missing
-    rigs = f" ({len(recorder.rigs)} rigs: {', '.join(recorder.rigs)})" if rig == ALL_RIGS else ""
+    rigs = recorder.rigs
+    held = f" ({plural(len(rigs), 'rig')}: {', '.join(rigs)})" if rig == ALL_RIGS else ""
+    lost = runs.report()
     print(
-        f"{PROG}: wrote {args.out}{rigs}: "
-        + ", ".join(f"{s} {c[s]} samples ({m[s]} missing)" for s in STREAMS),
+        f"{PROG}: wrote {args.out}{held}: "
+        + ", ".join(f"{s} {c[s]} samples ({m[s]} missing)" for s in STREAMS)
+        + (f"; {lost}" if lost else ""),
         flush=True,
     )
     if recorder.ros2 is not None:
         topics = ", ".join(f"{t} {n}" for t, n in recorder.ros2.counts.items())
         print(f"{PROG}: ROS 2 messages: {topics}", flush=True)
-    return 0
+    return EXIT_FAULT if runs.still_lost else EXIT_SAFE
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
