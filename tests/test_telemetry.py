@@ -289,3 +289,38 @@ def test_a_rig_lost_without_its_end_status_is_waited_for_and_named(tmp_path):
     last = out.splitlines()[-1]
     assert last.endswith("; fake lost at t = 0.3 s (no end status), not back when the "
                          "recording ended"), last  # fmt: skip
+
+
+def test_plot_names_what_a_recording_holds_and_what_its_j_iae_covers(tmp_path, capsys):
+    """A ROS 2 recording is named as one (plot takes the JSON streams); a rig the file
+    does not hold is refused naming those it does; the report's row is the controller
+    the status samples name, and its J_IAE says it covers the recorded part only, and
+    the cycles in it that were not recorded."""
+    from mcap.writer import Writer
+
+    from heli_hil.tools.recording import Recorder
+
+    ros = tmp_path / "ros.mcap"
+    with ros.open("wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="test")
+        w.finish()
+    lab1 = tmp_path / "lab1.mcap"
+    rec = Recorder(lab1, "rig-1")
+    for seq in (1, 2, 3, 4, 7, 8, 9, 10):
+        rec.add("heli/rig-1/state", state(seq), seq)
+    rec.add("heli/rig-1/status", status(1, "SAFE"), 11)
+    rec.close()
+    out = tmp_path / "plot"
+    assert telemetry_cli.main(["plot", str(ros), "--out", str(out)]) == 2
+    assert telemetry_cli.main(["plot", str(lab1), "--rig", "rig-9", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert f"{ros} is a ROS 2 recording (record --profile ros2)" in err[0], err
+    assert f"no rig 'rig-9' in {lab1}; it holds rig-1" in err[1], err
+    assert len(err) == 2 and not out.exists()
+    assert telemetry_cli.main(["plot", str(lab1), "--out", str(out)]) == 0
+    span = "t = 0.10-1.00 s, 2 cycles in it not recorded, bridged by straight lines"
+    assert f"over the recorded part only ({span}, 8 samples)" in capsys.readouterr().out
+    report = (out / "report.md").read_text()
+    assert f"over the recorded part of the flight only ({span})" in report
+    assert "| controller | recorded part |" in report and "| iPD |" in report, report

@@ -100,20 +100,32 @@ class Recorder:
 
 def read_stream(path: Path, stream: str, rig: str | None = None) -> list[dict[str, Any]]:
     """Every payload of one stream in a recording, in order: of `rig`, or of the one rig
-    the recording holds (RecordingError when it holds several and none was named)."""
+    the recording holds (RecordingError when it holds several and none was named, when
+    it holds no rig `rig`, or when it is a ROS 2 recording, whose topics are not these)."""
     try:
         with path.open("rb") as fh:
-            out, rigs = [], set()
-            for _, channel, message in make_reader(fh).iter_messages():
-                if channel.topic.endswith(f"/{stream}"):
-                    r = rig_of(channel.topic)
-                    if rig is None or r == rig:
-                        rigs.add(r)
-                        out.append(json.loads(message.data))
+            reader = make_reader(fh)
+            if reader.get_header().profile == "ros2":
+                raise RecordingError(
+                    f"{path} is a ROS 2 recording (record --profile ros2), not heli_hil's "
+                    "JSON streams: plot and the trainer take a recording made without "
+                    "--profile; open this one in Foxglove or with ros2 bag (docs/ros2.md)"
+                )
+            out, rigs, held = [], set(), set()
+            for _, channel, message in reader.iter_messages():
+                r = rig_of(channel.topic)
+                held.add(r)
+                if channel.topic.endswith(f"/{stream}") and (rig is None or r == rig):
+                    rigs.add(r)
+                    out.append(json.loads(message.data))
+    except RecordingError:
+        raise
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
     except Exception as exc:  # mcap raises several types on a damaged file
         raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    if rig is not None and held and rig not in held:
+        raise RecordingError(f"no rig '{rig}' in {path}; it holds {', '.join(sorted(held))}")
     if len(rigs) > 1:
         raise RecordingError(f"{path} holds rigs {', '.join(sorted(rigs))}: name one (--rig)")
     return out

@@ -62,12 +62,14 @@ def _cell(value: float | Band) -> str:
     return f"{value:.3f}"
 
 
-def markdown_table(table: dict[str, dict[str, float]] | dict[str, dict[str, Band]]) -> str:
-    """Controllers as rows, references as columns, J_IAE in degrees (or a median with
-    its [min-max] band)."""
+def markdown_table(
+    table: dict[str, dict[str, float]] | dict[str, dict[str, Band]], rows: str = "controller"
+) -> str:
+    """Controllers (or what `rows` names) as rows, references as columns, J_IAE in
+    degrees (or a median with its [min-max] band)."""
     refs = list(table)
     ctrls = list(dict.fromkeys(c for ref in refs for c in table[ref]))
-    lines = ["| controller | " + " | ".join(refs) + " |", "|---" * (len(refs) + 1) + "|"]
+    lines = [f"| {rows} | " + " | ".join(refs) + " |", "|---" * (len(refs) + 1) + "|"]
     for c in ctrls:
         cells = [_cell(table[ref][c]) if c in table[ref] else "-" for ref in refs]
         lines.append(f"| {label(c)} | " + " | ".join(cells) + " |")

@@ -349,24 +349,35 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from heli_hil.tools.figures import tracking_figure, voltage_figure
-    from heli_hil.tools.recording import state_columns
+    from heli_hil.tools.recording import read_stream, state_columns
     from heli_hil.tools.report import jiae_deg, markdown_table
     from heli_hil.tools.simulate import SimResult
 
     cols = state_columns(args.recording, args.rig)
-    controller = args.label or args.recording.stem
-    run = SimResult(controller, "recording", "hil", 0, cols)
+    statuses = read_stream(args.recording, "status", args.rig)
+    flown = next((s["controller"] for s in reversed(statuses) if s.get("controller")), None)
+    name = args.label or flown or args.recording.stem
+    run = SimResult(name, "recording", "hil", 0, cols)
     output_dir(args.out)
     tracking_figure([run], args.out / "tracking.png")
     voltage_figure([run], args.out / "voltages.png")
     j = jiae_deg(run)
-    table = markdown_table({"recording": {controller: j}})
+    span = f"t = {cols['t'][0]:.2f}-{cols['t'][-1]:.2f} s"
+    if unrecorded := int(cols["k"][-1] - cols["k"][0] + 1 - len(cols["k"])):
+        span += f", {unrecorded} cycles in it not recorded, bridged by straight lines"
+    table = markdown_table(
+        {"recorded part": {name: j}}, rows="controller" if name == flown else "run"
+    )
     (args.out / "report.md").write_text(
         f"# HIL recording {args.recording.name}\n\n{len(cols['t'])} samples, "
-        f"{cols['t'][-1] - cols['t'][0]:.2f} s. J_IAE (eq. 63, measured angles), degrees:\n\n"
+        f"{cols['t'][-1] - cols['t'][0]:.2f} s. J_IAE (eq. 63, measured angles), degrees, "
+        f"over the recorded part of the flight only ({span}):\n\n"
         f"{table}\n\n![tracking](tracking.png)\n\n![voltages](voltages.png)\n"
     )
-    print(f"{PROG}: J_IAE {j:.3f} deg over {len(cols['t'])} samples; figures in {args.out}")
+    print(
+        f"{PROG}: J_IAE {j:.3f} deg over the recorded part only ({span}, "
+        f"{len(cols['t'])} samples); figures in {args.out}"
+    )
     return 0
 
 
