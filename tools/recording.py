@@ -37,7 +37,9 @@ class Recorder:
     publishes with telemetry.ros2 on instead, in ROS 2's MCAP profile (one rig)."""
 
     def __init__(self, path: Path, rig: str, ros2: Callable[[Writer], Any] | None = None):
-        self._fh: BinaryIO = path.open("wb")
+        """Creates `path`, which must not exist (FileExistsError): a recording is never
+        written over."""
+        self._fh: BinaryIO = path.open("xb")
         self._w = Writer(self._fh)
         self._w.start(profile="" if ros2 is None else "ros2", library="heli_hil")
         self._ch: dict[str, int] = {}
@@ -69,24 +71,27 @@ class Recorder:
         """The rigs recorded (that sent at least one sample)."""
         return sorted({rig_of(t) for t in self._last})
 
-    def add(self, topic: str, payload: bytes, t_ns: int) -> None:
-        """One sample of `topic` (heli/<rig>/<stream>), received at `t_ns`."""
+    def add(self, topic: str, payload: bytes, t_ns: int) -> dict[str, Any] | None:
+        """One sample of `topic` (heli/<rig>/<stream>), received at `t_ns`; returns it
+        decoded (None when it is not a numbered JSON object: counted, not written)."""
         stream = topic.rsplit("/", 1)[-1]
         try:
-            seq = int(json.loads(payload)["seq"])
+            d = json.loads(payload)
+            seq = int(d["seq"])
         except (ValueError, KeyError, TypeError):
             self.invalid += 1
-            return
+            return None
         last = self._last.get(topic)
         if last is not None and seq > last + 1:
             self.missing[stream] += seq - last - 1
         self._last[topic] = seq
         self.count[stream] += 1
         if self.ros2 is not None:
-            self.ros2.add(stream, json.loads(payload), t_ns)
-            return
+            self.ros2.add(stream, d, t_ns)
+            return d
         channel = self._channel(topic, stream, payload)
         self._w.add_message(channel, log_time=t_ns, data=payload, publish_time=t_ns, sequence=seq)
+        return d
 
     def close(self) -> None:
         self._w.finish()
@@ -95,20 +100,32 @@ class Recorder:
 
 def read_stream(path: Path, stream: str, rig: str | None = None) -> list[dict[str, Any]]:
     """Every payload of one stream in a recording, in order: of `rig`, or of the one rig
-    the recording holds (RecordingError when it holds several and none was named)."""
+    the recording holds (RecordingError when it holds several and none was named, when
+    it holds no rig `rig`, or when it is a ROS 2 recording, whose topics are not these)."""
     try:
         with path.open("rb") as fh:
-            out, rigs = [], set()
-            for _, channel, message in make_reader(fh).iter_messages():
-                if channel.topic.endswith(f"/{stream}"):
-                    r = rig_of(channel.topic)
-                    if rig is None or r == rig:
-                        rigs.add(r)
-                        out.append(json.loads(message.data))
+            reader = make_reader(fh)
+            if reader.get_header().profile == "ros2":
+                raise RecordingError(
+                    f"{path} is a ROS 2 recording (record --profile ros2), not heli_hil's "
+                    "JSON streams: plot and the trainer take a recording made without "
+                    "--profile; open this one in Foxglove or with ros2 bag (docs/ros2.md)"
+                )
+            out, rigs, held = [], set(), set()
+            for _, channel, message in reader.iter_messages():
+                r = rig_of(channel.topic)
+                held.add(r)
+                if channel.topic.endswith(f"/{stream}") and (rig is None or r == rig):
+                    rigs.add(r)
+                    out.append(json.loads(message.data))
+    except RecordingError:
+        raise
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read ({exc.strerror})") from None
     except Exception as exc:  # mcap raises several types on a damaged file
         raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    if rig is not None and held and rig not in held:
+        raise RecordingError(f"no rig '{rig}' in {path}; it holds {', '.join(sorted(held))}")
     if len(rigs) > 1:
         raise RecordingError(f"{path} holds rigs {', '.join(sorted(rigs))}: name one (--rig)")
     return out
