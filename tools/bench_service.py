@@ -247,11 +247,13 @@ def fly(
         rec_port = free_port()
         rec = subprocess.Popen(
             [sys.executable, "-m", "heli_hil.tools.telemetry_cli", "record",
-             "--out", str(tmp / "bench.mcap"), "--listen", f"tcp/127.0.0.1:{rec_port}"],
+             "--out", str(tmp / f"bench-{rec_port}.mcap"),  # a new file each flight
+             "--listen", f"tcp/127.0.0.1:{rec_port}"],
             stdout=subprocess.PIPE, text=True, preexec_fn=die_with_parent, cwd=tmp,
         )  # fmt: skip
         assert rec.stdout is not None
-        rec.stdout.readline()  # "recording ..." once it listens
+        if "recording" not in rec.stdout.readline():  # "recording ..." once it listens
+            raise DidNotStart("heli-telemetry record did not start (its error is above)")
         args += ["--zenoh-connect", f"tcp/127.0.0.1:{rec_port}", "--wait-for-subscriber", "20"]
     ros_sub = None
     if ros2:
