@@ -207,9 +207,9 @@ class Service:
                 stats.ended(tripped)
                 self._announce(notes)  # before the disarm: what the rig is doing now
             notes += self._make_safe()
+            safe_after = time.monotonic() - tripped
         for g in self.remote:
             notes += g.notes()
-            safe_after = time.monotonic() - tripped
         if over := self.checked.overruns:
             notes.append(
                 f"the controller overran its budget in {over} of {loop.rows} step(s), the "
