@@ -43,3 +43,8 @@ def output_file(path: Path, flag: str = "--out", *, how: str) -> Path:
     except OSError as exc:
         raise OutputError(f"{flag} {path}: cannot write ({exc.strerror or exc})") from None
     return path
+
+
+def plural(n: int, noun: str) -> str:
+    """`n` and the noun, plural unless `n` is 1 ("1 rig", "3 rows")."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"

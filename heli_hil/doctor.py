@@ -28,7 +28,7 @@ from heli_hil.commandline import (
     config_from,
 )
 from heli_hil.config import RealtimeConfig
-from heli_hil.console import fail
+from heli_hil.console import fail, plural
 from heli_hil.errors import EXIT_FAULT, EXIT_SAFE, HeliError
 from heli_hil.rt import LATENCY, lock_memory, pin, set_fifo, undo_realtime, unlock_memory
 
@@ -210,7 +210,7 @@ def report(found: list[Check]) -> list[str]:
     missing = [c.name for c in found if c.verdict == MISSING]
     warned = sum(c.verdict == WARN for c in found)
     verdict = f"MISSING {', '.join(missing)}" if missing else "nothing missing"
-    lines.append(f"{PROG}: {verdict} ({warned} warning{'s' if warned != 1 else ''})")
+    lines.append(f"{PROG}: {verdict} ({plural(warned, 'warning')})")
     return lines
 
 

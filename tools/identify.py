@@ -39,6 +39,7 @@ from scipy.signal import butter, filtfilt, lfilter
 from threadpoolctl import threadpool_limits
 
 from heli_hil.config import UNCERTAIN_PARAMETERS, Config, ParamsConfig, ScenarioConfig
+from heli_hil.console import plural
 from heli_hil.errors import HeliError
 from heli_hil.model import HeliParams
 
@@ -110,8 +111,7 @@ def read_recording(path: Path) -> dict[str, np.ndarray]:
         bad = np.flatnonzero(~np.isfinite(cols[c]))
         if len(bad):
             raise RecordingRefused(
-                f"{path}: column {c} is not finite at row {bad[0] + 1} ({len(bad)} "
-                f"row{'s' * (len(bad) != 1)})"
+                f"{path}: column {c} is not finite at row {bad[0] + 1} ({plural(len(bad), 'row')})"
             )
     return cols
 

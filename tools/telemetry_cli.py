@@ -33,7 +33,7 @@ from heli_hil.commandline import (
     summary,
 )
 from heli_hil.config import Config, ConfigError
-from heli_hil.console import fail, output_dir, output_file
+from heli_hil.console import fail, output_dir, output_file, plural
 from heli_hil.errors import EXIT_FAULT, EXIT_SAFE, HeliError
 from heli_hil.lab.client import lab_client
 from heli_hil.telemetry import ALL_RIGS, STREAMS, key, open_session, rig_of
@@ -252,11 +252,6 @@ class Runs:
     def report(self) -> str:
         """The losses, `; `-joined, each rig's in order (empty without any)."""
         return "; ".join(x.describe(r) for r in sorted(self.losses) for x in self.losses[r])
-
-
-def plural(n: int, noun: str) -> str:
-    """`n` and the noun, plural unless `n` is 1."""
-    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def cmd_record(args: argparse.Namespace) -> int:
